@@ -1,0 +1,1 @@
+"""PPO policies (SGNav and baselines), training, and the runtime control client."""

@@ -1,0 +1,1 @@
+"""Language-grounded target resolution: description -> prompts -> boxes -> filtering -> verification -> z_t."""

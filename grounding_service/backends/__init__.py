@@ -1,0 +1,1 @@
+"""Detector / verifier / text-encoder backends behind one interface (``base.GroundingBackend``)."""

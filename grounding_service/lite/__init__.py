@@ -1,0 +1,1 @@
+"""Embedded CPU backend: classical proposals plus a small learned crop model."""

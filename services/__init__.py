@@ -1,0 +1,1 @@
+"""What the SGNav services share: the wire contract, bus configuration, errors and config loading."""

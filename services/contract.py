@@ -1,0 +1,343 @@
+"""The SGNav wire contract: Zenoh key expressions, message schemas and codecs.
+
+Every service imports this one module; nothing else defines a key or a payload layout.
+
+Key expressions (``{v}`` is a vehicle id such as ``asv0``; ROS-friendly topic names)::
+
+    sgnav/{v}/camera/image_raw          frame: binary frame codec below (raw rgb8 or jpeg)
+    sgnav/{v}/state                     JSON VehicleState (pose, motion, o_env, episode step)
+    sgnav/{v}/cmd_vel                   JSON Command ([delta, v_cmd] in [-1, 1])
+    sgnav/{v}/episode                   JSON EpisodeEvent (reset / done with outcome)
+    sgnav/{v}/grounding/description     JSON DescriptionMessage (operator's target description)
+    sgnav/{v}/grounding/target          JSON GroundingMessage (boxes and z_t for one frame)
+    sgnav/{v}/sim/reset                 queryable: JSON ResetRequest -> JSON EpisodeEvent
+    sgnav/alive/grounding/{instance}    liveliness token of a grounding service
+    sgnav/alive/sim/{v}                 liveliness token of a simulator
+    sgnav/alive/control/{v}             liveliness token of a control client
+
+The grounded target control state z_t (paper section 3.2.5) is
+``[chi, x, y, w, h, rho, q, eta]``: validity, normalised centre, normalised width and height,
+normalised area, confidence and normalised cache age.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import struct
+from typing import Annotated, Literal, TypeVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from services.errors import ContractError
+
+# --------------------------------------------------------------------------- z_t layout
+Z_FIELDS: tuple[str, ...] = ("chi", "x", "y", "w", "h", "rho", "q", "eta")
+Z_DIM = len(Z_FIELDS)
+#: The null target state: no target observed, no valid cache (age saturated).
+NULL_TARGET_STATE: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def null_target_state() -> np.ndarray:
+    """A fresh float32 copy of the null z_t."""
+    return np.asarray(NULL_TARGET_STATE, dtype=np.float32)
+
+
+# --------------------------------------------------------------------------- key expressions
+ROOT = "sgnav"
+VEHICLE_ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+DEFAULT_VEHICLE = "asv0"
+
+
+def _vehicle(vehicle: str) -> str:
+    import re
+
+    if not re.fullmatch(VEHICLE_ID_PATTERN, vehicle or ""):
+        raise ContractError(
+            f"vehicle id {vehicle!r} is invalid: use 1-64 letters, digits, '_' or '-' (e.g. 'asv0')"
+        )
+    return vehicle
+
+
+def camera_key(vehicle: str) -> str:
+    return f"{ROOT}/{_vehicle(vehicle)}/camera/image_raw"
+
+
+def state_key(vehicle: str) -> str:
+    return f"{ROOT}/{_vehicle(vehicle)}/state"
+
+
+def command_key(vehicle: str) -> str:
+    return f"{ROOT}/{_vehicle(vehicle)}/cmd_vel"
+
+
+def episode_key(vehicle: str) -> str:
+    return f"{ROOT}/{_vehicle(vehicle)}/episode"
+
+
+def description_key(vehicle: str) -> str:
+    return f"{ROOT}/{_vehicle(vehicle)}/grounding/description"
+
+
+def grounding_key(vehicle: str) -> str:
+    return f"{ROOT}/{_vehicle(vehicle)}/grounding/target"
+
+
+def reset_key(vehicle: str) -> str:
+    return f"{ROOT}/{_vehicle(vehicle)}/sim/reset"
+
+
+#: Wildcards a grounding service subscribes to, for every vehicle on the bus.
+CAMERA_WILDCARD = f"{ROOT}/*/camera/image_raw"
+DESCRIPTION_WILDCARD = f"{ROOT}/*/grounding/description"
+
+LIVELINESS_GROUNDING_WILDCARD = f"{ROOT}/alive/grounding/*"
+
+
+def grounding_liveliness_key(instance: str) -> str:
+    return f"{ROOT}/alive/grounding/{_vehicle(instance)}"
+
+
+def sim_liveliness_key(vehicle: str) -> str:
+    return f"{ROOT}/alive/sim/{_vehicle(vehicle)}"
+
+
+def control_liveliness_key(vehicle: str) -> str:
+    return f"{ROOT}/alive/control/{_vehicle(vehicle)}"
+
+
+def vehicle_from_key(key: str) -> str:
+    """The vehicle id in a ``sgnav/{v}/...`` key expression."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        raise ContractError(f"key {key!r} is not an SGNav vehicle key (expected '{ROOT}/<vehicle>/...')")
+    return _vehicle(parts[1])
+
+
+# --------------------------------------------------------------------------- messages
+Box = Annotated[list[float], Field(min_length=4, max_length=4, description="[x1, y1, x2, y2]")]
+UnitFloat = Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)]
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=False)
+
+
+class FrameHeader(_Message):
+    """Header of one camera frame. ``stamp_s`` is simulation (or vehicle) time in seconds."""
+
+    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    seq: int = Field(ge=0)
+    stamp_s: float = Field(allow_inf_nan=False)
+    width: int = Field(gt=0, le=8192)
+    height: int = Field(gt=0, le=8192)
+    encoding: Literal["rgb8", "jpeg"] = "rgb8"
+    frame_id: str = "camera"
+
+
+class VehicleState(_Message):
+    """Vehicle state in the east-north frame (metres, radians, m/s, rad/s)."""
+
+    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    seq: int = Field(ge=0)
+    stamp_s: float = Field(allow_inf_nan=False)
+    east_m: float
+    north_m: float
+    heading_rad: float
+    surge_mps: float
+    sway_mps: float
+    yaw_rate_rps: float
+    o_env: list[float] = Field(description="The policy's environment observation, exactly as in training")
+    episode_step: int = Field(ge=0, default=0)
+    done: bool = False
+
+
+class Command(_Message):
+    """Normalised action ``u_t = [delta, v_cmd]``: yaw-rate and forward-speed commands in [-1, 1]."""
+
+    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    seq: int = Field(ge=0, description="Sequence of the state this command answers")
+    delta: UnitFloat
+    v_cmd: UnitFloat
+    source: str = "policy"
+
+
+class EpisodeEvent(_Message):
+    """Episode start or end, published by the simulator."""
+
+    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    event: Literal["reset", "done"]
+    task: int | None = None
+    layout: str | None = None
+    seed: int | None = None
+    description: str | None = None
+    step: int = 0
+    outcome: str | None = None
+    info: dict = Field(default_factory=dict)
+
+
+class ResetRequest(_Message):
+    """Ask a simulator to start a new episode."""
+
+    task: int | None = Field(default=None, ge=1, le=3)
+    layout: str | None = None
+    distractors: str | None = None
+    seed: int | None = Field(default=None, ge=0)
+    description: str | None = None
+
+
+class DescriptionMessage(_Message):
+    """The operator's target description for one vehicle."""
+
+    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    description: str = Field(min_length=1, max_length=2000)
+
+
+class TargetOut(_Message):
+    box: Box
+    box_norm: Box | None = None
+    score: float
+    phrase: str
+
+
+class CandidateOut(_Message):
+    box: Box
+    box_norm: Box | None = None
+    phrase: str
+    det_score: float
+    similarity: float | None = None
+    rejected_by: str | None = Field(
+        default=None, description="None if kept; else 'geometry', 'attribute', 'conflict', 'semantic', 'size'"
+    )
+
+
+class PromptsOut(_Message):
+    positive: list[str]
+    negative: list[str]
+
+
+class ImageSize(_Message):
+    width: int
+    height: int
+
+
+class GroundingResult(_Message):
+    """One grounded frame: the object ``sgnav ground --json`` prints and ``POST /ground`` returns."""
+
+    description: str
+    target: TargetOut | None
+    z_t: Annotated[list[float], Field(min_length=Z_DIM, max_length=Z_DIM)]
+    candidates: list[CandidateOut]
+    prompts: PromptsOut
+    timings_ms: dict[str, float]
+    image: ImageSize
+    session: str | None = None
+    backend: str = "lite"
+
+    @field_validator("z_t")
+    @classmethod
+    def _finite(cls, value: list[float]) -> list[float]:
+        if not all(math.isfinite(v) for v in value):
+            raise ValueError("z_t must be finite")
+        return value
+
+
+class GroundingMessage(_Message):
+    """A grounding result on the bus, tied to the frame it came from."""
+
+    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    frame_seq: int
+    frame_stamp_s: float
+    result: GroundingResult
+
+
+# --------------------------------------------------------------------------- codecs
+MessageT = TypeVar("MessageT", bound=BaseModel)
+
+
+def encode_message(message: BaseModel) -> bytes:
+    """JSON bytes of a message (UTF-8)."""
+    return message.model_dump_json().encode("utf-8")
+
+
+def decode_message(model: type[MessageT], payload: bytes | bytearray | memoryview | str) -> MessageT:
+    """Parse and validate a JSON message; ``ContractError`` names the bad field."""
+    try:
+        return model.model_validate_json(bytes(payload) if not isinstance(payload, str) else payload)
+    except ValidationError as error:
+        first = error.errors()[0]
+        field = ".".join(str(p) for p in first["loc"]) or "<root>"
+        raise ContractError(f"{model.__name__}: field '{field}': {first['msg']}") from None
+
+
+FRAME_MAGIC = b"SGF1"
+_FRAME_PREFIX = struct.Struct("<4sI")  # magic, header length
+
+
+def encode_frame(header: FrameHeader, image: np.ndarray, jpeg_quality: int = 90) -> bytes:
+    """Binary frame: ``b'SGF1' | uint32 header length | header JSON | pixels``.
+
+    ``rgb8`` pixels are row-major HxWx3 uint8; ``jpeg`` pixels are a JPEG file.
+    """
+    image = np.ascontiguousarray(image)
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise ContractError(f"frame must be HxWx3 uint8 RGB, got {image.dtype} {image.shape}")
+    if (image.shape[1], image.shape[0]) != (header.width, header.height):
+        raise ContractError(
+            f"frame is {image.shape[1]}x{image.shape[0]} but header says {header.width}x{header.height}"
+        )
+    if header.encoding == "jpeg":
+        import cv2
+
+        ok, buffer = cv2.imencode(
+            ".jpg", image[:, :, ::-1], [int(cv2.IMWRITE_JPEG_QUALITY), int(jpeg_quality)]
+        )
+        if not ok:
+            raise ContractError("JPEG encoding failed")
+        pixels = buffer.tobytes()
+    else:
+        pixels = image.tobytes()
+    head = header.model_dump_json().encode("utf-8")
+    return _FRAME_PREFIX.pack(FRAME_MAGIC, len(head)) + head + pixels
+
+
+def decode_frame(payload: bytes | bytearray | memoryview) -> tuple[FrameHeader, np.ndarray]:
+    """Inverse of :func:`encode_frame`; returns the header and an HxWx3 uint8 RGB array."""
+    data = bytes(payload)
+    if len(data) < _FRAME_PREFIX.size or data[:4] != FRAME_MAGIC:
+        raise ContractError("frame payload does not start with the SGF1 header")
+    _, head_len = _FRAME_PREFIX.unpack_from(data)
+    start = _FRAME_PREFIX.size
+    header = decode_message(FrameHeader, data[start : start + head_len])
+    pixels = data[start + head_len :]
+    if header.encoding == "jpeg":
+        import cv2
+
+        decoded = cv2.imdecode(np.frombuffer(pixels, np.uint8), cv2.IMREAD_COLOR)
+        if decoded is None:
+            raise ContractError("frame payload is not a decodable JPEG")
+        image = decoded[:, :, ::-1]
+        if (image.shape[1], image.shape[0]) != (header.width, header.height):
+            raise ContractError("JPEG size does not match the frame header")
+        return header, np.ascontiguousarray(image)
+    expected = header.width * header.height * 3
+    if len(pixels) != expected:
+        raise ContractError(f"rgb8 frame has {len(pixels)} bytes, header implies {expected}")
+    return header, np.frombuffer(pixels, np.uint8).reshape(header.height, header.width, 3)
+
+
+def image_to_b64_png(image: np.ndarray) -> str:
+    """Base64 PNG of an RGB image, for JSON requests to ``POST /ground``."""
+    import cv2
+
+    ok, buffer = cv2.imencode(".png", np.ascontiguousarray(image[:, :, ::-1]))
+    if not ok:
+        raise ContractError("PNG encoding failed")
+    return base64.b64encode(buffer.tobytes()).decode("ascii")
+
+
+def dumps(obj: object) -> bytes:
+    """Compact JSON bytes for plain data."""
+    return json.dumps(obj, separators=(",", ":")).encode("utf-8")

@@ -1,0 +1,1 @@
+"""The paper's five experiments and the runtime table."""

@@ -1,0 +1,1 @@
+"""Harbour simulator: port world as data, ASV dynamics, onboard camera, gymnasium env, Zenoh service."""
