@@ -1,0 +1,137 @@
+"""``sgnav demo``: one SGNav episode in the embedded simulator, from description to outcome.
+
+Lite grounding backend, shipped SGNav checkpoint, no server. Writes ``trajectory.png`` (top-down),
+``onboard.mp4`` (or ``.gif``: the grounded box, its phrase and z_t drawn on each frame) and
+``episode.json`` (outcome, metrics and the per-step log).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+#: Resolution of the onboard video (the policy's grounding frames are rendered separately).
+VIDEO_SIZE = (640, 480)
+VIDEO_FPS = 10
+
+
+class DemoConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    description: str | None = Field(default=None, max_length=2000)
+    task: int = Field(default=1, ge=1, le=3)
+    layout: Literal["A", "B", "C", "D"] = "A"
+    seed: int = Field(default=0, ge=0)
+    distractors: Literal["none", "colour", "shape", "semantic", "all"] = "none"
+    out: Path = Path("sgnav-demo")
+    policy_seed: int = Field(default=0, ge=0)
+    video: Literal["mp4", "gif"] = "mp4"
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "wb") as handle:
+        handle.write(data)
+    os.replace(tmp, path)
+
+
+def run_demo(config: DemoConfig) -> dict:
+    """Run the episode, write the three outputs into ``config.out`` and return the episode record."""
+    import torch
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from control_client.policies import env_config_for, load_policy
+    from control_client.sources import GroundedSource
+    from grounding_service import Grounder, GroundingConfig
+    from sgnav.visuals import draw_onboard_overlay, save_topdown_plot, write_video
+    from sim_service.env import HarbourEnv
+    from sim_service.world import TASK_DESCRIPTIONS
+
+    torch.set_num_threads(1)
+    console = Console()
+    description = config.description or TASK_DESCRIPTIONS[config.task]
+    model = load_policy("sgnav", config.policy_seed)
+    grounder = Grounder(GroundingConfig())
+    source = GroundedSource(grounder)
+    env_config = env_config_for("sgnav", layout=config.layout, distractors=config.distractors)
+    env = HarbourEnv(env_config, target_source=source)
+    obs, info = env.reset(
+        seed=config.seed,
+        options={"task": config.task, "description": description, "layout": config.layout, "distractors": config.distractors},
+    )
+    frames: list[np.ndarray] = []
+    steps: list[dict] = []
+    max_steps = env_config.max_episode_steps
+    with Progress(
+        TextColumn("[bold]demo[/] {task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
+        TimeElapsedColumn(), console=console,
+    ) as progress:
+        bar = progress.add_task(f"'{description}'", total=max_steps)
+        done = False
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            frame, _truth = env.unwrapped.render_camera(*VIDEO_SIZE)
+            frames.append(draw_onboard_overlay(frame, source.last_result, info["z_t"], info["step"]))
+            steps.append(
+                {
+                    "step": int(info["step"]),
+                    "sim_time_s": float(info["sim_time_s"]),
+                    "pose": [float(v) for v in info["pose"]],
+                    "action": [float(v) for v in np.asarray(action).ravel()],
+                    "reward": float(reward),
+                    "z_t": [float(v) for v in info["z_t"]],
+                    "refreshed": bool(info["refreshed"]),
+                    "grounded_box": (
+                        source.last_result.target.box
+                        if info["refreshed"] and source.last_result is not None and source.last_result.target
+                        else None
+                    ),
+                }
+            )
+            progress.update(bar, completed=int(info["step"]))
+    env.close()
+
+    path_length = float(info.get("path_length_m", 0.0))
+    shortest = float(info.get("shortest_path_m", 0.0))
+    outcome = info["outcome"]
+    record = {
+        "outcome": outcome,
+        "steps": int(info["steps"]),
+        "sim_time_s": float(info["sim_time_s"]),
+        "path_efficiency": (shortest / path_length) if outcome == "success" and path_length > 0 else None,
+        "path_length_m": path_length,
+        "shortest_path_m": shortest,
+        "wrong_target_id": info.get("wrong_target_id"),
+        "description": description,
+        "task": config.task,
+        "layout": config.layout,
+        "distractors": config.distractors,
+        "seed": config.seed,
+        "policy": f"sgnav seed {config.policy_seed}",
+        "target_id": info["target_id"],
+        "log": steps,
+    }
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    save_topdown_plot(env.unwrapped.scene, [np.asarray([s["pose"][:2] for s in steps])], out / "trajectory.png",
+                      title=f"{description} - {outcome}")
+    video_path = write_video(frames, out / f"onboard.{config.video}", fps=VIDEO_FPS)
+    _atomic_write_bytes(out / "episode.json", json.dumps(record, indent=2).encode("utf-8"))
+    efficiency = record["path_efficiency"]
+    console.print(
+        f"outcome: [bold]{outcome}[/]  time {record['sim_time_s']:.1f} s  steps {record['steps']}  "
+        f"path efficiency {efficiency:.3f}" if efficiency is not None else
+        f"outcome: [bold]{outcome}[/]  time {record['sim_time_s']:.1f} s  steps {record['steps']}"
+    )
+    console.print(f"wrote {out / 'trajectory.png'}, {video_path}, {out / 'episode.json'}")
+    return record

@@ -1,0 +1,301 @@
+"""``sgnav up``: the simulator, the grounding server and the control client as separate processes.
+
+The three processes talk over Zenoh (the simulator peer listens on loopback, the others connect)
+and HTTP (the controller posts frames to the grounding server). The supervisor waits for each to be
+ready, follows the episode on the bus, and stops everything cleanly, reporting each exit.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sgnav.loop import ROLES, LoopConfig, loopback_endpoints, process_commands
+from services.errors import ServiceUnavailableError
+
+#: Seconds to wait for a process to become ready (the grounding server loads and warms its models).
+READY_TIMEOUT_S = 120.0
+#: Seconds a process gets to exit after SIGINT/SIGTERM before it is killed.
+STOP_GRACE_S = 10.0
+READY_POLL_S = 0.2
+
+
+@dataclass
+class ManagedProcess:
+    role: str
+    argv: list[str]
+    log_path: Path
+    process: subprocess.Popen | None = None
+    starts: int = 0
+    exit_codes: list[int] = field(default_factory=list)
+
+    @property
+    def running(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
+
+@dataclass
+class EpisodeOutcome:
+    outcome: str | None
+    steps: int
+    info: dict
+
+
+class LoopSupervisor:
+    """Starts, watches and stops the loop's processes.
+
+    Args:
+        config: the loop configuration (``services/deploy/loop.yaml`` by default).
+        log_dir: each process's stdout and stderr go to ``<log_dir>/<role>.log``.
+        roles: which roles to run (``sim``, ``grounding``, ``control``).
+        executable: the ``sgnav`` executable to run (defaults to the one beside this Python).
+    """
+
+    def __init__(
+        self,
+        config: LoopConfig,
+        log_dir: Path,
+        roles: tuple[str, ...] = ROLES,
+        executable: str | None = None,
+    ) -> None:
+        import sys
+
+        self.config = config
+        self.endpoints = loopback_endpoints(config)
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        exe = executable or str(Path(sys.executable).with_name("sgnav"))
+        commands = process_commands(config, self.endpoints)
+        self.processes = {
+            role: ManagedProcess(role, [exe, *commands[role][1:]], self.log_dir / f"{role}.log")
+            for role in ROLES
+            if role in roles
+        }
+        self._session = None
+        self._episode_done = threading.Event()
+        self._outcome: EpisodeOutcome | None = None
+        self._subscribers: list = []
+        self.last_state_step = 0
+
+    # ------------------------------------------------------------------ processes
+    def start(self, role: str) -> None:
+        """Start (or restart) one role's process."""
+        managed = self.processes[role]
+        if managed.running:
+            return
+        log = open(managed.log_path, "ab")  # noqa: SIM115 - handed to the child, closed on stop
+        managed.process = subprocess.Popen(
+            managed.argv, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
+        log.close()
+        managed.starts += 1
+
+    def kill(self, role: str) -> int | None:
+        """Kill one role's process at once (SIGKILL), as a crash would; returns its exit code."""
+        managed = self.processes[role]
+        if not managed.running:
+            return None
+        assert managed.process is not None
+        managed.process.kill()
+        code = managed.process.wait(timeout=STOP_GRACE_S)
+        managed.exit_codes.append(code)
+        return code
+
+    def stop(self, role: str) -> int | None:
+        """Ask one role's process to stop (SIGINT, then SIGTERM, then SIGKILL)."""
+        managed = self.processes[role]
+        if managed.process is None or managed.process.poll() is not None:
+            if managed.process is not None and managed.process.returncode not in managed.exit_codes[-1:]:
+                managed.exit_codes.append(managed.process.returncode)
+            return managed.process.returncode if managed.process else None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            managed.process.send_signal(sig)
+            try:
+                code = managed.process.wait(timeout=STOP_GRACE_S)
+                managed.exit_codes.append(code)
+                return code
+            except subprocess.TimeoutExpired:
+                continue
+        managed.process.kill()
+        code = managed.process.wait()
+        managed.exit_codes.append(code)
+        return code
+
+    def stop_all(self) -> dict[str, int | None]:
+        """Stop the controller first (it sends a final zero-speed command), then the servers."""
+        codes: dict[str, int | None] = {}
+        for role in ("control", "grounding", "sim"):
+            if role in self.processes:
+                codes[role] = self.stop(role)
+        self._close_bus()
+        return codes
+
+    # ------------------------------------------------------------------ readiness
+    def wait_grounding_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
+        import httpx
+
+        url = f"{self.endpoints.grounding_url}/readyz"
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._check_alive("grounding")
+            try:
+                if httpx.get(url, timeout=1.0).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(READY_POLL_S)
+        raise ServiceUnavailableError(f"grounding server not ready at {url} after {timeout_s:.0f} s")
+
+    def wait_sim_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
+        from services.contract import sim_liveliness_key
+
+        session = self._bus()
+        key = sim_liveliness_key(self.config.vehicle)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self._check_alive("sim")
+            replies = list(session.liveliness().get(key, timeout=1.0))
+            if any(reply.ok is not None for reply in replies):
+                return
+            time.sleep(READY_POLL_S)
+        raise ServiceUnavailableError(f"simulator liveliness token {key} not seen after {timeout_s:.0f} s")
+
+    def _check_alive(self, role: str) -> None:
+        managed = self.processes[role]
+        if managed.process is not None and managed.process.poll() is not None:
+            tail = managed.log_path.read_text(errors="replace").strip().splitlines()[-5:]
+            raise ServiceUnavailableError(
+                f"{role} exited with code {managed.process.returncode} before it was ready: "
+                + " | ".join(tail)
+            )
+
+    # ------------------------------------------------------------------ the bus
+    def _bus(self):
+        if self._session is None:
+            import zenoh
+
+            from services.bus import BusConfig
+            from services.contract import EpisodeEvent, VehicleState, decode_message, episode_key, state_key
+
+            bus = BusConfig(mode="peer", connect=[self.endpoints.connect_zenoh], connect_timeout_ms=-1)
+            self._session = zenoh.open(bus.to_zenoh())
+
+            def on_episode(sample) -> None:
+                event = decode_message(EpisodeEvent, sample.payload.to_bytes())
+                if event.event == "done":
+                    self._outcome = EpisodeOutcome(event.outcome, event.step, event.info)
+                    self._episode_done.set()
+
+            def on_state(sample) -> None:
+                self.last_state_step = decode_message(VehicleState, sample.payload.to_bytes()).episode_step
+
+            self._subscribers = [
+                self._session.declare_subscriber(episode_key(self.config.vehicle), on_episode),
+                self._session.declare_subscriber(state_key(self.config.vehicle), on_state),
+            ]
+        return self._session
+
+    def _close_bus(self) -> None:
+        if self._session is not None:
+            for subscriber in self._subscribers:
+                subscriber.undeclare()
+            self._subscribers = []
+            self._session.close()
+            self._session = None
+
+    # ------------------------------------------------------------------ the loop
+    def bring_up(self) -> None:
+        """Start the simulator, then the grounding server, then the controller, each once ready."""
+        if "sim" in self.processes:
+            self.start("sim")
+            self.wait_sim_ready()
+        else:
+            self._bus()
+        if "grounding" in self.processes:
+            self.start("grounding")
+            self.wait_grounding_ready()
+        if "control" in self.processes:
+            self.start("control")
+
+    def wait_episode(self, timeout_s: float | None = None) -> EpisodeOutcome | None:
+        """Block until the simulator reports the episode's end (or a process dies, or timeout)."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self._episode_done.wait(0.2):
+            if deadline is not None and time.monotonic() > deadline:
+                return None
+            sim = self.processes.get("sim")
+            if sim is not None and sim.process is not None and sim.process.poll() is not None:
+                # The simulator may exit right after publishing "done": give the event a moment.
+                self._episode_done.wait(1.0)
+                break
+        return self._outcome
+
+    def wait_step(self, step: int, timeout_s: float) -> bool:
+        """Block until the vehicle's episode step reaches ``step``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.last_state_step >= step or self._episode_done.is_set():
+                return True
+            time.sleep(0.05)
+        return False
+
+
+def run_up(
+    config: LoopConfig,
+    log_dir: Path,
+    keep_up: bool = False,
+    timeout_s: float | None = None,
+) -> tuple[EpisodeOutcome | None, dict[str, list[int]]]:
+    """Run the loop until the episode ends (or, with ``keep_up``, until Ctrl-C/SIGTERM).
+
+    Returns the episode outcome (None when kept up or timed out) and each role's exit codes.
+    """
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    roles = ("sim", "grounding") if keep_up else ROLES
+    supervisor = LoopSupervisor(config, log_dir, roles=roles)
+    stop_requested = threading.Event()
+
+    def on_signal(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
+        stop_requested.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    outcome = None
+    try:
+        with console.status("starting simulator, grounding server and controller..."):
+            supervisor.bring_up()
+        if keep_up:
+            console.print(
+                f"[green]up[/]: Zenoh {supervisor.endpoints.connect_zenoh}, grounding "
+                f"{supervisor.endpoints.grounding_url}; Ctrl-C stops"
+            )
+            while not stop_requested.wait(0.5):
+                for role in roles:
+                    supervisor._check_alive(role)
+        else:
+            with console.status(f"episode running (task {config.task}, seed {config.seed})..."):
+                deadline = None if timeout_s is None else time.monotonic() + timeout_s
+                while outcome is None and not stop_requested.is_set():
+                    outcome = supervisor.wait_episode(timeout_s=1.0)
+                    if outcome is None and supervisor._episode_done.is_set():
+                        break
+                    if deadline is not None and time.monotonic() > deadline:
+                        break
+                    sim = supervisor.processes["sim"]
+                    if sim.process is not None and sim.process.poll() is not None and outcome is None:
+                        break
+    finally:
+        supervisor.stop_all()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return outcome, {role: managed.exit_codes for role, managed in supervisor.processes.items()}
+
+
+def default_log_dir() -> Path:
+    return Path(os.getcwd()) / "sgnav-up-logs"
