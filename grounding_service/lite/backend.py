@@ -1,0 +1,195 @@
+"""The embedded CPU grounding backend: pixel proposals + a small crop classifier.
+
+Nothing here reads scene data: ``detect`` and ``verify`` see only the frame's pixels and the
+prompt words. One ``detect`` call segments the frame once (:mod:`.proposals`), classifies every
+proposal crop once (:mod:`.model`), and scores each crop against every phrase of P+ and P-
+together (:func:`.concept.match_scores`); each box goes to its single best phrase.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from grounding_service.backends.base import Detection
+from grounding_service.lite import concept
+from grounding_service.lite.config import LiteConfig
+from grounding_service.lite.proposals import box_iou, propose
+from grounding_service.vocabulary import PARENT_CATEGORIES
+from services.errors import InputError
+
+if TYPE_CHECKING:
+    from grounding_service.config import GroundingConfig
+    from grounding_service.lite.model import LoadedModel
+
+Box = tuple[float, float, float, float]
+#: When assigning a box to one phrase, a phrase that leaves the category at parent level ("boat")
+#: or names no colour is multiplied by this per missing attribute, so the most specific true
+#: description wins ("yellow patrol boat" over "yellow boat" for a yellow patrol boat).
+SPECIFICITY_FACTOR = 0.9
+
+
+def _check_image(image: np.ndarray) -> np.ndarray:
+    if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        described = (
+            f"{image.dtype} array of shape {image.shape}"
+            if isinstance(image, np.ndarray)
+            else type(image).__name__
+        )
+        raise InputError(f"image must be an HxWx3 uint8 RGB array, got {described}")
+    if image.shape[0] < 1 or image.shape[1] < 1:
+        raise InputError(f"image has zero size: shape {image.shape}")
+    return image
+
+
+def _nms(indices: list[int], boxes: list[Box], scores: np.ndarray, iou: float) -> list[int]:
+    """Greedy non-maximum suppression over ``indices`` (best score first)."""
+    kept: list[int] = []
+    for i in sorted(indices, key=lambda k: -scores[k]):
+        if all(box_iou(boxes[i], boxes[k]) <= iou for k in kept):
+            kept.append(i)
+    return kept
+
+
+class LiteBackend:
+    """Embedded detector, verifier and text encoder; CPU only, no download.
+
+    Args:
+        config: The pipeline's config; its ``lite`` section is used. Defaults if None.
+        lite: Overrides ``config.lite`` (tests, benchmarks).
+
+    Note:
+        Loading the model sets torch's intra-op threads to ``lite.num_threads`` (process-wide),
+        because a few 32x32 crops run fastest, and least disruptively, on one core.
+    """
+
+    name = "lite"
+    #: Thresholds calibrated for this backend's similarity scale (see ``verify``): a verified
+    #: crop needs p(match) > 0.5; text cosines of conflicting phrases sit near 0.6, of
+    #: generalisations near 0.77, of near-duplicates above 0.9.
+    threshold_defaults: dict[str, float] = {"tau_s": 0.0, "tau_excl": 0.9}
+
+    def __init__(self, config: GroundingConfig | None = None, lite: LiteConfig | None = None):
+        self.settings: LiteConfig = lite or (config.lite if config is not None else LiteConfig())
+        self._model: LoadedModel | None = None
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ model
+    @property
+    def model(self) -> LoadedModel:
+        """The crop model, loaded on first use."""
+        if self._model is None:
+            with self._lock:
+                if self._model is None:
+                    import torch
+
+                    from grounding_service.lite.model import load_model
+
+                    torch.set_num_threads(self.settings.num_threads)
+                    self._model = load_model(self.settings.weights)
+        return self._model
+
+    def warmup(self) -> None:
+        """Load the weights and run one pass over a synthetic frame."""
+        frame = np.zeros((96, 128, 3), np.uint8)
+        frame[48:, :] = (30, 60, 90)
+        frame[40:60, 60:70] = (230, 20, 200)
+        self.detect(frame, ["magenta floating marker"], ["red floating marker"])
+
+    def classify(self, image: np.ndarray, boxes: list[Box]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Crop-model outputs for boxes: (p_category (N, C+1, background last), p_colour (N, K), iou (N,))."""
+        from grounding_service.lite.model import extract_crops
+
+        crops = extract_crops(_check_image(image), boxes, self.settings.crop_context)
+        return self.model.predict(crops)
+
+    # ------------------------------------------------------------------ protocol
+    def detect(
+        self, image: np.ndarray, positive: list[str], negative: list[str]
+    ) -> tuple[list[Detection], list[Detection]]:
+        """One pass over P+ and P- together.
+
+        Args:
+            image: HxWx3 uint8 RGB frame.
+            positive: target prompts P+.
+            negative: distractor prompts P-.
+
+        Returns:
+            ``(B+, B-)``: boxes in pixels, each assigned to its single best phrase (ties go to P+),
+            score = p(phrase matches crop) x predicted localisation IoU, at least ``min_score``,
+            same-phrase duplicates suppressed.
+        """
+        image = _check_image(image)
+        phrases = list(positive) + list(negative)
+        if not phrases:
+            return [], []
+        result = propose(image, self.settings.proposals)
+        boxes = [p.box for p in result.proposals]
+        if not boxes:
+            return [], []
+        p_category, p_colour, iou = self.classify(image, boxes)
+        match = concept.match_scores(p_category, p_colour, phrases, self.settings.unknown_category_weight)
+        scores = match * iou[:, None]
+        best = (scores * self._specificity(phrases)[None, :]).argmax(axis=1)  # first max: P+ wins ties
+        best_score = scores[np.arange(len(boxes)), best]
+        by_phrase: dict[int, list[int]] = {}
+        for i, j in enumerate(best):
+            if best_score[i] >= self.settings.min_score:
+                by_phrase.setdefault(int(j), []).append(i)
+        positives: list[Detection] = []
+        negatives: list[Detection] = []
+        categories, colours = self.model.categories, self.model.colours
+        for j, members in by_phrase.items():
+            for i in _nms(members, boxes, best_score, self.settings.nms_iou):
+                detection = Detection(
+                    box=tuple(float(v) for v in boxes[i]),
+                    score=float(best_score[i]),
+                    phrase=phrases[j],
+                    negative=j >= len(positive),
+                    extras={
+                        "category": categories[int(p_category[i].argmax())],
+                        "colour": colours[int(p_colour[i].argmax())],
+                        "match": float(match[i, j]),
+                        "iou": float(iou[i]),
+                        "source": result.proposals[i].source,
+                        "horizon_y": result.horizon_y,
+                    },
+                )
+                (negatives if detection.negative else positives).append(detection)
+        positives.sort(key=lambda d: -d.score)
+        negatives.sort(key=lambda d: -d.score)
+        return positives, negatives
+
+    def verify(self, image: np.ndarray, boxes: list[Box], prompts: list[str]) -> np.ndarray:
+        """Agreement of each box crop with each prompt, (len(boxes), len(prompts)) in [-1, 1].
+
+        The value is ``2 p - 1`` where ``p`` is the crop model's probability that the crop shows
+        what the prompt names (category or parent, and colour): a calibrated stand-in for CLIP's
+        cosine, so 0 means "as likely as not".
+        """
+        image = _check_image(image)
+        if not boxes or not prompts:
+            return np.zeros((len(boxes), len(prompts)), np.float32)
+        p_category, p_colour, _ = self.classify(image, list(boxes))
+        match = concept.match_scores(
+            p_category, p_colour, list(prompts), self.settings.unknown_category_weight
+        )
+        return (2.0 * match - 1.0).astype(np.float32)
+
+    def embed_text(self, texts: list[str]) -> np.ndarray:
+        """L2-normalised concept vectors of texts (:mod:`.concept`), (len(texts), CONCEPT_DIM)."""
+        return concept.text_vectors(list(texts))
+
+    # ------------------------------------------------------------------ helpers
+    @staticmethod
+    def _specificity(phrases: list[str]) -> np.ndarray:
+        factors = np.ones(len(phrases), np.float32)
+        for j, phrase in enumerate(phrases):
+            spec = concept.spec_of(phrase)
+            missing = int(spec.category in PARENT_CATEGORIES or spec.category is None) + int(
+                spec.colour is None
+            )
+            factors[j] = SPECIFICITY_FACTOR**missing
+        return factors

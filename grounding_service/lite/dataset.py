@@ -1,0 +1,160 @@
+"""Training crops for the lite crop model, generated from simulator renders.
+
+Training data is the one place the lite backend meets the simulator: frames are rendered with
+their per-object labels (category, colour, pixel box) and cut into crops the way inference cuts
+them. Crops come from three sources per frame:
+  * the proposal stage itself (:func:`.proposals.propose`), so the model learns exactly the boxes
+    it will see, including partial and merged ones;
+  * jittered labelled boxes (more positives, robustness to loose boxes);
+  * random boxes anywhere (water, sky, shoreline, structures: background).
+Each crop is labelled by its best IoU with a labelled object: >= POSITIVE_IOU takes the object's
+category and colour, < BACKGROUND_IOU is background, in between (and crops of mostly hidden
+objects) has no category target. The IoU itself is the localisation target.
+
+Runtime modules never import this one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from grounding_service.lite.config import LiteConfig
+from grounding_service.lite.model import extract_crops
+from grounding_service.lite.proposals import box_iou, propose
+
+Box = tuple[float, float, float, float]
+#: A crop whose best IoU reaches this is a positive of that object.
+POSITIVE_IOU = 0.5
+#: A crop whose best IoU is below this is background.
+BACKGROUND_IOU = 0.3
+#: Objects less visible than this (occlusion, image edge) give no category target.
+MIN_VISIBLE_FRACTION = 0.5
+#: Labelled boxes with a shorter side (pixels) are too small to learn from.
+MIN_LABEL_SIDE_PX = 2.0
+#: Jittered copies per labelled object per frame, and their relative shift / log-scale spread.
+JITTER_PER_OBJECT = 2
+JITTER_SHIFT = 0.15
+JITTER_LOG_SCALE = 0.2
+#: Random boxes per frame, their side range (pixels) and aspect (w/h) range.
+RANDOM_PER_FRAME = 4
+RANDOM_SIDE_PX = (6.0, 160.0)
+RANDOM_ASPECT = (0.3, 4.0)
+#: Label of crops without a category target.
+IGNORE = -1
+
+
+@dataclass(frozen=True)
+class ObjectLabel:
+    """One labelled object in a rendered frame (pixels, full resolution)."""
+
+    box: Box
+    category: str
+    colour: str
+    visible_fraction: float
+
+
+@dataclass
+class CropSet:
+    """Crops with their targets, as numpy arrays of equal length."""
+
+    crops: np.ndarray  # (N, S, S, 3) uint8
+    category: np.ndarray  # (N,) int64: index into categories (background last) or IGNORE
+    colour: np.ndarray  # (N,) int64: index into colours, or IGNORE
+    iou: np.ndarray  # (N,) float32 best IoU with any labelled object
+
+    @staticmethod
+    def concatenate(parts: list[CropSet]) -> CropSet:
+        """One set from many (an empty list gives an empty set)."""
+        if not parts:
+            from grounding_service.lite.model import CROP_SIZE
+
+            return CropSet(
+                np.zeros((0, CROP_SIZE, CROP_SIZE, 3), np.uint8),
+                np.zeros(0, np.int64),
+                np.zeros(0, np.int64),
+                np.zeros(0, np.float32),
+            )
+        return CropSet(
+            *(np.concatenate([getattr(p, f) for p in parts]) for f in ("crops", "category", "colour", "iou"))
+        )
+
+    def __len__(self) -> int:
+        return len(self.category)
+
+
+def _jittered(box: Box, rng: np.random.Generator) -> Box:
+    x1, y1, x2, y2 = box
+    w, h = x2 - x1, y2 - y1
+    cx = (x1 + x2) / 2 + rng.normal(0, JITTER_SHIFT) * w
+    cy = (y1 + y2) / 2 + rng.normal(0, JITTER_SHIFT) * h
+    w *= math.exp(rng.normal(0, JITTER_LOG_SCALE))
+    h *= math.exp(rng.normal(0, JITTER_LOG_SCALE))
+    return (cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2)
+
+
+def _random_box(width: int, height: int, rng: np.random.Generator) -> Box:
+    side = math.exp(rng.uniform(math.log(RANDOM_SIDE_PX[0]), math.log(RANDOM_SIDE_PX[1])))
+    aspect = math.exp(rng.uniform(math.log(RANDOM_ASPECT[0]), math.log(RANDOM_ASPECT[1])))
+    w, h = side * math.sqrt(aspect), side / math.sqrt(aspect)
+    x1, y1 = rng.uniform(-w / 4, width - 3 * w / 4), rng.uniform(-h / 4, height - 3 * h / 4)
+    return (x1, y1, x1 + w, y1 + h)
+
+
+def frame_crops(
+    image: np.ndarray,
+    labels: list[ObjectLabel],
+    categories: tuple[str, ...],
+    colours: tuple[str, ...],
+    rng: np.random.Generator,
+    settings: LiteConfig | None = None,
+) -> CropSet:
+    """Labelled training crops of one frame.
+
+    Args:
+        image: HxWx3 uint8 RGB render.
+        labels: every object with a box in the frame.
+        categories: model category names, background last.
+        colours: model colour names.
+        rng: seeded generator (jitter and random boxes).
+        settings: lite settings (proposal stage, crop context); defaults if None.
+
+    Returns:
+        The frame's crops and targets.
+    """
+    settings = settings or LiteConfig()
+    height, width = image.shape[:2]
+    boxes = [p.box for p in propose(image, settings.proposals).proposals]
+    learnable = {
+        i
+        for i, label in enumerate(labels)
+        if min(label.box[2] - label.box[0], label.box[3] - label.box[1]) >= MIN_LABEL_SIDE_PX
+        and label.visible_fraction >= MIN_VISIBLE_FRACTION
+    }
+    for i in sorted(learnable):
+        boxes += [_jittered(labels[i].box, rng) for _ in range(JITTER_PER_OBJECT)]
+    boxes += [_random_box(width, height, rng) for _ in range(RANDOM_PER_FRAME)]
+    background = len(categories) - 1
+    category, colour, iou = [], [], []
+    for box in boxes:
+        overlaps = [box_iou(box, label.box) for label in labels]
+        best = int(np.argmax(overlaps)) if overlaps else -1
+        best_iou = overlaps[best] if overlaps else 0.0
+        if best in learnable and best_iou >= POSITIVE_IOU:
+            category.append(categories.index(labels[best].category))
+            colour.append(colours.index(labels[best].colour))
+        elif best_iou < BACKGROUND_IOU:
+            category.append(background)
+            colour.append(IGNORE)
+        else:
+            category.append(IGNORE)
+            colour.append(IGNORE)
+        iou.append(best_iou)
+    return CropSet(
+        crops=extract_crops(image, boxes, settings.crop_context),
+        category=np.asarray(category, np.int64),
+        colour=np.asarray(colour, np.int64),
+        iou=np.asarray(iou, np.float32),
+    )

@@ -1,0 +1,192 @@
+"""Lite backend, model-free parts: pixel proposals, crop extraction, weights I/O, concept space."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from grounding_service.lite import concept
+from grounding_service.lite.colour import FAMILY_NAMES, hue_family_map
+from grounding_service.lite.config import ProposalConfig
+from grounding_service.lite.model import CROP_SIZE, CropNet, extract_crops, load_model, save_model, to_input
+from grounding_service.lite.proposals import box_iou, propose
+from grounding_service.vocabulary import CATEGORIES, COLOUR_CLASSES
+from services.errors import ModelNotFoundError
+
+HORIZON = 200
+
+
+def sea(seed: int = 0, width: int = 640, height: int = 480) -> np.ndarray:
+    """A sky gradient over noisy water, horizon at row HORIZON."""
+    rng = np.random.default_rng(seed)
+    image = np.zeros((height, width, 3), np.float32)
+    t = np.linspace(0, 1, HORIZON)[:, None]
+    image[:HORIZON] = (np.array([120, 170, 230]) * (1 - t) + np.array([200, 215, 235]) * t)[:, None, :]
+    t = np.linspace(0, 1, height - HORIZON)[:, None]
+    image[HORIZON:] = (np.array([40, 80, 110]) * (1 - t) + np.array([20, 50, 80]) * t)[:, None, :]
+    image[HORIZON:] += rng.normal(0, 6, (height - HORIZON, width, 1))
+    return np.clip(image, 0, 255).astype(np.uint8)
+
+
+def sea_with_objects(seed: int = 0) -> tuple[np.ndarray, list[tuple[float, float, float, float]]]:
+    """Sea with a magenta ball, a green pillar, a yellow boat with a white cabin and a tiny red float."""
+    image = sea(seed)
+    cv2.circle(image, (150, 230), 8, (230, 0, 200), -1)
+    cv2.rectangle(image, (300, 215), (309, 245), (10, 160, 40), -1)
+    cv2.rectangle(image, (450, 225), (520, 245), (240, 210, 20), -1)
+    cv2.rectangle(image, (470, 212), (495, 224), (240, 240, 240), -1)
+    cv2.rectangle(image, (80, 300), (83, 306), (200, 20, 20), -1)
+    return image, [(142, 222, 159, 239), (300, 215, 310, 246), (450, 212, 521, 246), (80, 300, 84, 307)]
+
+
+def test_proposals_find_each_drawn_object_and_the_horizon() -> None:
+    image, objects = sea_with_objects()
+    result = propose(image)
+    assert abs(result.horizon_y - HORIZON) <= 6
+    for obj in objects:
+        assert max(box_iou(p.box, obj) for p in result.proposals) >= 0.7, obj
+
+
+def test_plain_sea_gives_no_proposals() -> None:
+    assert propose(sea(seed=3)).proposals == []
+
+
+def test_objects_in_the_sky_are_dropped_but_kept_on_the_water() -> None:
+    image = sea()
+    cv2.circle(image, (320, 80), 10, (250, 250, 250), -1)  # a cloud-like blob high in the sky
+    cv2.circle(image, (320, 300), 10, (250, 120, 0), -1)  # an orange float on the water
+    boxes = [p.box for p in propose(image).proposals]
+    assert len(boxes) == 1 and boxes[0][1] > HORIZON
+
+
+def test_touching_objects_of_different_hue_are_split() -> None:
+    image = sea()
+    cv2.rectangle(image, (200, 260), (219, 280), (220, 20, 20), -1)  # red
+    cv2.rectangle(image, (220, 260), (239, 280), (220, 20, 200), -1)  # magenta, touching
+    boxes = [(p.box, p.source) for p in propose(image).proposals]
+    assert any(src == "contrast" and box_iou(b, (200, 260, 240, 281)) > 0.8 for b, src in boxes)
+    assert any(src == "colour:red" and box_iou(b, (200, 260, 220, 281)) > 0.7 for b, src in boxes)
+    assert any(src == "colour:magenta" and box_iou(b, (220, 260, 240, 281)) > 0.7 for b, src in boxes)
+
+
+def test_proposal_budget_is_respected() -> None:
+    image = sea()
+    for i in range(60):
+        cv2.circle(image, (20 + (i % 15) * 40, 240 + (i // 15) * 50), 5, (230, 230, 20), -1)
+    assert len(propose(image, ProposalConfig(max_proposals=12)).proposals) == 12
+
+
+def test_hue_families() -> None:
+    pixels = np.array(
+        [[[230, 20, 20], [20, 200, 40], [230, 220, 20], [220, 20, 200], [128, 128, 128]]], np.uint8
+    )
+    labels = hue_family_map(cv2.cvtColor(pixels, cv2.COLOR_RGB2HSV))[0]
+    names = [FAMILY_NAMES[v - 1] if v else None for v in labels]
+    assert names == ["red", "green", "yellow", "magenta", None]
+
+
+def test_crops_are_square_context_windows_even_at_the_image_edge() -> None:
+    image = np.zeros((100, 200, 3), np.uint8)
+    image[40:60, 90:110] = 255
+    crops = extract_crops(image, [(90, 40, 110, 60), (-30, -30, 5, 5), (195, 90, 260, 140)], context=2.0)
+    assert crops.shape == (3, CROP_SIZE, CROP_SIZE, 3)
+    centre = crops[0]
+    # the white square fills the middle half of a 2x context window, black around it
+    assert centre[CROP_SIZE // 2, CROP_SIZE // 2].min() == 255 and centre[1, 1].max() == 0
+
+
+def test_weights_round_trip_with_batchnorm_folded(tmp_path) -> None:
+    torch.manual_seed(0)
+    net = CropNet(len(CATEGORIES) + 1, len(COLOUR_CLASSES))
+    net.train()
+    net(torch.randn(64, 3, CROP_SIZE, CROP_SIZE))  # move BN running statistics off their init
+    net.eval()
+    crops = np.random.default_rng(0).integers(0, 256, (5, CROP_SIZE, CROP_SIZE, 3), dtype=np.uint8)
+    with torch.inference_mode():
+        expected = [t.numpy() for t in net(to_input(crops))]
+    path = tmp_path / "crops.pt"
+    save_model(net, (*CATEGORIES, "background"), COLOUR_CLASSES, path, {"seed": 0})
+    loaded = load_model(path)
+    assert loaded.categories[-1] == "background" and loaded.metadata == {"seed": 0}
+    with torch.inference_mode():
+        got = [t.numpy() for t in loaded.net(to_input(crops))]
+    for a, b in zip(expected, got, strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-4)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in loaded.net.modules())
+
+
+def test_missing_or_foreign_weights_raise_a_clear_error(tmp_path) -> None:
+    with pytest.raises(ModelNotFoundError, match="train-lite"):
+        load_model(tmp_path / "absent.pt")
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"hello": torch.zeros(1)}, foreign)
+    with pytest.raises(ModelNotFoundError, match="not a lite crop-model file"):
+        load_model(foreign)
+
+
+def _cos(a: str, b: str) -> float:
+    va, vb = concept.text_vectors([a, b])
+    return float(va @ vb)
+
+
+def test_text_concepts_order_compatible_above_conflicting_above_unrelated() -> None:
+    vectors = concept.text_vectors(["buoy", "green navigation buoy", "pier", ""])
+    np.testing.assert_allclose(np.linalg.norm(vectors, axis=1), 1.0, atol=1e-6)
+    assert _cos("yellow patrol boat", "yellow patrol boat") == pytest.approx(1.0)
+    assert (
+        _cos("buoy", "green navigation buoy") > _cos("buoy", "green floating marker") > _cos("buoy", "tanker")
+    )
+    assert _cos("yellow patrol boat", "patrol boat") > _cos("yellow patrol boat", "red patrol boat")
+    assert _cos("yellow patrol boat", "red patrol boat") > _cos("yellow patrol boat", "red tanker")
+    assert _cos("large green buoy", "green buoy") > _cos("large green buoy", "small green buoy")
+    assert _cos("pier", "buoy") == 0.0 and _cos("pier", "yellow boat") == 0.0
+
+
+def _probabilities(category: str, colour: str, confidence: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
+    p_category = np.full((1, len(CATEGORIES) + 1), (1 - confidence) / len(CATEGORIES), np.float32)
+    p_category[0, CATEGORIES.index(category)] = confidence
+    p_colour = np.full((1, len(COLOUR_CLASSES)), (1 - confidence) / (len(COLOUR_CLASSES) - 1), np.float32)
+    p_colour[0, COLOUR_CLASSES.index(colour)] = confidence
+    return p_category, p_colour
+
+
+def test_match_scores_follow_category_parent_and_colour() -> None:
+    p_category, p_colour = _probabilities("patrol_boat", "yellow")
+    phrases = [
+        "yellow patrol boat",
+        "yellow boat",
+        "patrol boat",
+        "red patrol boat",
+        "yellow tugboat",
+        "pier",
+        "yellow one",
+        "the thing",
+    ]
+    scores = dict(zip(phrases, concept.match_scores(p_category, p_colour, phrases, 0.25)[0], strict=True))
+    assert scores["yellow patrol boat"] == pytest.approx(0.81, abs=0.01)
+    vessel_mass = sum(
+        p_category[0, CATEGORIES.index(c)]
+        for c in CATEGORIES
+        if c in ("patrol_boat", "tugboat", "container_ship", "cargo_ship", "tanker")
+    )
+    assert scores["yellow boat"] == pytest.approx(vessel_mass * 0.9, abs=1e-5)
+    assert scores["patrol boat"] == pytest.approx(0.9)
+    assert scores["red patrol boat"] < 0.02 and scores["yellow tugboat"] < 0.02
+    assert scores["pier"] == 0.0
+    assert scores["yellow one"] == pytest.approx(p_category[0, :-1].sum() * 0.9, abs=1e-5)
+    assert scores["the thing"] == pytest.approx(0.25 * p_category[0, :-1].sum(), abs=1e-5)
+
+
+def test_crop_concepts_align_with_their_description() -> None:
+    p_category, p_colour = _probabilities("buoy", "green", confidence=0.95)
+    crop = concept.crop_vectors(p_category, p_colour)[0]
+    texts = concept.text_vectors(["green buoy", "red buoy", "green tugboat", "pier"])
+    sims = texts @ crop
+    assert sims[0] > 0.9 and sims[0] > sims[1] > sims[3] and sims[0] > sims[2] > sims[3]
+    background = np.zeros((1, len(CATEGORIES) + 1), np.float32)
+    background[0, -1] = 1.0
+    assert float((texts @ concept.crop_vectors(background, p_colour)[0]).max()) == pytest.approx(
+        0.0, abs=1e-6
+    )
