@@ -114,9 +114,7 @@ def iou(a: BoxPx | Sequence[float], b: BoxPx | Sequence[float]) -> float:
     return inter / union if union > 0.0 else 0.0
 
 
-def identify(
-    box: BoxPx | None, object_boxes: dict[str, BoxPx | None], target_id: str
-) -> str | None:
+def identify(box: BoxPx | None, object_boxes: dict[str, BoxPx | None], target_id: str) -> str | None:
     """The object a grounded box corresponds to: the instructed target if IoU >= :data:`IOU_MATCH`,
     else the best-overlapping other object above that IoU, else None."""
     if box is None:
@@ -201,11 +199,11 @@ class EpisodeStore:
             return EpisodeRecord.model_validate_json(path.read_text(encoding="utf-8"))
         except (OSError, ValidationError) as error:
             first = str(error).splitlines()[0]
-            raise ConfigError(f"{path}: not a readable episode record ({first}); delete it and resume") from None
+            raise ConfigError(
+                f"{path}: not a readable episode record ({first}); delete it and resume"
+            ) from None
 
-    def read_many(
-        self, cell: str, policy_seed: int, episode_indices: Iterable[int]
-    ) -> list[EpisodeRecord]:
+    def read_many(self, cell: str, policy_seed: int, episode_indices: Iterable[int]) -> list[EpisodeRecord]:
         return [self.read(cell, policy_seed, i) for i in episode_indices]
 
     def count(self) -> int:

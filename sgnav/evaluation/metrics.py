@@ -135,9 +135,7 @@ def correct_target_rate(episodes: Sequence[EpisodeRecord]) -> MetricValue:
     return _rate(hits, len(episodes))
 
 
-def distractor_rejection_rate(
-    episodes: Sequence[EpisodeRecord], kind: str | None = None
-) -> MetricValue:
+def distractor_rejection_rate(episodes: Sequence[EpisodeRecord], kind: str | None = None) -> MetricValue:
     """DRR (%) over all predefined distractors (of ``kind`` only, if given) of all episodes."""
     rejected = total = 0
     for episode in episodes:

@@ -1,0 +1,341 @@
+"""Running one evaluation episode and turning it into an :class:`EpisodeRecord`.
+
+:class:`EpisodeRunner` owns one process's grounders (one per grounding variant, models load once),
+policies (one per method and seed) and environments, and runs episodes with the deterministic
+policy, as paper section 4.2 prescribes. Ground truth (``info["refresh_truth"]``, the scene) is read
+here only to score the episode; the policy sees nothing but its observation.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.errors import ConfigError
+from sgnav.evaluation.episodes import (
+    BoxPx,
+    DistractorRef,
+    EpisodeRecord,
+    RefreshRecord,
+    box_from_z,
+    identify,
+)
+from sgnav.evaluation.experiments import VARIANTS, Cell
+
+#: Base of the evaluation episode seeds, far from training's seeds: episode ``i`` of policy seed
+#: ``s`` is seeded ``EVAL_SEED_BASE + EVAL_SEED_STRIDE * s + i`` for every method and task, so all
+#: methods meet the same scenes.
+EVAL_SEED_BASE = 1_000_000
+EVAL_SEED_STRIDE = 10_000
+#: Default policy loader, ``module:function(method, seed, checkpoint_dir)``.
+DEFAULT_POLICY_FACTORY = "control_client.policies:load_policy"
+#: Distractor kinds encoded in Exp-3 distractor ids ``distractor_<kind>_<colour>_<category>``.
+_DISTRACTOR_PREFIX = "distractor_"
+
+
+def episode_seed(policy_seed: int, index: int) -> int:
+    """The reset seed of evaluation episode ``index`` for policy seed ``policy_seed``."""
+    if not 0 <= index < EVAL_SEED_STRIDE:
+        raise ConfigError(f"--episodes: at most {EVAL_SEED_STRIDE} episodes per seed, got index {index}")
+    return EVAL_SEED_BASE + EVAL_SEED_STRIDE * int(policy_seed) + int(index)
+
+
+def load_factory(spec: str) -> Callable[..., Any]:
+    """Import ``module:attribute`` (the policy factory)."""
+    module_name, _, attribute = spec.partition(":")
+    try:
+        return getattr(importlib.import_module(module_name), attribute)
+    except (ImportError, AttributeError, ValueError):
+        raise ConfigError(
+            f"policy factory {spec!r} cannot be imported: use 'package.module:function'"
+        ) from None
+
+
+def instruction(task: int, kind: str) -> str:
+    """The sentence of paper Table 5 for ``task`` and instruction type ``kind`` (sim_service data)."""
+    from services.config import load_file
+    from sim_service.world_data import DATA_DIR, TasksFile
+
+    instructions = load_file(TasksFile, DATA_DIR / "tasks.yaml").tasks[int(task)].instructions
+    try:
+        return str(getattr(instructions, kind))
+    except AttributeError:
+        raise ConfigError(
+            f"instruction type {kind!r} is unknown: use seen, synonym, attribute, context or long"
+        ) from None
+
+
+def distractor_refs(scene: Any) -> list[DistractorRef]:
+    """The episode's predefined distractors: every non-instructed candidate of the scene, with its kind."""
+    refs = []
+    for object_id in scene.candidate_ids:
+        if object_id == scene.target_id:
+            continue
+        kind = "other_target"
+        if object_id.startswith(_DISTRACTOR_PREFIX):
+            kind = object_id[len(_DISTRACTOR_PREFIX) :].split("_", 1)[0]
+        refs.append(DistractorRef(id=object_id, kind=kind))
+    return refs
+
+
+class RecordingGrounder:
+    """Wraps a ``Grounder`` and keeps its last result (and, when capturing, every frame).
+
+    The wrapped grounder does all the work; this only observes, so scores are unchanged.
+    """
+
+    def __init__(self, grounder: Any) -> None:
+        self._grounder = grounder
+        self.last: Any = None
+        self.capture = False
+        self.frames: list[tuple[int, np.ndarray, Any]] = []
+        self.step = 0
+
+    def ground(self, image: np.ndarray, description: str, session: str | None = None) -> Any:
+        result = self._grounder.ground(image, description, session=session)
+        self.last = result
+        if self.capture:
+            self.frames.append((self.step, np.array(image, copy=True), result))
+        return result
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._grounder, name)
+
+
+def _scaled(box: Any, from_wh: tuple[int, int], to_wh: tuple[int, int]) -> BoxPx:
+    sx, sy = to_wh[0] / from_wh[0], to_wh[1] / from_wh[1]
+    x1, y1, x2, y2 = (float(v) for v in box)
+    return (x1 * sx, y1 * sy, x2 * sx, y2 * sy)
+
+
+def refresh_record(step: int, info: dict, result: Any, target_id: str) -> RefreshRecord | None:
+    """Score one refresh step: the grounded box (from ``result`` or a fresh z_t) against the truth."""
+    truth = info.get("refresh_truth")
+    if truth is None:
+        return None
+    size = (int(truth.width), int(truth.height))
+    box: BoxPx | None = None
+    phrase = score = None
+    if result is not None:
+        if result.target is not None:
+            box = _scaled(result.target.box, (result.image.width, result.image.height), size)
+            phrase, score = result.target.phrase, float(result.target.score)
+    elif info.get("z_t") is not None:
+        box = box_from_z(info["z_t"], *size)
+    boxes = {o.id: (tuple(map(float, o.box)) if o.box is not None else None) for o in truth.objects}
+    target = next((o for o in truth.objects if o.id == target_id), None)
+    return RefreshRecord(
+        step=step,
+        grounded_box=box,
+        phrase=phrase,
+        score=score,
+        target_box=boxes.get(target_id),
+        target_visible_fraction=float(min(1.0, max(0.0, target.visible_fraction))) if target else 0.0,
+        matched_id=identify(box, boxes, target_id),
+    )
+
+
+@dataclass
+class EpisodeOutput:
+    """A finished episode: its record, and what runtime and the gallery need."""
+
+    record: EpisodeRecord
+    policy_ms: list[float] = field(default_factory=list)
+    timings_ms: list[dict[str, float]] = field(default_factory=list)
+    frames: list[tuple[int, np.ndarray, Any]] = field(default_factory=list)
+
+
+class EpisodeRunner:
+    """Runs evaluation episodes in one process, caching grounders, policies and environments.
+
+    Args:
+        backend: Grounding backend (``lite`` or ``hf``).
+        grounding_config: Optional ``GroundingConfig`` YAML; each variant overrides its switches.
+        checkpoint_dir: Where the policies live (shipped checkpoints if None).
+        policy_factory: ``module:function(method, seed, checkpoint_dir)`` returning a policy with
+            ``predict(obs, deterministic=True) -> (action, state)``.
+    """
+
+    def __init__(
+        self,
+        backend: str = "lite",
+        grounding_config: Path | None = None,
+        checkpoint_dir: Path | None = None,
+        policy_factory: str = DEFAULT_POLICY_FACTORY,
+    ) -> None:
+        self.backend = backend
+        self.grounding_config = grounding_config
+        self.checkpoint_dir = checkpoint_dir
+        self.policy_factory = policy_factory
+        self._grounders: dict[str, RecordingGrounder] = {}
+        self._policies: dict[tuple[str, int], Any] = {}
+        self._envs: dict[tuple[str, int, str], Any] = {}
+        self._labels: dict[tuple[str, int], str] = {}
+
+    # ------------------------------------------------------------------ shared components
+    def grounding(self, variant: str) -> Any:
+        """The ``GroundingConfig`` of ``variant`` (Exp-5 switches applied)."""
+        from grounding_service.config import GroundingConfig
+        from services.config import load_file
+
+        base = (
+            load_file(GroundingConfig, self.grounding_config) if self.grounding_config else GroundingConfig()
+        )
+        return base.model_copy(update={"backend": self.backend, **VARIANTS[variant]})
+
+    def grounder(self, variant: str) -> RecordingGrounder:
+        if variant not in self._grounders:
+            from grounding_service.pipeline import Grounder
+
+            self._grounders[variant] = RecordingGrounder(Grounder(self.grounding(variant)))
+        return self._grounders[variant]
+
+    def policy(self, method: str, seed: int) -> Any:
+        if (method, seed) not in self._policies:
+            factory = load_factory(self.policy_factory)
+            self._policies[(method, seed)] = factory(method, seed, self.checkpoint_dir)
+        return self._policies[(method, seed)]
+
+    def checkpoint_label(self, method: str, seed: int) -> str:
+        """What identifies the policy: its checkpoint's sha256 prefix, or the factory name."""
+        if (method, seed) not in self._labels:
+            self._labels[(method, seed)] = self._checkpoint_label(method, seed)
+        return self._labels[(method, seed)]
+
+    def _checkpoint_label(self, method: str, seed: int) -> str:
+        if self.policy_factory != DEFAULT_POLICY_FACTORY:
+            return f"factory:{self.policy_factory}"
+        from control_client.policies import checkpoint_path
+
+        path = checkpoint_path(method, seed, self.checkpoint_dir)
+        if not path.is_file():
+            return f"missing:{path.name}"
+        return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+    def env(self, cell: Cell, seed: int) -> tuple[Any, RecordingGrounder | None]:
+        from control_client.policies import make_env
+
+        key = (cell.method, seed, cell.variant)
+        grounder = self.grounder(cell.variant) if cell.uses_grounding else None
+        if key not in self._envs:
+            self._envs[key] = make_env(cell.method, seed, grounder=grounder)
+        return self._envs[key], grounder
+
+    # ------------------------------------------------------------------ one episode
+    def run(self, cell: Cell, policy_seed: int, index: int, key: str, capture: bool = False) -> EpisodeOutput:
+        """Run episode ``index`` of ``cell`` with the policy of ``policy_seed``."""
+        env, grounder = self.env(cell, policy_seed)
+        policy = self.policy(cell.method, policy_seed)
+        description = instruction(cell.task, cell.instruction_type)
+        seed = episode_seed(policy_seed, index)
+        options = {
+            "task": cell.task,
+            "layout": cell.layout,
+            "distractors": cell.distractors,
+            "description": description,
+        }
+        if grounder is not None:
+            grounder.last, grounder.capture, grounder.frames, grounder.step = None, capture, [], 0
+        obs, info = env.reset(seed=seed, options=options)
+        scene = env.unwrapped.scene
+        out = EpisodeOutput(record=None)  # type: ignore[arg-type]
+        refreshes: list[RefreshRecord] = []
+        self._observe(0, info, grounder, scene.target_id, refreshes, out)
+        step = 0
+        while True:
+            started = time.perf_counter()
+            action, _ = policy.predict(obs, deterministic=True)
+            out.policy_ms.append((time.perf_counter() - started) * 1000.0)
+            step += 1
+            if grounder is not None:
+                grounder.last, grounder.step = None, step
+            obs, _, terminated, truncated, info = env.step(action)
+            self._observe(step, info, grounder, scene.target_id, refreshes, out)
+            if terminated or truncated:
+                break
+        out.record = self._record(
+            cell, policy_seed, index, seed, key, description, scene, env, info, refreshes
+        )
+        if grounder is not None:
+            out.frames, grounder.frames, grounder.capture = grounder.frames, [], False
+        return out
+
+    @staticmethod
+    def _observe(
+        step: int,
+        info: dict,
+        grounder: RecordingGrounder | None,
+        target_id: str,
+        refreshes: list[RefreshRecord],
+        out: EpisodeOutput,
+    ) -> None:
+        if not info.get("refreshed"):
+            return
+        result = grounder.last if grounder is not None else None
+        if result is not None:
+            out.timings_ms.append(dict(result.timings_ms))
+        record = refresh_record(int(info.get("step", step)), info, result, target_id)
+        if record is not None:
+            refreshes.append(record)
+
+    def _record(
+        self,
+        cell: Cell,
+        policy_seed: int,
+        index: int,
+        seed: int,
+        key: str,
+        description: str,
+        scene: Any,
+        env: Any,
+        info: dict,
+        refreshes: list[RefreshRecord],
+    ) -> EpisodeRecord:
+        outcome = info.get("outcome")
+        if outcome is None:
+            raise ConfigError(f"episode {key}: the environment ended without info['outcome']")
+        steps = int(info.get("steps", info.get("step", 0)))
+        trajectory = list(env.unwrapped.trajectory)
+        stride = max(1, int(getattr(env.unwrapped.config, "refresh_interval", 5)))
+        kept = trajectory[::stride] + (
+            [trajectory[-1]] if trajectory and (len(trajectory) - 1) % stride else []
+        )
+        shortest = info.get("shortest_path_m")
+        return EpisodeRecord(
+            key=key,
+            experiment_cell=cell.label(),
+            method=cell.method,
+            variant=cell.variant,
+            task=cell.task,
+            layout=cell.layout,
+            distractors=cell.distractors,
+            instruction_type=cell.instruction_type,
+            description=description,
+            policy_seed=policy_seed,
+            episode_index=index,
+            episode_seed=seed,
+            target_id=scene.target_id,
+            outcome=outcome,
+            wrong_target_id=info.get("wrong_target_id"),
+            steps=steps,
+            completion_time_s=float(info.get("completion_time_s", info.get("sim_time_s", 0.0))),
+            path_length_m=float(info.get("path_length_m", 0.0)),
+            shortest_path_m=None if shortest is None or not np.isfinite(shortest) else float(shortest),
+            distractor_refs=distractor_refs(scene),
+            refreshes=refreshes,
+            trajectory=[(round(float(e), 2), round(float(n), 2)) for e, n in kept],
+            start_pose=tuple(float(v) for v in scene.start_pose),
+            checkpoint=self.checkpoint_label(cell.method, policy_seed),
+        )
+
+    def close(self) -> None:
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()

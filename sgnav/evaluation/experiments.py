@@ -1,0 +1,193 @@
+"""The paper's five experiments (sections 4.4-4.8) as evaluation cells.
+
+A :class:`Cell` is one (method, grounding variant, task, layout, distractor set, instruction) setting
+whose episodes are run for every policy seed; an :class:`Experiment` lists its cells and the metrics
+its table reports. Cells that define the same episodes (e.g. Exp-1 SGNav on Task 1 and Exp-5 full
+SGNav on Task 1) share one episode store entry, so ``--experiment all`` runs them once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from services.errors import ConfigError
+
+#: Experiment ids as in paper_results.csv.
+EXPERIMENT_IDS: tuple[str, ...] = ("exp1", "exp2", "exp3", "exp4", "exp5")
+#: Control methods (``control_client.methods.METHODS``) in the paper's table order.
+TABLE_METHODS: tuple[str, ...] = ("vision_only", "no_target", "oracle", "sgnav")
+#: Grounding variants of Exp 5 -> ``GroundingConfig`` overrides.
+VARIANTS: dict[str, dict[str, bool]] = {
+    "full": {},
+    "no_filtering": {"filtering": False},
+    "no_semantic_consistency": {"semantic_verification": False},
+}
+#: Instruction types of paper Table 5, in its order.
+INSTRUCTION_TYPES: tuple[str, ...] = ("seen", "synonym", "attribute", "context", "long")
+#: Method ids of the output (paper_results.csv naming).
+PAPER_METHOD_IDS: dict[str, str] = {
+    "sgnav": "sgnav",
+    "oracle": "oracle_ppo",
+    "no_target": "no_target_ppo",
+    "vision_only": "vision_only_ppo",
+}
+#: Tables' display names of method ids.
+METHOD_LABELS: dict[str, str] = {
+    "vision_only_ppo": "Vision-Only PPO",
+    "no_target_ppo": "No-Target PPO",
+    "oracle_ppo": "Oracle PPO",
+    "sgnav": "SGNav",
+    "sgnav_no_filtering": "w/o Harbour-Aware Filtering",
+    "sgnav_no_semantic_consistency": "w/o Semantic Consistency",
+}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One evaluated setting; its episodes are run for every policy seed.
+
+    Attributes:
+        experiment: ``exp1`` .. ``exp5``.
+        method: Control method (``sgnav``, ``oracle``, ``no_target``, ``vision_only``).
+        task: Instructed task 1..3.
+        setting: The ``setting`` column of the output (``layoutA``, ``seen``, ``distractors`` ...).
+        variant: Grounding variant (keys of :data:`VARIANTS`); only SGNav has variants.
+        layout: Harbour layout A..D.
+        distractors: Exp-3 distractor set (``none`` or ``all``).
+        instruction_type: Row of paper Table 5 whose sentence is the description.
+    """
+
+    experiment: str
+    method: str
+    task: int
+    setting: str
+    variant: str = "full"
+    layout: str = "A"
+    distractors: str = "none"
+    instruction_type: str = "seen"
+
+    @property
+    def method_id(self) -> str:
+        """Output method id: the paper id, with ``_<variant>`` for the Exp-5 ablations."""
+        base = PAPER_METHOD_IDS[self.method]
+        return base if self.variant == "full" else f"{base}_{self.variant}"
+
+    @property
+    def uses_grounding(self) -> bool:
+        return self.method == "sgnav"
+
+    def episode_fields(self) -> dict[str, object]:
+        """The fields that define this cell's episodes (not which table shows them)."""
+        return {
+            "method": self.method,
+            "variant": self.variant,
+            "task": self.task,
+            "layout": self.layout,
+            "distractors": self.distractors,
+            "instruction_type": self.instruction_type,
+        }
+
+    def label(self) -> str:
+        return (
+            f"{self.method_id} task {self.task} layout {self.layout} distractors {self.distractors} "
+            f"'{self.instruction_type}'"
+        )
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment: its cells, the metrics its table reports, and pooled 'all tasks' rows."""
+
+    id: str
+    title: str
+    cells: tuple[Cell, ...]
+    metrics: tuple[str, ...]
+    #: Also report each (method, setting) pooled over tasks as task "all" (Exp 2, as the paper does).
+    pool_tasks: bool = False
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+
+def _exp1() -> Experiment:
+    cells = tuple(Cell("exp1", m, t, "layoutA") for t in (1, 2, 3) for m in TABLE_METHODS)
+    return Experiment(
+        "exp1",
+        "Experiment 1: language-grounded semantic target navigation (Table 8)",
+        cells,
+        ("SR", "STA", "WTR", "CT", "PE"),
+    )
+
+
+def _exp2() -> Experiment:
+    cells = tuple(
+        Cell("exp2", "sgnav", t, kind, instruction_type=kind) for t in (1, 2, 3) for kind in INSTRUCTION_TYPES
+    )
+    return Experiment(
+        "exp2",
+        "Experiment 2: unseen instruction generalisation (Figure 7)",
+        cells,
+        ("SR", "GA"),
+        pool_tasks=True,
+    )
+
+
+def _exp3() -> Experiment:
+    cells = tuple(Cell("exp3", "sgnav", t, "distractors", distractors="all") for t in (1, 2, 3))
+    return Experiment(
+        "exp3",
+        "Experiment 3: semantic distractor robustness (Table 9)",
+        cells,
+        ("CTR", "DRR_colour", "DRR_shape", "DRR_semantic", "DRR", "WTR", "ColR"),
+    )
+
+
+def _exp4() -> Experiment:
+    cells = tuple(
+        Cell("exp4", m, 1, f"layout{layout}", layout=layout) for m in TABLE_METHODS for layout in "ABCD"
+    )
+    return Experiment(
+        "exp4",
+        "Experiment 4: spatial generalisation across held-out layouts (Table 11)",
+        cells,
+        ("SR", "STA", "ColR", "CT", "PE"),
+    )
+
+
+def _exp5() -> Experiment:
+    cells = tuple(Cell("exp5", "sgnav", t, "layoutA", variant=v) for t in (1, 3) for v in VARIANTS)
+    return Experiment("exp5", "Experiment 5: ablation study (Table 12)", cells, ("SR", "STA", "WTR", "DRR"))
+
+
+EXPERIMENTS: dict[str, Experiment] = {e.id: e for e in (_exp1(), _exp2(), _exp3(), _exp4(), _exp5())}
+
+
+def select(names: str) -> list[str]:
+    """Experiment ids from a CLI value: ``1``..``5``, ``exp3``, ``runtime`` or ``all`` (comma lists)."""
+    chosen: list[str] = []
+    for raw in str(names).split(","):
+        name = raw.strip().lower()
+        if name == "all":
+            chosen.extend([*EXPERIMENT_IDS, "runtime"])
+        elif name == "runtime":
+            chosen.append("runtime")
+        elif name in EXPERIMENT_IDS:
+            chosen.append(name)
+        elif name.isdigit() and f"exp{name}" in EXPERIMENT_IDS:
+            chosen.append(f"exp{name}")
+        else:
+            raise ConfigError(f"--experiment {raw!r} is unknown: use 1, 2, 3, 4, 5, runtime or all")
+    return list(dict.fromkeys(chosen))
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """Policy seeds from a CLI value such as ``0,1,2``."""
+    try:
+        seeds = tuple(int(part) for part in str(text).split(",") if part.strip())
+    except ValueError:
+        raise ConfigError(
+            f"--seeds {text!r} is not a comma-separated list of integers (e.g. 0,1,2)"
+        ) from None
+    if not seeds or any(s < 0 for s in seeds):
+        raise ConfigError(f"--seeds {text!r}: give at least one non-negative integer seed")
+    if len(set(seeds)) != len(seeds):
+        raise ConfigError(f"--seeds {text!r} repeats a seed")
+    return seeds

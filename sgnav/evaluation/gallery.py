@@ -1,0 +1,139 @@
+"""A gallery of grounding frames: one success and one episode of each failure kind.
+
+Episodes are deterministic, so a stored episode is replayed with frame capture on to get its
+camera frames (nothing is kept during the main run). Each gallery image is the replayed episode's
+refresh frame with the grounded box and phrase drawn (green: the instructed target; red: anything
+else); the instructed target's ground-truth box is drawn thin and white for reference.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sgnav.evaluation.episodes import OUTCOMES, EpisodeRecord, RefreshRecord
+
+#: Box line width (pixels) and label font scale for the drawn frames.
+LINE_PX = 2
+FONT_SCALE = 0.4
+
+
+@dataclass(frozen=True)
+class GalleryItem:
+    """One gallery image and what it shows."""
+
+    outcome: str
+    path: Path
+    record_key: str
+    description: str
+    step: int
+    replay_matches: bool
+
+
+def choose(records: Iterable[EpisodeRecord]) -> dict[str, EpisodeRecord]:
+    """The first episode (by seed, then index) of each outcome among grounded-method records."""
+    chosen: dict[str, EpisodeRecord] = {}
+    for record in sorted(records, key=lambda r: (r.policy_seed, r.task, r.episode_index, r.key)):
+        if record.method == "sgnav" and record.outcome not in chosen:
+            chosen[record.outcome] = record
+    return {o: chosen[o] for o in OUTCOMES if o in chosen}
+
+
+def _frame_index(record: EpisodeRecord, outcome: str) -> int:
+    """Which refresh to show: the most confident one for a success, the last for a failure."""
+    refreshes = record.refreshes
+    if not refreshes:
+        return 0
+    if outcome == "success":
+        scored = [(r.score or -1.0, i) for i, r in enumerate(refreshes)]
+        return max(scored)[1]
+    return len(refreshes) - 1
+
+
+def draw(frame: np.ndarray, refresh: RefreshRecord | None, result: Any, target_id: str) -> np.ndarray:
+    """``frame`` (HxWx3 RGB) with the grounded box, its phrase and score, and the truth target box."""
+    import cv2
+
+    image = np.ascontiguousarray(frame.copy())
+    h, w = image.shape[:2]
+    if refresh is not None and refresh.target_box is not None:
+        x1, y1, x2, y2 = (int(round(v)) for v in refresh.target_box)
+        cv2.rectangle(image, (x1, y1), (x2, y2), (255, 255, 255), 1)
+    target = getattr(result, "target", None)
+    if target is not None:
+        sx, sy = w / result.image.width, h / result.image.height
+        x1, y1, x2, y2 = (int(round(v * s)) for v, s in zip(target.box, (sx, sy, sx, sy), strict=True))
+        correct = refresh is not None and refresh.matched_id == target_id
+        colour = (0, 200, 0) if correct else (230, 30, 30)
+        cv2.rectangle(image, (x1, y1), (x2, y2), colour, LINE_PX)
+        label = f"{target.phrase} {target.score:.2f}"
+        cv2.putText(
+            image,
+            label,
+            (max(0, x1), max(10, y1 - 4)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            FONT_SCALE,
+            colour,
+            1,
+            cv2.LINE_AA,
+        )
+    else:
+        cv2.putText(
+            image,
+            "no target grounded",
+            (6, 14),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            FONT_SCALE,
+            (230, 30, 30),
+            1,
+            cv2.LINE_AA,
+        )
+    return image
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp.png")
+    if not cv2.imwrite(str(tmp), image[:, :, ::-1]):
+        raise OSError(f"cannot write {tmp}")
+    os.replace(tmp, path)
+
+
+def build(
+    records: Sequence[EpisodeRecord], runner: Any, cells: dict[str, Any], out_dir: Path
+) -> list[GalleryItem]:
+    """Replay the chosen episodes with capture on and write one annotated frame per outcome.
+
+    Args:
+        records: Stored records to choose from.
+        runner: The :class:`~sgnav.evaluation.episode_loop.EpisodeRunner` that made them.
+        cells: Record key prefix (store folder) -> the cell the record belongs to.
+        out_dir: Folder for ``<outcome>.png``.
+    """
+    items: list[GalleryItem] = []
+    for outcome, record in choose(records).items():
+        folder = record.key.rsplit("/", 1)[0]
+        cell = cells.get(folder)
+        if cell is None:
+            continue
+        replay = runner.run(cell, record.policy_seed, record.episode_index, key=record.key, capture=True)
+        matches = replay.record.model_dump(exclude={"checkpoint"}) == record.model_dump(
+            exclude={"checkpoint"}
+        )
+        which = _frame_index(replay.record, outcome)
+        if not replay.frames:
+            continue
+        which = min(which, len(replay.frames) - 1)
+        step, frame, result = replay.frames[which]
+        refresh = next((r for r in replay.record.refreshes if r.step == step), None)
+        path = out_dir / f"{outcome}.png"
+        _write_png(path, draw(frame, refresh, result, record.target_id))
+        items.append(GalleryItem(outcome, path, record.key, record.description, step, matches))
+    return items

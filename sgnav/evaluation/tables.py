@@ -1,0 +1,196 @@
+"""Markdown tables in the paper's layouts, with the paper's figures beside ours, and results.md.
+
+Every table is generated from the result rows (the CSVs), never typed in: each metric column of the
+paper's table becomes an "ours" column and a "paper" column. N/A follows the paper: grounding metrics
+for the baselines, CT and PE without a successful episode.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING
+
+from sgnav.evaluation.experiments import EXPERIMENTS, INSTRUCTION_TYPES, METHOD_LABELS
+from sgnav.evaluation.paper import PaperKey, PaperValue
+
+if TYPE_CHECKING:
+    from sgnav.evaluation.runner import Row
+
+NA = "N/A"
+#: Decimals per metric (as the paper prints them); others get one.
+DECIMALS: dict[str, int] = {"PE": 3, "STA": 2, "time_ms": 2}
+#: Column headers of metrics.
+HEADERS: dict[str, str] = {
+    "SR": "SR (%)",
+    "STA": "STA (%)",
+    "GA": "GA (%)",
+    "WTR": "WTR (%)",
+    "CTR": "CTR (%)",
+    "DRR": "DRR (%)",
+    "DRR_colour": "DRR colour (%)",
+    "DRR_shape": "DRR shape (%)",
+    "DRR_semantic": "DRR semantic (%)",
+    "ColR": "ColR (%)",
+    "CT": "CT (sim. s)",
+    "PE": "PE",
+}
+#: Our runtime components -> the paper's Table 3 rows.
+PAPER_COMPONENTS: dict[str, str] = {
+    "detection": "groundingdino",
+    "verification": "clip_verification",
+    "filtering": "filtering_and_state",
+    "policy": "ppo_inference",
+    "total": "total",
+}
+BASELINES = ("vision_only_ppo", "no_target_ppo", "oracle_ppo", "sgnav")
+VARIANT_IDS = ("sgnav", "sgnav_no_filtering", "sgnav_no_semantic_consistency")
+
+RowKey = tuple[str, str, str, str]  # task, setting, method, metric
+
+
+def fmt(mean: float | None, std: float | None, metric: str) -> str:
+    """``mean ± std`` with the paper's decimals; N/A for a missing value."""
+    if mean is None:
+        return NA
+    digits = DECIMALS.get(metric, 1)
+    return f"{mean:.{digits}f}" if std is None else f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def index(rows: Iterable[Row]) -> dict[RowKey, Row]:
+    return {(r.task, r.setting, r.method, r.metric): r for r in rows}
+
+
+def _ours(rows: dict[RowKey, Row], task: str, setting: str, method: str, metric: str) -> str:
+    row = rows.get((task, setting, method, metric))
+    return fmt(row.mean if row else None, row.std if row else None, metric)
+
+
+def _paper(
+    paper: dict[PaperKey, PaperValue], exp: str, task: str, setting: str, method: str, metric: str
+) -> str:
+    value = paper.get((exp, task, setting, method, metric))
+    return fmt(value.mean, value.std, metric) if value else NA
+
+
+def _table(header: Sequence[str], lines: Sequence[Sequence[str]]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(line) + " |" for line in lines]
+    return "\n".join(out)
+
+
+def _grid(
+    exp: str,
+    rows: Sequence[Row],
+    paper: dict[PaperKey, PaperValue],
+    row_specs: Sequence[tuple[Sequence[str], str, str, str]],
+    metrics: Sequence[str],
+    lead: Sequence[str],
+) -> str:
+    """Rows of (leading cells, task, setting, method); each metric as ours | paper columns."""
+    by_key = index(rows)
+    header = [*lead]
+    for metric in metrics:
+        header += [HEADERS.get(metric, metric), "paper"]
+    lines = []
+    for leading, task, setting, method in row_specs:
+        line = list(leading)
+        for metric in metrics:
+            line += [
+                _ours(by_key, task, setting, method, metric),
+                _paper(paper, exp, task, setting, method, metric),
+            ]
+        lines.append(line)
+    return _table(header, lines)
+
+
+def exp1(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
+    specs = [([f"Task {t}", METHOD_LABELS[m]], str(t), "layoutA", m) for t in (1, 2, 3) for m in BASELINES]
+    return _grid("exp1", rows, paper, specs, EXPERIMENTS["exp1"].metrics, ["Task", "Method"])
+
+
+def exp2(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
+    """Figure 7 as a table: per instruction type, SR and GA per task and pooled over tasks."""
+    by_key = index(rows)
+    header = ["Instruction"]
+    for metric in ("SR", "GA"):
+        header += [f"{metric} T{t} (%)" for t in (1, 2, 3)] + [f"{metric} all (%)", "paper"]
+    lines = []
+    for kind in INSTRUCTION_TYPES:
+        line = [kind]
+        for metric in ("SR", "GA"):
+            line += [_ours(by_key, str(t), kind, "sgnav", metric) for t in (1, 2, 3)]
+            line.append(_ours(by_key, "all", kind, "sgnav", metric))
+            value = paper.get(("exp2", "all", kind, "sgnav", metric))
+            if value is None and metric == "GA" and kind != "seen":
+                floor = paper.get(("exp2", "all", "unseen_min", "sgnav", "GA"))
+                line.append(f">= {floor.mean:.0f}" if floor else NA)
+            else:
+                line.append(fmt(value.mean, value.std, metric) if value else NA)
+        lines.append(line)
+    return _table(header, lines)
+
+
+def exp3(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
+    specs = [([f"Task {t}"], str(t), "distractors", "sgnav") for t in (1, 2, 3)]
+    return _grid("exp3", rows, paper, specs, EXPERIMENTS["exp3"].metrics, ["Task"])
+
+
+def exp4(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
+    specs = [
+        ([METHOD_LABELS[m], f"Layout {layout}"], "1", f"layout{layout}", m)
+        for m in BASELINES
+        for layout in "ABCD"
+    ]
+    return _grid("exp4", rows, paper, specs, EXPERIMENTS["exp4"].metrics, ["Method", "Eval. layout"])
+
+
+def exp5(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
+    labels = {"sgnav": "Full SGNav"}
+    specs = [
+        ([f"Task {t}", labels.get(v, METHOD_LABELS[v])], str(t), "layoutA", v)
+        for t in (1, 3)
+        for v in VARIANT_IDS
+    ]
+    return _grid("exp5", rows, paper, specs, EXPERIMENTS["exp5"].metrics, ["Task", "Variant"])
+
+
+def runtime(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
+    """Table 3 layout with percentiles: per refresh and amortised per control step (ms)."""
+    by_key = index(rows)
+    components = list(dict.fromkeys(r.method for r in rows if r.setting == "per_refresh_ms"))
+    if not components:
+        from sgnav.evaluation.runtime import COMPONENT_ORDER, POLICY, TOTAL
+
+        components = [*COMPONENT_ORDER, POLICY, TOTAL]
+    header = [
+        "Component",
+        "per refresh (ms)",
+        "p50",
+        "p90",
+        "p95",
+        "paper per refresh",
+        "amortised (ms/step)",
+        "p95",
+        "paper amortised",
+    ]
+    lines = []
+    for component in components:
+        line = [component]
+        for setting, extra in (
+            ("per_refresh_ms", ("p50_ms", "p90_ms", "p95_ms")),
+            ("amortised_ms_per_step", ("p95_ms",)),
+        ):
+            line.append(_ours(by_key, "all", setting, component, "time_ms"))
+            line += [_ours(by_key, "all", setting, component, m).split(" ±")[0] for m in extra]
+            paper_name = PAPER_COMPONENTS.get(component)
+            cell = _paper(paper, "runtime", "all", setting, paper_name, "time_ms") if paper_name else NA
+            if component == "filtering" and cell != NA:
+                cell += " (with state)"
+            if component == "state" and setting == "per_refresh_ms":
+                cell = "in filtering"
+            line.append(cell)
+        lines.append(line)
+    return _table(header, lines)
+
+
+BUILDERS = {"exp1": exp1, "exp2": exp2, "exp3": exp3, "exp4": exp4, "exp5": exp5, "runtime": runtime}
