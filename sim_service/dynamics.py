@@ -125,7 +125,8 @@ def validate_action(action: object) -> tuple[float, float]:
             raise InputError(f"action {name} = {value}: must be a finite number in [-1, 1]")
         if abs(value) > 1.0 + ACTION_TOLERANCE:
             raise InputError(f"action {name} = {value}: out of range [-1, 1]")
-    return float(np.clip(values[0], -1.0, 1.0)), float(np.clip(values[1], -1.0, 1.0))
+    delta, v_cmd = float(values[0]), float(values[1])
+    return max(-1.0, min(1.0, delta)), max(-1.0, min(1.0, v_cmd))
 
 
 def wrap_angle(angle: float) -> float:
@@ -180,6 +181,10 @@ class ASVDynamics:
         different step is asked for.
         """
         delta, v_cmd = validate_action(action)
+        return self.step_validated(delta, v_cmd, dt)
+
+    def step_validated(self, delta: float, v_cmd: float, dt: float | None = None) -> ASVState:
+        """:meth:`step` for an action already checked by :func:`validate_action`."""
         p = self.config.vessel
         step_dt = self.config.dt_s if dt is None else float(dt)
         if step_dt == self.config.dt_s:

@@ -26,7 +26,7 @@ positive, so loitering while facing the target earns nothing.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -84,7 +84,10 @@ class RewardTerms:
         return self.progress + self.alignment + self.proximity + self.approach + self.time + self.terminal
 
     def as_dict(self) -> dict[str, float]:
-        return asdict(self)
+        return {f: getattr(self, f) for f in _TERM_FIELDS}
+
+
+_TERM_FIELDS: tuple[str, ...] = tuple(f.name for f in fields(RewardTerms))
 
 
 def step_reward(
