@@ -42,7 +42,7 @@ def run_download(
         endpoint=endpoint,
     )
     results = download(request)
-    console = Console()
+    console = Console(soft_wrap=True)  # paths and the YAML snippet must stay copyable
     for result in results:
         console.print(f"[green]fetched[/green] {result.repo_id} -> {result.path} ({result.files} files)")
     console.print("Use them in a grounding config (backend: hf):")

@@ -89,7 +89,11 @@ def download(request: DownloadRequest) -> list[DownloadResult]:
     for field, repo_id in request.models:
         target = request.local_dir / repo_id.rsplit("/", 1)[-1] if request.local_dir else None
         try:
-            ignore = _ignore_patterns(repo_id, request)
+            try:
+                ignore = _ignore_patterns(repo_id, request)
+            except DryRunError as error:
+                # The listing hides why the Hub refused (no such repo, gated, offline): unwrap it.
+                raise error.__cause__ if error.__cause__ is not None else error from None
             path = Path(snapshot_download(
                 repo_id, cache_dir=request.cache_dir, local_dir=target, endpoint=request.endpoint,
                 ignore_patterns=ignore,
