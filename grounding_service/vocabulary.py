@@ -249,6 +249,16 @@ GENERIC_NOUNS: Final[frozenset[str]] = frozenset(
     )
 )
 
+# --------------------------------------------------------------------------- harbour distractors
+#: The predefined harbour distractor vocabulary V_harbour (paper 3.2.1): non-target vessels, harbour
+#: structures, water regions, irrelevant markers and buoy classes. The prompt builder adds each scene
+#: category with other colours and drops target-compatible terms.
+HARBOUR_DISTRACTORS: Final[tuple[str, ...]] = (
+    "vessel", "ship", "boat", "pier", "dock", "quay", "breakwater", "land structure", "wave region",
+    "water surface", "sky", "shoreline", "irrelevant marker", "irrelevant buoy", "incompatible buoy class",
+    "non-target vessel",
+)
+
 # --------------------------------------------------------------------------- size and attributes
 #: Size word -> (size class, comparative-or-superlative).
 SIZE_WORDS: Final[dict[str, tuple[str, bool]]] = {

@@ -1,0 +1,181 @@
+"""Configuration of the grounding pipeline: every threshold of paper section 3.2 has its home here.
+
+Load a YAML/JSON file with ``services.config.load_file(GroundingConfig, path)``. Pixel quantities are
+fractions of the image size unless a name says ``_px``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from grounding_service.backends.hf_config import HFBackendConfig
+from grounding_service.lite.config import LiteConfig
+from grounding_service.vocabulary import CATEGORIES, COLOUR_CLASSES, PARENT_CATEGORIES
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class GeometryLimits(_Strict):
+    """Plausible box shapes of one category (paper's Omega_geo).
+
+    Attributes:
+        min_side_px: Shorter box side at least this many pixels (smaller boxes are noise).
+        max_area: Box area at most this fraction of the image area.
+        max_side: Box width and height at most this fraction of the image width / height.
+        min_aspect: Width / height at least this.
+        max_aspect: Width / height at most this.
+        horizon_tolerance: The box bottom may lie at most this fraction of the image height above
+            the estimated horizon (objects float on the water, below the horizon).
+    """
+
+    min_side_px: float = Field(2.0, ge=0.0)
+    max_area: float = Field(0.35, gt=0.0, le=1.0)
+    max_side: float = Field(0.8, gt=0.0, le=1.0)
+    min_aspect: float = Field(0.15, gt=0.0)
+    max_aspect: float = Field(4.0, gt=0.0)
+    horizon_tolerance: float = Field(0.04, ge=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> GeometryLimits:
+        if self.min_aspect >= self.max_aspect:
+            raise ValueError(f"min_aspect {self.min_aspect} must be below max_aspect {self.max_aspect}")
+        return self
+
+
+def _default_geometry() -> dict[str, GeometryLimits]:
+    marker = GeometryLimits(max_area=0.35, max_side=0.8, min_aspect=0.2, max_aspect=3.0)
+    vessel = GeometryLimits(max_area=0.7, max_side=0.98, min_aspect=0.5, max_aspect=12.0)
+    return {
+        "buoy": marker.model_copy(update={"min_aspect": 0.15, "max_aspect": 2.0}),
+        "floating_marker": marker.model_copy(update={"min_aspect": 0.4, "max_aspect": 3.5}),
+        "cylinder_marker": marker.model_copy(update={"min_aspect": 0.15, "max_aspect": 2.5}),
+        "safe_water_mark": marker.model_copy(update={"min_aspect": 0.12, "max_aspect": 2.0}),
+        "marker": marker,
+        "patrol_boat": vessel,
+        "tugboat": vessel,
+        "container_ship": vessel.model_copy(update={"min_aspect": 0.7, "max_aspect": 16.0}),
+        "cargo_ship": vessel.model_copy(update={"min_aspect": 0.7, "max_aspect": 16.0}),
+        "tanker": vessel.model_copy(update={"min_aspect": 0.7, "max_aspect": 16.0}),
+        "vessel": vessel.model_copy(update={"max_aspect": 16.0}),
+        # any description without a known category
+        "unknown": GeometryLimits(max_area=0.7, max_side=0.98, min_aspect=0.1, max_aspect=16.0),
+    }
+
+
+class ColourRange(_Strict):
+    """Pixels of one colour class in OpenCV 8-bit HSV (hue 0-179, S and V 0-255).
+
+    Chromatic classes use a hue interval (``hue_low > hue_high`` wraps through 0, as red does) and a
+    saturation/value floor; achromatic classes use saturation and value bounds only.
+    """
+
+    hue_low: int = Field(0, ge=0, le=179)
+    hue_high: int = Field(179, ge=0, le=179)
+    sat_min: int = Field(0, ge=0, le=255)
+    sat_max: int = Field(255, ge=0, le=255)
+    val_min: int = Field(0, ge=0, le=255)
+    val_max: int = Field(255, ge=0, le=255)
+
+
+def _default_colours() -> dict[str, ColourRange]:
+    chroma = {"sat_min": 70, "val_min": 45}
+    return {
+        "red": ColourRange(hue_low=170, hue_high=7, **chroma),
+        "orange": ColourRange(hue_low=8, hue_high=19, **chroma),
+        "yellow": ColourRange(hue_low=20, hue_high=35, **chroma),
+        "green": ColourRange(hue_low=36, hue_high=88, sat_min=50, val_min=35),
+        "blue": ColourRange(hue_low=89, hue_high=130, **chroma),
+        "magenta": ColourRange(hue_low=131, hue_high=169, sat_min=60, val_min=45),
+        "white": ColourRange(sat_max=45, val_min=175),
+        "black": ColourRange(val_max=55),
+        "grey": ColourRange(sat_max=45, val_min=56, val_max=174),
+    }
+
+
+class Thresholds(_Strict):
+    """Thresholds and weights of paper section 3.2.
+
+    Attributes:
+        tau_excl: A distractor term is dropped from P- when its text-embedding cosine with the
+            description (or any P+ prompt) is at least this.
+        tau_conf: A candidate is rejected when its max IoU with a distractor box is at least this.
+        tau_s: Semantic verification: a candidate is valid when its best prompt similarity exceeds this.
+        tau_attr: Attribute consistency: the named colour must cover more than this fraction of the box.
+        alpha: Weight of the similarity in q = sigmoid(alpha * s + beta * r_det).
+        beta: Weight of the detector confidence in q.
+        tie_margin: Verified candidates within this similarity of the best are equally good matches;
+            among them the most prominent (largest apparent physical size) is chosen, because "the X"
+            names the most salient X. Size words replace this rule with their own.
+        peer_margin: Size and position words ("largest", "leftmost") choose among the verified
+            candidates within this similarity of the best (the same kind of object).
+        conflict_score_ratio: A distractor box enters d_i only when its detector score is at least
+            this times the candidate's (0: every distractor box counts, the paper's literal rule).
+        geometry: Plausible box shapes per category, parent and "unknown".
+        colours: Pixel colour ranges per colour class.
+        colour_core: Fraction of the box (centred) the colour test looks at; the rim is mostly background.
+    """
+
+    tau_excl: float = Field(0.9, ge=-1.0, le=1.0)
+    tau_conf: float = Field(0.5, gt=0.0, le=1.0)
+    tau_s: float = Field(0.2, ge=-1.0, le=1.0)
+    tau_attr: float = Field(0.06, ge=0.0, lt=1.0)
+    alpha: float = Field(4.0, ge=0.0)
+    beta: float = Field(2.0, ge=0.0)
+    tie_margin: float = Field(0.03, ge=0.0, le=2.0)
+    peer_margin: float = Field(0.15, ge=0.0, le=2.0)
+    conflict_score_ratio: float = Field(1.0, ge=0.0)
+    geometry: dict[str, GeometryLimits] = Field(default_factory=_default_geometry)
+    colours: dict[str, ColourRange] = Field(default_factory=_default_colours)
+    colour_core: float = Field(0.8, gt=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _complete(self) -> Thresholds:
+        known = set(CATEGORIES) | set(PARENT_CATEGORIES) | {"unknown"}
+        unknown = set(self.geometry) - known
+        if unknown:
+            raise ValueError(f"geometry has unknown categories {sorted(unknown)}; known: {sorted(known)}")
+        self.geometry = {**_default_geometry(), **self.geometry}
+        bad = set(self.colours) - set(COLOUR_CLASSES)
+        if bad:
+            raise ValueError(
+                f"colours has unknown colour classes {sorted(bad)}; known: {list(COLOUR_CLASSES)}"
+            )
+        self.colours = {**_default_colours(), **self.colours}
+        return self
+
+
+class GroundingConfig(_Strict):
+    """The grounding pipeline: backend choice, thresholds, ablation switches and the z_t cache.
+
+    Attributes:
+        backend: "lite" (embedded CPU backend, the default) or "hf" (GroundingDINO/OWLv2 + CLIP).
+        thresholds: Paper thresholds and weights. Values not set explicitly may be replaced by the
+            backend's calibrated defaults (``backend.threshold_defaults``), since similarity scales
+            differ between verifiers.
+        filtering: Harbour-aware filtering on (paper Exp. 5 ablation switch).
+        semantic_verification: Semantic verification on; off, the highest detector score survivor
+            is selected (paper Exp. 5 ablation switch).
+        max_age_steps: A cached z_t stays valid for this many control steps.
+        steps_per_refresh: Control steps between two grounding refreshes (cache ageing per miss).
+        session_ttl_s: A session's cache is dropped after this many seconds without a request.
+        prompt_cache_size: Descriptions whose prompt sets and text features stay cached (LRU).
+        max_image_pixels: Larger images are refused (InputError), pixels.
+        hf: Settings of the hf backend.
+        lite: Settings of the lite backend.
+    """
+
+    backend: Literal["lite", "hf"] = "lite"
+    thresholds: Thresholds = Field(default_factory=Thresholds)
+    filtering: bool = True
+    semantic_verification: bool = True
+    max_age_steps: int = Field(10, ge=1)
+    steps_per_refresh: int = Field(5, ge=1)
+    session_ttl_s: float = Field(300.0, gt=0.0)
+    prompt_cache_size: int = Field(256, ge=1, le=100_000)
+    max_image_pixels: int = Field(40_000_000, ge=1)
+    hf: HFBackendConfig = Field(default_factory=HFBackendConfig)
+    lite: LiteConfig = Field(default_factory=LiteConfig)

@@ -1,0 +1,212 @@
+"""Harbour-aware candidate filtering (paper section 3.2.3).
+
+Each target candidate ``b_i`` of B+ must pass, in order:
+
+1. geometric plausibility ``g_i``: box side, area and aspect ratio within the category's limits and
+   the box bottom not above the horizon (objects float on the water);
+2. attribute consistency ``h_i``: ``rho_attr > tau_attr``, the fraction of the box core whose pixels
+   fall in the named colour class (OpenCV HSV ranges, computed on the crop), and a detection phrase
+   whose category is compatible with the target's;
+3. distractor conflict: ``d_i = max IoU(b_i, B-) < tau_conf`` (``d_i = 0`` when B- is empty). A
+   distractor box counts only when its detector score is at least ``conflict_score_ratio`` times the
+   candidate's: one object often draws boxes for several phrases, and the better-scored reading wins.
+   ``conflict_score_ratio = 0`` is the paper's literal rule.
+
+The first test a candidate fails is recorded in ``rejected_by`` ("geometry", "attribute", "conflict").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from grounding_service.backends.base import Detection
+from grounding_service.config import ColourRange, GeometryLimits, Thresholds
+from grounding_service.parse import TargetSpec, parse_phrase
+from grounding_service.vocabulary import PARENTS
+
+Box = tuple[float, float, float, float]
+
+#: The horizon search ignores this fraction of rows at the top and bottom (sky glare, own bow).
+_HORIZON_MARGIN = 0.04
+#: Rows whose colour step reaches this share of the strongest step count as horizon candidates; the
+#: highest is chosen, since objects lie below the horizon and a high estimate is the safe error.
+_HORIZON_SHARE = 0.6
+#: A step weaker than this (CIELAB units) means no visible horizon.
+_HORIZON_MIN_STEP = 6.0
+#: Colour tests look at no more than about this many pixels (large crops are subsampled).
+_MAX_COLOUR_PIXELS = 6000
+
+
+@dataclass
+class Candidate:
+    """One target candidate travelling through filtering and verification.
+
+    Attributes:
+        box: ``(x1, y1, x2, y2)`` pixels.
+        phrase: The P+ phrase the detector assigned.
+        det_score: Detector confidence in [0, 1].
+        similarity: Verifier similarity s_i (None until verified).
+        rejected_by: None while kept; else the stage that rejected it.
+        colour_fraction: rho_attr of the named colour (None when no colour was named).
+        conflict: d_i, the max IoU with a distractor box.
+    """
+
+    box: Box
+    phrase: str
+    det_score: float
+    similarity: float | None = None
+    rejected_by: str | None = None
+    colour_fraction: float | None = None
+    conflict: float = 0.0
+    extras: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_detection(cls, det: Detection) -> Candidate:
+        return cls(box=tuple(float(v) for v in det.box), phrase=det.phrase, det_score=float(det.score))  # type: ignore[arg-type]
+
+    @property
+    def kept(self) -> bool:
+        return self.rejected_by is None
+
+
+def iou(a: Box, b: Box) -> float:
+    """Intersection over union of two ``(x1, y1, x2, y2)`` boxes."""
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def estimate_horizon(image: np.ndarray) -> float | None:
+    """Row of the sky/water boundary, in pixels, or None when no clear boundary is visible.
+
+    Rows are summarised by their median CIELAB colour on a reduced image; the horizon is the
+    highest row with a strong colour step between the bands above and below it.
+    """
+    height, width = image.shape[:2]
+    if height < 16 or width < 4:
+        return None
+    small_h = min(120, height)
+    small = cv2.resize(image, (min(64, width), small_h), interpolation=cv2.INTER_AREA)
+    lab = cv2.cvtColor(small, cv2.COLOR_RGB2LAB).astype(np.float32)
+    rows = np.median(lab, axis=1)  # (small_h, 3)
+    band = max(2, small_h // 30)
+    csum = np.vstack([np.zeros((1, 3), np.float32), np.cumsum(rows, axis=0)])
+    lo = max(band, int(_HORIZON_MARGIN * small_h))
+    hi = min(small_h - band, int((1 - _HORIZON_MARGIN) * small_h))
+    if hi <= lo:
+        return None
+    r = np.arange(lo, hi)
+    above = (csum[r] - csum[r - band]) / band
+    below = (csum[r + band] - csum[r]) / band
+    step = np.linalg.norm(above - below, axis=1)
+    best = float(step.max())
+    if best < _HORIZON_MIN_STEP:
+        return None
+    first = int(np.flatnonzero(step >= _HORIZON_SHARE * best)[0])
+    # refine to the local maximum of that step
+    run_end = first
+    while run_end + 1 < len(step) and step[run_end + 1] >= step[run_end]:
+        run_end += 1
+    return float(r[run_end]) * height / small_h
+
+
+def colour_mask(hsv: np.ndarray, colour: ColourRange) -> np.ndarray:
+    """Boolean mask of the pixels of an HSV image inside one colour range."""
+    h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
+    ok = (s >= colour.sat_min) & (s <= colour.sat_max) & (v >= colour.val_min) & (v <= colour.val_max)
+    if colour.hue_low <= colour.hue_high:
+        hue_ok = (h >= colour.hue_low) & (h <= colour.hue_high)
+    else:  # wraps through 0 (red)
+        hue_ok = (h >= colour.hue_low) | (h <= colour.hue_high)
+    return ok & hue_ok
+
+
+def colour_fraction(image: np.ndarray, box: Box, colour: ColourRange, core: float = 1.0) -> float:
+    """rho_attr: fraction of the box's central ``core`` part whose pixels lie in ``colour``."""
+    height, width = image.shape[:2]
+    x1, y1, x2, y2 = box
+    cx, cy, hw, hh = (x1 + x2) / 2, (y1 + y2) / 2, (x2 - x1) * core / 2, (y2 - y1) * core / 2
+    xa, xb = int(max(0, np.floor(cx - hw))), int(min(width, np.ceil(cx + hw)))
+    ya, yb = int(max(0, np.floor(cy - hh))), int(min(height, np.ceil(cy + hh)))
+    if xb <= xa or yb <= ya:
+        return 0.0
+    crop = image[ya:yb, xa:xb]
+    stride = max(1, int(np.sqrt(crop.shape[0] * crop.shape[1] / _MAX_COLOUR_PIXELS)))
+    crop = np.ascontiguousarray(crop[::stride, ::stride])
+    hsv = cv2.cvtColor(crop, cv2.COLOR_RGB2HSV)
+    return float(colour_mask(hsv, colour).mean())
+
+
+def geometry_limits(spec: TargetSpec, thresholds: Thresholds) -> GeometryLimits:
+    """The geometric limits that apply to the target's category (or parent, or "unknown")."""
+    return thresholds.geometry.get(spec.category or "unknown", thresholds.geometry["unknown"])
+
+
+def geometry_ok(box: Box, image_size: tuple[int, int], limits: GeometryLimits, horizon: float | None) -> bool:
+    """g_i: the box's side, area, aspect and position are plausible for the category."""
+    width, height = image_size
+    w, h = box[2] - box[0], box[3] - box[1]
+    if min(w, h) < limits.min_side_px or w <= 0 or h <= 0:
+        return False
+    if w * h > limits.max_area * width * height:
+        return False
+    if w > limits.max_side * width or h > limits.max_side * height:
+        return False
+    if not limits.min_aspect <= w / h <= limits.max_aspect:
+        return False
+    return not (horizon is not None and box[3] < horizon - limits.horizon_tolerance * height)
+
+
+def _phrase_compatible(phrase: str, spec: TargetSpec) -> bool:
+    """The detection phrase names a category compatible with the target (or none at all)."""
+    cat = parse_phrase(phrase).category
+    if cat is None or spec.category is None:
+        return True
+    return cat == spec.category or PARENTS.get(cat) == spec.category or PARENTS.get(spec.category) == cat
+
+
+def filter_candidates(
+    image: np.ndarray,
+    spec: TargetSpec,
+    positives: list[Detection],
+    negatives: list[Detection],
+    thresholds: Thresholds,
+    horizon: float | None = None,
+) -> list[Candidate]:
+    """Apply the three filters to B+; every candidate is returned, the rejected ones marked.
+
+    Args:
+        image: HxWx3 uint8 RGB.
+        spec: The parsed description.
+        positives: B+ (detections of P+ phrases).
+        negatives: B- (detections of P- phrases); empty skips the conflict term.
+        thresholds: tau_attr, tau_conf, geometry limits and colour ranges.
+        horizon: Horizon row in pixels (``estimate_horizon``), or None to skip the position test.
+    """
+    height, width = image.shape[:2]
+    limits = geometry_limits(spec, thresholds)
+    colour = thresholds.colours.get(spec.colour) if spec.colour else None
+    out: list[Candidate] = []
+    for det in positives:
+        cand = Candidate.from_detection(det)
+        out.append(cand)
+        if not geometry_ok(cand.box, (width, height), limits, horizon):
+            cand.rejected_by = "geometry"
+            continue
+        if colour is not None:
+            cand.colour_fraction = colour_fraction(image, cand.box, colour, thresholds.colour_core)
+        if (cand.colour_fraction is not None and cand.colour_fraction <= thresholds.tau_attr) or not (
+            _phrase_compatible(cand.phrase, spec)
+        ):
+            cand.rejected_by = "attribute"
+            continue
+        floor = thresholds.conflict_score_ratio * cand.det_score
+        cand.conflict = max((iou(cand.box, n.box) for n in negatives if n.score >= floor), default=0.0)
+        if cand.conflict >= thresholds.tau_conf:
+            cand.rejected_by = "conflict"
+    return out

@@ -1,0 +1,134 @@
+"""Semantic verification and selection (paper section 3.2.4).
+
+``s_i = max over P+ of similarity(crop_i, p)``; candidates with ``s_i > tau_s`` are verified and the
+selected box is ``argmax s_i``, or none (the target is unobserved). Size words ("largest", "the
+smaller one") and position words ("leftmost", "nearest") then choose among the verified candidates
+that match about as well as the best (``peer_margin``): by apparent physical size, i.e. box height
+divided by the box bottom's depth below the horizon (on a flat sea, an object's distance is
+inversely proportional to that depth, so the ratio is its height over the camera height), or by
+position. Without such words, candidates within ``tie_margin`` of the best are an even match and
+the most prominent one wins ("the buoy" names the most salient buoy).
+
+With ``semantic_verification`` off (Exp. 5 ablation) the highest detector score survivor is taken;
+size and position words still apply.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from grounding_service.backends.base import GroundingBackend
+from grounding_service.config import Thresholds
+from grounding_service.filtering import Candidate
+from grounding_service.parse import TargetSpec
+from grounding_service.vocabulary import SPATIAL_ATTRIBUTES
+
+#: The horizon-depth denominator never drops below this fraction of the image height (objects
+#: right at the horizon would otherwise get unbounded apparent size).
+_MIN_DEPTH_FRACTION = 0.02
+
+
+def apparent_size(box: tuple[float, float, float, float], horizon: float | None, image_height: int) -> float:
+    """Size cue normalised by distance: box height / depth of its bottom below the horizon.
+
+    Without a horizon estimate, the plain box height in pixels.
+    """
+    height = max(0.0, box[3] - box[1])
+    if horizon is None:
+        return height
+    depth = max(box[3] - horizon, _MIN_DEPTH_FRACTION * image_height)
+    return height / depth
+
+
+def _position_key(attribute: str, box: tuple[float, float, float, float], width: int) -> float:
+    """Smaller is better for the position word ``attribute``."""
+    cx = (box[0] + box[2]) / 2
+    return {
+        "left": cx,
+        "right": -cx,
+        "nearest": -box[3],  # lower in the image = closer on the water plane
+        "farthest": box[3],
+        "centre": abs(cx - width / 2),
+    }[attribute]
+
+
+def _choose(
+    peers: list[Candidate],
+    spec: TargetSpec,
+    horizon: float | None,
+    image_size: tuple[int, int],
+    prominence: bool,
+) -> Candidate:
+    """Pick one of ``peers`` by the description's size or position words (else prominence or first)."""
+    width, height = image_size
+    if spec.size is not None:
+        sign = -1.0 if spec.size == "large" else 1.0
+        chosen = min(peers, key=lambda c: sign * apparent_size(c.box, horizon, height))
+        for c in peers:
+            if c is not chosen:
+                c.rejected_by = "size"
+        return chosen
+    spatial = [a for a in spec.attributes if a in SPATIAL_ATTRIBUTES]
+    if spatial:
+        return min(peers, key=lambda c: _position_key(spatial[0], c.box, width))
+    if prominence:
+        return max(peers, key=lambda c: apparent_size(c.box, horizon, height))
+    return peers[0]
+
+
+def select_target(
+    image: np.ndarray,
+    candidates: list[Candidate],
+    prompts: tuple[str, ...] | list[str],
+    backend: GroundingBackend,
+    spec: TargetSpec,
+    thresholds: Thresholds,
+    semantic: bool = True,
+    horizon: float | None = None,
+) -> Candidate | None:
+    """Verify the surviving candidates and select the target.
+
+    Args:
+        image: HxWx3 uint8 RGB.
+        candidates: Output of filtering; only those with ``rejected_by is None`` take part. Their
+            ``similarity`` and ``rejected_by`` ("semantic", "size") are filled in.
+        prompts: P+(g).
+        backend: Supplies ``verify``.
+        spec: The parsed description (size and position words).
+        thresholds: tau_s, tie_margin and peer_margin.
+        semantic: False runs the Exp. 5 ablation (highest detector score).
+        horizon: Horizon row in pixels, for the distance-normalised size cue.
+
+    Returns:
+        The selected candidate, or None when no candidate is valid.
+    """
+    kept = [c for c in candidates if c.kept]
+    if not kept:
+        return None
+    size = (image.shape[1], image.shape[0])
+    if not semantic:
+        kept.sort(key=lambda c: -c.det_score)
+        if spec.size is None and not any(a in SPATIAL_ATTRIBUTES for a in spec.attributes):
+            return kept[0]
+        return _choose(kept, spec, horizon, size, prominence=False)
+    sims = np.asarray(backend.verify(image, [c.box for c in kept], list(prompts)), dtype=np.float64)
+    if sims.shape != (len(kept), len(prompts)):
+        raise RuntimeError(
+            f"backend.verify returned shape {sims.shape}, expected {(len(kept), len(prompts))}"
+        )
+    best_per_box = sims.max(axis=1) if len(prompts) else np.full(len(kept), -1.0)
+    verified: list[Candidate] = []
+    for cand, s in zip(kept, best_per_box, strict=True):
+        cand.similarity = float(s)
+        if cand.similarity > thresholds.tau_s:
+            verified.append(cand)
+        else:
+            cand.rejected_by = "semantic"
+    if not verified:
+        return None
+    verified.sort(key=lambda c: -(c.similarity or 0.0))
+    best = verified[0].similarity or 0.0
+    worded = spec.size is not None or any(a in SPATIAL_ATTRIBUTES for a in spec.attributes)
+    margin = thresholds.peer_margin if worded else thresholds.tie_margin
+    peers = [c for c in verified if (c.similarity or 0.0) >= best - margin]
+    return _choose(peers, spec, horizon, size, prominence=True)

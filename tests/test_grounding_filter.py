@@ -1,0 +1,116 @@
+"""Harbour-aware filtering: horizon, geometry, colour consistency (HSV on the crop), distractor conflict."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from grounding_service.backends.base import Detection
+from grounding_service.config import Thresholds
+from grounding_service.filtering import (
+    colour_fraction,
+    estimate_horizon,
+    filter_candidates,
+    geometry_ok,
+    iou,
+)
+from grounding_service.parse import parse_description
+from tests.grounding_synth import RGB, Obj, draw_scene
+
+TH = Thresholds()
+
+
+def test_iou() -> None:
+    assert iou((0, 0, 10, 10), (0, 0, 10, 10)) == 1.0
+    assert iou((0, 0, 10, 10), (5, 0, 15, 10)) == pytest.approx(50 / 150)
+    assert iou((0, 0, 1, 1), (2, 2, 3, 3)) == 0.0
+    assert iou((0, 0, 0, 0), (0, 0, 0, 0)) == 0.0
+
+
+def test_horizon_found_on_sea_and_sky_and_absent_on_flat_image() -> None:
+    img, _ = draw_scene([], size=(320, 240))
+    assert estimate_horizon(img) == pytest.approx(96, abs=3)
+    assert estimate_horizon(np.full((240, 320, 3), 90, np.uint8)) is None
+    assert estimate_horizon(np.zeros((4, 4, 3), np.uint8)) is None
+
+
+@pytest.mark.parametrize(
+    ("box", "ok"),
+    [
+        ((100, 100, 120, 120), True),  # a plausible marker
+        ((0, 0, 320, 240), False),  # the whole frame
+        ((100, 100, 101, 140), False),  # 1-px sliver
+        ((100, 130, 220, 140), False),  # far too wide for a marker
+        ((100, 20, 120, 40), False),  # floating in the sky above the horizon
+    ],
+)
+def test_geometry_per_category(box, ok) -> None:
+    limits = TH.geometry["floating_marker"]
+    assert geometry_ok(box, (320, 240), limits, horizon=96.0) is ok
+
+
+def test_vessel_geometry_allows_long_hulls() -> None:
+    assert geometry_ok((40, 150, 240, 200), (320, 240), TH.geometry["container_ship"], 96.0)
+    assert not geometry_ok((40, 150, 240, 200), (320, 240), TH.geometry["buoy"], 96.0)
+
+
+@pytest.mark.parametrize("colour", ["magenta", "red", "green", "yellow", "blue", "orange", "white", "black"])
+def test_colour_fraction_separates_colour_classes(colour: str) -> None:
+    img = np.zeros((20, 20, 3), np.uint8)
+    img[:] = RGB[colour]
+    for other, rng in TH.colours.items():
+        frac = colour_fraction(img, (0, 0, 20, 20), rng)
+        if other == colour:
+            assert frac > 0.95
+        else:
+            assert frac < 0.05, (colour, other, frac)
+
+
+def test_colour_fraction_of_empty_box_is_zero() -> None:
+    assert colour_fraction(np.zeros((5, 5, 3), np.uint8), (10, 10, 12, 12), TH.colours["red"]) == 0.0
+
+
+def _scene():
+    objs = [Obj("floating_marker", "magenta", 60, 150, 20), Obj("floating_marker", "red", 120, 150, 20)]
+    return draw_scene(objs)
+
+
+def test_attribute_filter_rejects_wrong_colour() -> None:
+    img, boxes = _scene()
+    spec = parse_description("the magenta ball")
+    dets = [Detection(b, 0.8, "magenta ball") for b in boxes]
+    out = filter_candidates(img, spec, dets, [], TH, horizon=96.0)
+    assert [c.rejected_by for c in out] == [None, "attribute"]
+    assert out[0].colour_fraction > 0.5 and out[1].colour_fraction < 0.05
+
+
+def test_attribute_filter_rejects_incompatible_phrase_category() -> None:
+    img, boxes = _scene()
+    out = filter_candidates(
+        img, parse_description("the magenta ball"), [Detection(boxes[0], 0.8, "tanker")], [], TH
+    )
+    assert out[0].rejected_by == "attribute"
+
+
+def test_conflict_filter_uses_iou_with_distractors() -> None:
+    img, boxes = _scene()
+    spec = parse_description("the magenta ball")
+    pos = [Detection(boxes[0], 0.6, "magenta ball")]
+    strong = [Detection(boxes[0], 0.9, "magenta buoy", negative=True)]
+    weak = [Detection(boxes[0], 0.3, "magenta buoy", negative=True)]
+    far = [Detection(boxes[1], 0.9, "red ball", negative=True)]
+    assert filter_candidates(img, spec, pos, strong, TH)[0].rejected_by == "conflict"
+    assert filter_candidates(img, spec, pos, weak, TH)[0].rejected_by is None  # better-scored reading wins
+    literal = TH.model_copy(update={"conflict_score_ratio": 0.0})
+    assert filter_candidates(img, spec, pos, weak, literal)[0].rejected_by == "conflict"
+    kept = filter_candidates(img, spec, pos, far, TH)[0]
+    assert kept.rejected_by is None and kept.conflict == 0.0
+    assert filter_candidates(img, spec, pos, [], TH)[0].conflict == 0.0  # empty B-: d_i = 0
+
+
+def test_geometry_is_checked_first() -> None:
+    img, _ = _scene()
+    out = filter_candidates(
+        img, parse_description("the magenta ball"), [Detection((0, 0, 320, 240), 0.9, "magenta ball")], [], TH
+    )
+    assert out[0].rejected_by == "geometry"
