@@ -9,6 +9,8 @@ together (:func:`.concept.match_scores`); each box goes to its single best phras
 from __future__ import annotations
 
 import threading
+import zlib
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -29,6 +31,18 @@ Box = tuple[float, float, float, float]
 #: or names no colour is multiplied by this per missing attribute, so the most specific true
 #: description wins ("yellow patrol boat" over "yellow boat" for a yellow patrol boat).
 SPECIFICITY_FACTOR = 0.9
+#: Frames whose per-box crop-model outputs are remembered (detect, then verify, of one refresh).
+RECENT_FRAMES = 4
+
+
+def _frame_key(image: np.ndarray) -> tuple:
+    """Identity of a frame for the classification memo: buffer address, layout and a pixel sample.
+
+    The sample (a sparse grid, a few hundred bytes) tells apart different frames that happen to
+    reuse one buffer, at microsecond cost instead of hashing every pixel.
+    """
+    sample = image[:: max(1, image.shape[0] // 16), :: max(1, image.shape[1] // 16)]
+    return (image.__array_interface__["data"][0], image.shape, image.strides, zlib.crc32(sample.tobytes()))
 
 
 def _check_image(image: np.ndarray) -> np.ndarray:
@@ -75,6 +89,7 @@ class LiteBackend:
         self.settings: LiteConfig = lite or (config.lite if config is not None else LiteConfig())
         self._model: LoadedModel | None = None
         self._lock = threading.Lock()
+        self._recent: dict[tuple, dict[tuple[float, ...], tuple[np.ndarray, ...]]] = {}
 
     # ------------------------------------------------------------------ model
     @property
@@ -99,11 +114,35 @@ class LiteBackend:
         self.detect(frame, ["magenta floating marker"], ["red floating marker"])
 
     def classify(self, image: np.ndarray, boxes: list[Box]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Crop-model outputs for boxes: (p_category (N, C+1, background last), p_colour (N, K), iou (N,))."""
+        """Crop-model outputs for boxes: (p_category (N, C+1, background last), p_colour (N, K), iou (N,)).
+
+        Outputs of the most recent frames are remembered per box, so ``verify`` after ``detect`` on
+        the same frame does not run the model again for boxes ``detect`` already classified.
+        """
         from grounding_service.lite.model import extract_crops
 
-        crops = extract_crops(_check_image(image), boxes, self.settings.crop_context)
-        return self.model.predict(crops)
+        image = _check_image(image)
+        key = _frame_key(image)
+        with self._lock:
+            known = self._recent.get(key, {})
+        missing = [b for b in dict.fromkeys(tuple(map(float, b)) for b in boxes) if b not in known]
+        if missing:
+            outputs = self.model.predict(extract_crops(image, missing, self.settings.crop_context))
+            fresh = {b: tuple(o[i] for o in outputs) for i, b in enumerate(missing)}
+            with self._lock:
+                known = {**self._recent.pop(key, {}), **fresh}
+                self._recent[key] = known
+                while len(self._recent) > RECENT_FRAMES:
+                    self._recent.pop(next(iter(self._recent)))
+        rows = [known[tuple(map(float, b))] for b in boxes]
+        if not rows:
+            n_categories, n_colours = len(self.model.categories), len(self.model.colours)
+            return (
+                np.zeros((0, n_categories), np.float32),
+                np.zeros((0, n_colours), np.float32),
+                np.zeros(0, np.float32),
+            )
+        return tuple(np.stack([r[k] for r in rows]) for k in range(3))
 
     # ------------------------------------------------------------------ protocol
     def detect(
@@ -132,7 +171,7 @@ class LiteBackend:
         p_category, p_colour, iou = self.classify(image, boxes)
         match = concept.match_scores(p_category, p_colour, phrases, self.settings.unknown_category_weight)
         scores = match * iou[:, None]
-        best = (scores * self._specificity(phrases)[None, :]).argmax(axis=1)  # first max: P+ wins ties
+        best = (scores * self._specificity(tuple(phrases))[None, :]).argmax(axis=1)  # first max: P+ wins ties
         best_score = scores[np.arange(len(boxes)), best]
         by_phrase: dict[int, list[int]] = {}
         for i, j in enumerate(best):
@@ -184,7 +223,8 @@ class LiteBackend:
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
-    def _specificity(phrases: list[str]) -> np.ndarray:
+    @lru_cache(maxsize=512)
+    def _specificity(phrases: tuple[str, ...]) -> np.ndarray:
         factors = np.ones(len(phrases), np.float32)
         for j, phrase in enumerate(phrases):
             spec = concept.spec_of(phrase)

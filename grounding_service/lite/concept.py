@@ -115,6 +115,33 @@ def crop_vectors(p_category: np.ndarray, p_colour: np.ndarray) -> np.ndarray:
     return vectors / np.maximum(np.linalg.norm(vectors, axis=1, keepdims=True), 1e-12)
 
 
+@lru_cache(maxsize=512)
+def phrase_matrices(phrases: tuple[str, ...], unknown_weight: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-phrase selectors, cached per prompt set: ``(category (C + 1, P), colour (K + 1, P))``.
+
+    ``p_category @ category`` is each phrase's p(category match); ``[p_colour, 1] @ colour`` its
+    p(colour match) (the constant column serves phrases naming no colour).
+    """
+    category = np.zeros((_N_CAT + 1, len(phrases)), np.float32)
+    colour = np.zeros((_N_COL + 1, len(phrases)), np.float32)
+    for j, phrase in enumerate(phrases):
+        spec = spec_of(phrase)
+        if spec.category in V.CATEGORIES:
+            category[V.CATEGORIES.index(spec.category), j] = 1.0
+        elif spec.category in V.PARENT_CATEGORIES:
+            category[:_N_CAT, j] = PARENT_MATRIX[:, V.PARENT_CATEGORIES.index(spec.category)]
+        elif spec.noun is not None:
+            pass  # a noun the crop model has no class for: never matches
+        elif spec.colour is not None or spec.size is not None:
+            category[:_N_CAT, j] = 1.0
+        else:
+            category[:_N_CAT, j] = unknown_weight
+        colour[V.COLOUR_CLASSES.index(spec.colour) if spec.colour is not None else _N_COL, j] = 1.0
+    category.setflags(write=False)
+    colour.setflags(write=False)
+    return category, colour
+
+
 def match_scores(
     p_category: np.ndarray, p_colour: np.ndarray, phrases: list[str], unknown_weight: float
 ) -> np.ndarray:
@@ -135,21 +162,6 @@ def match_scores(
     Returns:
         (N, len(phrases)) float32 in [0, 1].
     """
-    objects = p_category[:, :_N_CAT]
-    p_object = objects.sum(axis=1)
-    scores = np.zeros((len(p_category), len(phrases)), np.float32)
-    for j, phrase in enumerate(phrases):
-        spec = spec_of(phrase)
-        if spec.category in V.CATEGORIES:
-            category = objects[:, V.CATEGORIES.index(spec.category)]
-        elif spec.category in V.PARENT_CATEGORIES:
-            category = objects @ PARENT_MATRIX[:, V.PARENT_CATEGORIES.index(spec.category)]
-        elif spec.noun is not None:
-            continue
-        elif spec.colour is not None or spec.size is not None:
-            category = p_object
-        else:
-            category = unknown_weight * p_object
-        colour = p_colour[:, V.COLOUR_CLASSES.index(spec.colour)] if spec.colour is not None else 1.0
-        scores[:, j] = category * colour
-    return scores
+    category, colour = phrase_matrices(tuple(phrases), float(unknown_weight))
+    with_one = np.concatenate([p_colour, np.ones((len(p_colour), 1), p_colour.dtype)], axis=1)
+    return ((p_category @ category) * (with_one @ colour)).astype(np.float32)

@@ -92,20 +92,14 @@ def extract_crops(
     out = np.empty((len(boxes), CROP_SIZE, CROP_SIZE, 3), np.uint8)
     for i, box in enumerate(boxes):
         left, top, right, bottom = crop_window(box, context)
-        x1, y1, x2, y2 = max(0, left), max(0, top), min(width, right), min(height, bottom)
-        if x2 <= x1 or y2 <= y1:  # entirely outside: nearest edge pixel
-            x1, y1 = min(max(0, left), width - 1), min(max(0, top), height - 1)
-            x2, y2 = x1 + 1, y1 + 1
-        patch = image[y1:y2, x1:x2]
-        if (x1, y1, x2, y2) != (left, top, right, bottom):
-            patch = cv2.copyMakeBorder(
-                patch,
-                y1 - top if top < y1 else 0,
-                bottom - y2 if bottom > y2 else 0,
-                x1 - left if left < x1 else 0,
-                right - x2 if right > x2 else 0,
-                cv2.BORDER_REPLICATE,
-            )
+        x1, y1 = min(max(0, left), width - 1), min(max(0, top), height - 1)
+        x2, y2 = max(min(width, right), x1 + 1), max(min(height, bottom), y1 + 1)
+        # Decimate big windows first: INTER_AREA over hundreds of pixels per output pixel is slow.
+        step = max(1, (right - left) // (2 * CROP_SIZE))
+        patch = image[y1:y2:step, x1:x2:step]
+        pads = [max(0, v) // step for v in (y1 - top, bottom - y2, x1 - left, right - x2)]
+        if any(pads):
+            patch = cv2.copyMakeBorder(patch, *pads, cv2.BORDER_REPLICATE)
         out[i] = cv2.resize(patch, (CROP_SIZE, CROP_SIZE), interpolation=cv2.INTER_AREA)
     return out
 

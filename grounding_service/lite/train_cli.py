@@ -1,7 +1,32 @@
-"""Placeholder: commands of this module are registered here by its owner."""
+"""``sgnav models train-lite``: train the lite backend's crop model on simulator renders."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
 
 import typer
 
+from grounding_service.lite.config import DEFAULT_WEIGHTS
+
 
 def register(app: typer.Typer) -> None:
-    """Add this module's commands to ``app``."""
+    """Add ``train-lite`` to the ``models`` group."""
+
+    @app.command("train-lite")
+    def train_lite(
+        frames: Annotated[int, typer.Option(help="Rendered training frames (validation adds 20 %).")] = 1500,
+        seed: Annotated[int, typer.Option(help="Seed of scenes, poses, crops and training.")] = 0,
+        out: Annotated[Path, typer.Option(help="Weights file to write (atomically).")] = DEFAULT_WEIGHTS,
+        epochs: Annotated[int, typer.Option(help="Passes over the training crops.")] = 18,
+    ) -> None:
+        """Render harbour scenes, train the crop classifier, print validation accuracy, save weights."""
+        from grounding_service.lite.train import TrainLiteConfig, run
+        from services.config import validate
+
+        config = validate(
+            TrainLiteConfig,
+            {"frames": frames, "seed": seed, "out": out, "epochs": epochs},
+            "train-lite options",
+        )
+        run(config)

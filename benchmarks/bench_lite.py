@@ -1,0 +1,94 @@
+"""Per-call times of the lite grounding backend and of the whole five-stage refresh, on one core.
+
+    .venv/bin/python benchmarks/bench_lite.py [--frames 30] [--repeats 5] [--core 0]
+
+Frames are simulator renders (640x480) of the three tasks with all Exp-3 distractors present,
+seen from each scene's start pose. The process is pinned to one CPU core and torch to one thread.
+Prints a table of median / p90 / mean milliseconds per call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+
+def _frames(count: int) -> list[tuple[object, str]]:
+    from sim_service.camera import CameraConfig
+    from sim_service.render import Renderer
+    from sim_service.world import TASK_DESCRIPTIONS, build_scene
+
+    renderer = Renderer(CameraConfig())
+    frames = []
+    for k in range(count):
+        task = 1 + k % 3
+        scene = build_scene(task, "A", "all", seed=k)
+        image, _ = renderer.render(scene, scene.start_pose, 0.0)
+        frames.append((image, TASK_DESCRIPTIONS[task]))
+    return frames
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=30, help="rendered frames (tasks cycle 1, 2, 3)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed calls per frame")
+    parser.add_argument("--core", type=int, default=0, help="CPU core to pin the process to")
+    args = parser.parse_args()
+    os.sched_setaffinity(0, {args.core})
+
+    import cv2
+    import numpy as np
+    from rich.console import Console
+    from rich.table import Table
+
+    from grounding_service.config import GroundingConfig
+    from grounding_service.lite.backend import LiteBackend
+    from grounding_service.lite.proposals import propose
+    from grounding_service.parse import parse_description
+    from grounding_service.pipeline import Grounder
+
+    cv2.setNumThreads(1)
+    config = GroundingConfig()
+    backend = LiteBackend(config)
+    grounder = Grounder(config, backend)
+    grounder.warmup()
+    frames = _frames(args.frames)
+    times: dict[str, list[float]] = {}
+
+    def timed(name: str, call):
+        start = time.perf_counter()
+        out = call()
+        times.setdefault(name, []).append((time.perf_counter() - start) * 1e3)
+        return out
+
+    proposal_counts = []
+    for image, description in frames:
+        prompts = grounder.prompts.build(parse_description(description))
+        positive, negative = list(prompts.positive), list(prompts.negative)
+        for _ in range(args.repeats):
+            result = timed("proposals (propose)", lambda: propose(image, backend.settings.proposals))
+            boxes = [p.box for p in result.proposals]
+            proposal_counts.append(len(boxes))
+            timed("crop model (classify)", lambda: backend.classify(image, boxes))
+            b_pos, _ = timed("backend.detect", lambda: backend.detect(image, positive, negative))
+            kept = [d.box for d in b_pos][:5]
+            timed("backend.verify (<= 5 boxes)", lambda: backend.verify(image, kept, positive))
+            timed("backend.embed_text (P+ and P-)", lambda: backend.embed_text(positive + negative))
+            out = timed("Grounder.ground: full refresh", lambda: grounder.ground(image, description, "bench"))
+            for stage, ms in out.timings_ms.items():
+                times.setdefault(f"  stage {stage} (reported)", []).append(ms)
+
+    table = Table(title=f"lite backend, {len(frames)} frames x {args.repeats}, 640x480, one core ({args.core})")
+    for column in ("call", "median ms", "p90 ms", "mean ms"):
+        table.add_column(column, justify="left" if column == "call" else "right")
+    for name, values in times.items():
+        table.add_row(name, f"{statistics.median(values):.2f}", f"{np.percentile(values, 90):.2f}",
+                      f"{statistics.fmean(values):.2f}")
+    Console().print(table)
+    print(f"proposals per frame: median {statistics.median(proposal_counts):.0f}, max {max(proposal_counts)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,321 @@
+"""Reproducible training of the lite crop model on simulator renders (``sgnav models train-lite``).
+
+Scenes are drawn over tasks, layouts, distractor sets and seeds; each scene is viewed from several
+camera poses on the water at varied ranges and headings and times (traffic moves; sun, waves and
+haze follow the scene seed). Renders are cut into labelled crops (:mod:`.dataset`); a held-out
+set of scenes (other seeds) measures the result. Same config -> same weights.
+
+This is the only lite module that imports the simulator; the runtime backend never does.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from grounding_service.lite.config import DEFAULT_WEIGHTS, LiteConfig
+from grounding_service.vocabulary import CATEGORIES, COLOUR_CLASSES
+
+#: Camera placement around a chosen object: range (metres) drawn log-uniform, heading offset
+#: (radians) uniform within this of the bearing to the object, and clearance from obstacles (metres).
+RANGE_M = (8.0, 110.0)
+HEADING_JITTER_RAD = 0.6
+CLEARANCE_M = 3.0
+#: Time (seconds) at which a view is rendered is drawn uniformly from [0, this): traffic moves.
+MAX_TIME_S = 120.0
+#: Attempts to find a free camera position before falling back to the scene's start pose.
+POSE_ATTEMPTS = 40
+DISTRACTOR_SETS = ("none", "colour", "shape", "semantic", "all")
+
+
+class TrainLiteConfig(BaseModel):
+    """Settings of one training run.
+
+    Attributes:
+        frames: Rendered training frames (validation adds ``val_fraction`` of this on other scenes).
+        seed: Seeds scene choice, camera poses, crop sampling, initialisation and batching.
+        out: Weights file written (atomically) at the end.
+        views_per_scene: Camera poses rendered per scene.
+        layouts: Harbour layouts drawn from.
+        epochs: Passes over the training crops.
+        batch_size: Crops per optimiser step.
+        learning_rate: AdamW peak learning rate (cosine decay to zero).
+        weight_decay: AdamW weight decay.
+        val_fraction: Validation frames as a fraction of ``frames``.
+        threads: torch intra-op threads (the machine is shared: keep it small).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    frames: int = Field(1500, ge=3)
+    seed: int = Field(0, ge=0)
+    out: Path = DEFAULT_WEIGHTS
+    views_per_scene: int = Field(5, ge=1, le=100)
+    layouts: tuple[str, ...] = ("A", "B", "C", "D")
+    epochs: int = Field(18, ge=1, le=500)
+    batch_size: int = Field(256, ge=8, le=8192)
+    learning_rate: float = Field(3e-3, gt=0.0, le=1.0)
+    weight_decay: float = Field(1e-4, ge=0.0, le=1.0)
+    val_fraction: float = Field(0.2, gt=0.0, le=1.0)
+    threads: int = Field(1, ge=1, le=64)
+
+
+def model_classes() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(category names with background last, colour names) the model is trained on."""
+    from grounding_service.lite.model import BACKGROUND
+
+    return (*CATEGORIES, BACKGROUND), tuple(COLOUR_CLASSES)
+
+
+def sample_pose(scene, rng: np.random.Generator) -> tuple[tuple[float, float, float], float]:
+    """A camera pose on open water looking roughly at a random object, and a render time.
+
+    Args:
+        scene: a ``sim_service.world.Scene``.
+        rng: seeded generator.
+
+    Returns:
+        ``((east_m, north_m, heading_rad), t_s)``; the scene's start pose if no free spot is found.
+    """
+    from shapely.geometry import Point
+
+    t = float(rng.uniform(0.0, MAX_TIME_S))
+    water = scene.water_polygon
+    obstacles = scene.obstacles(t)
+    for _ in range(POSE_ATTEMPTS):
+        obj = scene.objects[int(rng.integers(len(scene.objects)))]
+        oe, on = obj.position(t)
+        distance = math.exp(rng.uniform(math.log(RANGE_M[0]), math.log(RANGE_M[1])))
+        bearing = rng.uniform(-math.pi, math.pi)
+        east, north = oe + distance * math.cos(bearing), on + distance * math.sin(bearing)
+        spot = Point(east, north)
+        if not water.contains(spot) or any(g.distance(spot) < CLEARANCE_M for g in obstacles):
+            continue
+        heading = math.atan2(on - north, oe - east) + rng.uniform(-HEADING_JITTER_RAD, HEADING_JITTER_RAD)
+        return (east, north, heading), t
+    return tuple(scene.start_pose), t
+
+
+def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=None):
+    """Render ``n_frames`` views of seeded scenes and cut them into labelled crops.
+
+    Args:
+        n_frames: frames to render.
+        split: "train" or "val": the two draw scene seeds from independent streams.
+        config: training settings.
+        progress: optional ``(rich.progress.Progress, task_id)`` advanced once per frame.
+
+    Returns:
+        A :class:`~.dataset.CropSet`.
+    """
+    import zlib
+
+    from grounding_service.lite.dataset import CropSet, ObjectLabel, frame_crops
+    from sim_service.camera import CameraConfig
+    from sim_service.render import Renderer
+    from sim_service.world import build_scene
+
+    categories, colours = model_classes()
+    renderer = Renderer(CameraConfig())
+    settings = LiteConfig()
+    stream = zlib.crc32(split.encode())
+    parts = []
+    frame = 0
+    scene_index = 0
+    while frame < n_frames:
+        rng = np.random.default_rng([config.seed, stream, scene_index])
+        task = 1 + scene_index % 3
+        layout = config.layouts[(scene_index // 3) % len(config.layouts)]
+        distractors = DISTRACTOR_SETS[int(rng.integers(len(DISTRACTOR_SETS)))]
+        scene = build_scene(task, layout, distractors, seed=int(rng.integers(10_000, 2**31 - 1)))
+        for _ in range(min(config.views_per_scene, n_frames - frame)):
+            pose, t = sample_pose(scene, rng)
+            image, frame_truth = renderer.render(scene, pose, t)
+            labels = [
+                ObjectLabel(tuple(o.box), o.category, o.colour, float(o.visible_fraction))
+                for o in frame_truth.objects
+                if o.box is not None
+            ]
+            parts.append(frame_crops(image, labels, categories, colours, rng, settings))
+            frame += 1
+            if progress is not None:
+                progress[0].advance(progress[1])
+        scene_index += 1
+    return CropSet.concatenate(parts)
+
+
+def _augment(x, generator):
+    """Photometric and geometric jitter of a (N, 3, S, S) batch in [0, 1], so real cameras are less foreign.
+
+    Brightness, contrast, saturation, a mild white-balance cast, blur by down-up sampling (distant
+    objects), sensor noise and horizontal flips. Hue is not rotated: it is the colour label.
+    """
+    import torch
+    import torch.nn.functional as F
+
+    n = x.shape[0]
+
+    def uniform(low: float, high: float, *shape: int):
+        return torch.rand((n, *shape), generator=generator) * (high - low) + low
+
+    x = x * uniform(0.55, 1.45, 1, 1, 1)
+    mean = x.mean(dim=(1, 2, 3), keepdim=True)
+    x = (x - mean) * uniform(0.6, 1.4, 1, 1, 1) + mean
+    grey = x.mean(dim=1, keepdim=True)
+    x = (x - grey) * uniform(0.5, 1.4, 1, 1, 1) + grey
+    x = x * uniform(0.88, 1.12, 3, 1, 1)
+    small = torch.rand(n, generator=generator) < 0.3
+    if small.any():
+        side = x.shape[-1]
+        low = F.interpolate(x[small], size=(side // 2, side // 2), mode="area")
+        x[small] = F.interpolate(low, size=(side, side), mode="bilinear", align_corners=False)
+    x = x + torch.randn(x.shape, generator=generator) * uniform(0.0, 0.04, 1, 1, 1)
+    flip = torch.rand(n, generator=generator) < 0.5
+    x[flip] = x[flip].flip(-1)
+    return x.clamp(0.0, 1.0)
+
+
+def fit(train_set, config: TrainLiteConfig, progress=None):
+    """Train a fresh :class:`~.model.CropNet` on a crop set; returns it in eval mode.
+
+    Losses: cross-entropy on category (class-balanced by inverse square-root frequency) and on
+    colour (objects only), binary cross-entropy of the IoU head against the crop's best IoU.
+    """
+    import torch
+    import torch.nn.functional as F
+
+    from grounding_service.lite.dataset import IGNORE
+    from grounding_service.lite.model import CropNet
+
+    categories, colours = model_classes()
+    torch.manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
+    net = CropNet(len(categories), len(colours))
+    crops = torch.from_numpy(train_set.crops).permute(0, 3, 1, 2).contiguous()
+    category = torch.from_numpy(train_set.category)
+    colour = torch.from_numpy(train_set.colour)
+    iou = torch.from_numpy(train_set.iou)
+    counts = torch.bincount(category[category != IGNORE], minlength=len(categories)).float()
+    weights = (counts.sum() / counts.clamp(min=1.0)).sqrt()
+    weights = weights / weights[counts > 0].mean()
+    steps_per_epoch = math.ceil(len(crops) / config.batch_size)
+    optimiser = torch.optim.AdamW(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(
+        optimiser, max_lr=config.learning_rate, total_steps=config.epochs * steps_per_epoch, pct_start=0.15
+    )
+    net.train()
+    for _ in range(config.epochs):
+        order = torch.randperm(len(crops), generator=generator)
+        for start in range(0, len(crops), config.batch_size):
+            index = order[start : start + config.batch_size]
+            x = _augment(crops[index].float() / 255.0, generator) * 2.0 - 1.0
+            category_logits, colour_logits, iou_logit = net(x)
+            loss = F.cross_entropy(category_logits, category[index], weight=weights, ignore_index=IGNORE)
+            if (colour[index] != IGNORE).any():
+                loss = loss + F.cross_entropy(colour_logits, colour[index], ignore_index=IGNORE)
+            loss = loss + F.binary_cross_entropy_with_logits(iou_logit, iou[index])
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            schedule.step()
+        if progress is not None:
+            progress[0].advance(progress[1])
+    return net.eval()
+
+
+def evaluate(net, val_set) -> dict:
+    """Validation accuracy per category (background included), colour accuracy, IoU error.
+
+    Returns:
+        ``{"categories": {name: (correct, total)}, "colour": (correct, total), "iou_mae": float,
+        "category_accuracy": float, "colour_accuracy": float}``.
+    """
+    import torch
+
+    from grounding_service.lite.dataset import IGNORE
+    from grounding_service.lite.model import to_input
+
+    categories, _ = model_classes()
+    with torch.inference_mode():
+        outputs = [net(to_input(val_set.crops[i : i + 1024])) for i in range(0, len(val_set), 1024)]
+    predicted = torch.cat([o[0] for o in outputs]).argmax(1).numpy()
+    colour_predicted = torch.cat([o[1] for o in outputs]).argmax(1).numpy()
+    iou_predicted = torch.sigmoid(torch.cat([o[2] for o in outputs])).numpy()
+    per_category = {}
+    for k, name in enumerate(categories):
+        members = val_set.category == k
+        per_category[name] = (int((predicted[members] == k).sum()), int(members.sum()))
+    labelled = val_set.category != IGNORE
+    objects = val_set.colour != IGNORE
+    return {
+        "categories": per_category,
+        "category_accuracy": float((predicted[labelled] == val_set.category[labelled]).mean()),
+        "colour": (int((colour_predicted[objects] == val_set.colour[objects]).sum()), int(objects.sum())),
+        "colour_accuracy": float((colour_predicted[objects] == val_set.colour[objects]).mean()),
+        "iou_mae": float(np.abs(iou_predicted - val_set.iou).mean()),
+    }
+
+
+def report_table(metrics: dict):
+    """A rich table of :func:`evaluate`'s metrics."""
+    from rich.table import Table
+
+    table = Table(title="lite crop model: validation (held-out scenes)")
+    table.add_column("class")
+    table.add_column("crops", justify="right")
+    table.add_column("accuracy", justify="right")
+    for name, (correct, total) in metrics["categories"].items():
+        table.add_row(name, str(total), f"{correct / total:.1%}" if total else "-")
+    correct, total = metrics["colour"]
+    table.add_row("[b]all categories[/b]", "", f"{metrics['category_accuracy']:.1%}")
+    table.add_row("[b]colour (objects)[/b]", str(total), f"{metrics['colour_accuracy']:.1%}")
+    table.add_row("[b]IoU head, mean abs error[/b]", "", f"{metrics['iou_mae']:.3f}")
+    return table
+
+
+def run(config: TrainLiteConfig) -> dict:
+    """Render, train, validate and save: the whole ``sgnav models train-lite`` command.
+
+    Returns:
+        The validation metrics (also stored in the weights file's metadata).
+    """
+    import torch
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from grounding_service.lite.model import save_model
+
+    torch.set_num_threads(config.threads)
+    console = Console(stderr=True)
+    n_val = max(1, round(config.frames * config.val_fraction))
+    started = time.perf_counter()
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console) as progress:
+        task = progress.add_task("render train frames", total=config.frames)
+        train_set = render_crops(config.frames, "train", config, (progress, task))
+        task = progress.add_task("render val frames", total=n_val)
+        val_set = render_crops(n_val, "val", config, (progress, task))
+        task = progress.add_task(f"train ({len(train_set)} crops)", total=config.epochs)
+        net = fit(train_set, config, (progress, task))
+    metrics = evaluate(net, val_set)
+    console.print(report_table(metrics))
+    categories, colours = model_classes()
+    metadata = {
+        "frames": config.frames,
+        "seed": config.seed,
+        "epochs": config.epochs,
+        "train_crops": len(train_set),
+        "val_crops": len(val_set),
+        "category_accuracy": metrics["category_accuracy"],
+        "colour_accuracy": metrics["colour_accuracy"],
+    }
+    save_model(net, categories, colours, Path(config.out), metadata)
+    console.print(
+        f"saved {config.out} ({Path(config.out).stat().st_size / 1024:.0f} KiB) "
+        f"in {time.perf_counter() - started:.0f} s"
+    )
+    return metrics
