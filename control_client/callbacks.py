@@ -1,0 +1,152 @@
+"""Training callbacks: episode outcomes (TensorBoard + budget), progress bar, periodic checkpoints."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import Counter, deque
+from pathlib import Path
+from typing import Any
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+#: Episode outcomes the environment reports (``info["outcome"]`` at episode end).
+OUTCOMES: tuple[str, ...] = ("success", "collision", "wrong_target", "out_of_bounds", "timeout")
+#: Episodes in the rolling window of the logged outcome rates.
+OUTCOME_WINDOW = 100
+
+
+class EpisodeOutcomeCallback(BaseCallback):
+    """Counts finished episodes and their outcomes; logs rolling rates; stops at an episode budget.
+
+    Args:
+        max_episodes: Stop training once this many episodes (all envs together) have finished; None: no limit.
+        start_episodes: Episodes already done before this run (when resuming).
+    """
+
+    def __init__(self, max_episodes: int | None = None, start_episodes: int = 0) -> None:
+        super().__init__()
+        self.max_episodes = max_episodes
+        self.episodes = int(start_episodes)
+        self.totals: Counter[str] = Counter()
+        self.recent: deque[str] = deque(maxlen=OUTCOME_WINDOW)
+        self.recent_by_task: dict[int, deque[str]] = {}
+
+    def _on_step(self) -> bool:
+        for info, done in zip(self.locals["infos"], self.locals["dones"], strict=True):
+            outcome = info.get("outcome")
+            if not done or outcome is None:
+                continue
+            self.episodes += 1
+            self.totals[outcome] += 1
+            self.recent.append(outcome)
+            task = int(info.get("task", 0))
+            self.recent_by_task.setdefault(task, deque(maxlen=OUTCOME_WINDOW)).append(outcome)
+        if self.recent:
+            for outcome in OUTCOMES:
+                self.logger.record(f"outcome/{outcome}_rate", self.recent.count(outcome) / len(self.recent))
+            for task, recent in self.recent_by_task.items():
+                self.logger.record(f"outcome/task{task}_success_rate", recent.count("success") / len(recent))
+            self.logger.record("outcome/episodes", self.episodes)
+        return self.max_episodes is None or self.episodes < self.max_episodes
+
+    def success_rate(self) -> float:
+        """Success rate over the last :data:`OUTCOME_WINDOW` episodes (0 before any)."""
+        return self.recent.count("success") / len(self.recent) if self.recent else 0.0
+
+
+class RichProgressCallback(BaseCallback):
+    """A rich progress bar over the budget (timesteps or episodes) with the rolling success rate."""
+
+    def __init__(self, outcomes: EpisodeOutcomeCallback, total: int, unit: str, label: str) -> None:
+        super().__init__()
+        self.outcomes = outcomes
+        self.total = total
+        self.unit = unit
+        self.label = label
+        self._progress: Any = None
+        self._task: Any = None
+
+    def _on_training_start(self) -> None:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self._progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn(f"{self.unit}"),
+            TextColumn("success {task.fields[success]:.0%}"),
+            TimeRemainingColumn(),
+        )
+        self._progress.start()
+        self._task = self._progress.add_task(
+            self.label, total=self.total, completed=self._done(), success=0.0
+        )
+
+    def _done(self) -> int:
+        return self.outcomes.episodes if self.unit == "episodes" else self.num_timesteps
+
+    def _on_step(self) -> bool:
+        if self.n_calls % 20 == 0:
+            self._progress.update(self._task, completed=self._done(), success=self.outcomes.success_rate())
+        return True
+
+    def _on_training_end(self) -> None:
+        if self._progress is not None:
+            self._progress.update(self._task, completed=self._done(), success=self.outcomes.success_rate())
+            self._progress.stop()
+
+
+class PeriodicCheckpointCallback(BaseCallback):
+    """Saves the full model (optimizer included) every ``every`` timesteps, with a resume sidecar.
+
+    Files: ``{directory}/step_{timesteps:09d}.zip`` and ``.json`` (timesteps and episodes so far),
+    each written to a temporary name first and renamed, so an interrupted save leaves no broken file.
+    """
+
+    def __init__(self, directory: Path, every: int, outcomes: EpisodeOutcomeCallback) -> None:
+        super().__init__()
+        self.directory = Path(directory)
+        self.every = max(1, int(every))
+        self.outcomes = outcomes
+        self._last = 0
+
+    def _on_training_start(self) -> None:
+        self._last = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps - self._last >= self.every:
+            self.save()
+        return True
+
+    def save(self) -> Path:
+        """Write a checkpoint now; returns its path."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self._last = self.num_timesteps
+        stem = self.directory / f"step_{self.num_timesteps:09d}"
+        tmp = stem.with_name(stem.name + ".tmp.zip")
+        self.model.save(tmp)
+        os.replace(tmp, stem.with_suffix(".zip"))
+        write_json_atomic(
+            stem.with_suffix(".json"),
+            {"timesteps": int(self.num_timesteps), "episodes": int(self.outcomes.episodes)},
+        )
+        return stem.with_suffix(".zip")
+
+
+def latest_checkpoint(directory: Path) -> tuple[Path, dict[str, int]] | None:
+    """The newest ``step_*.zip`` in ``directory`` with its sidecar, or None."""
+    candidates = sorted(Path(directory).glob("step_*.zip")) if Path(directory).is_dir() else []
+    for path in reversed(candidates):
+        sidecar = path.with_suffix(".json")
+        if sidecar.is_file():
+            return path, json.loads(sidecar.read_text(encoding="utf-8"))
+    return None
+
+
+def write_json_atomic(path: Path, data: object) -> None:
+    """Write JSON to ``path`` through a temporary file and ``os.replace``."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    os.replace(tmp, path)

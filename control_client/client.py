@@ -1,0 +1,519 @@
+"""The runtime control client: camera and state from Zenoh, policy at control rate, commands out.
+
+Grounding runs beside the loop, never in it: every ``refresh_every`` control steps the newest frame goes
+to the grounding link (HTTP or in-process) if no request is in flight; whenever a result lands it
+replaces the cached z_t, aged by the control steps since its frame was taken. Every step the cache ages
+by one step (``grounding_service.state.age_state``): a slow, erroring or dead grounding server thus
+ages z_t out to the null state while the policy keeps running. After ``safe_stop_after_s`` without a
+valid target the client commands zero speed and says so; it resumes as soon as a target is grounded.
+
+Two modes:
+
+* real time (default): a fixed-rate loop (``rate_hz``) that answers the newest vehicle state;
+* lockstep: exactly one command per simulator state (the simulator steps once per command), grounding
+  on refresh steps is awaited, and time is the simulator's: episodes are deterministic.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import signal
+import threading
+import time
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from control_client.grounding_link import GroundingLink, make_link
+from control_client.methods import GROUNDING_FRAME_SIZE, VISION_IMAGE_SIZE
+from services import contract as c
+from services.bus import BusConfig
+
+log = logging.getLogger("sgnav.control")
+#: Sleep between polls while waiting for the next simulator state in lockstep (s).
+LOCKSTEP_POLL_S = 0.0005
+#: z_t slot index of chi (valid target) and the threshold for "valid".
+CHI = c.Z_FIELDS.index("chi")
+
+
+class ControlConfig(BaseModel):
+    """Configuration of ``sgnav control run``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    description: str = Field(min_length=1, max_length=2000, description="The operator's target description")
+    vehicle: str = Field(c.DEFAULT_VEHICLE, pattern=c.VEHICLE_ID_PATTERN)
+    grounding: str = Field("inproc", description="'inproc' or the grounding server's URL")
+    grounding_timeout_s: float = Field(2.0, gt=0, description="Per-request timeout (s)")
+    grounding_token: str | None = None
+    rate_hz: float = Field(10.0, gt=0, le=200, description="Control rate (Hz), real-time mode")
+    refresh_every: int = Field(5, ge=1, description="Control steps between grounding requests")
+    max_age_steps: int = Field(10, ge=1, description="Cache age (control steps) after which z_t is null")
+    safe_stop_after_s: float = Field(
+        3.0, gt=0, description="Time without a valid target before a safe stop (s)"
+    )
+    ground_size: tuple[int, int] | None = Field(
+        GROUNDING_FRAME_SIZE, description="Frames are resized to this (W, H) before grounding, as in training"
+    )
+    method: Literal["sgnav", "no_target", "vision_only"] = "sgnav"
+    seed: int = Field(0, ge=0, description="Policy seed (which checkpoint)")
+    checkpoint_dir: Path | None = None
+    lockstep: bool = False
+    frame_timeout_s: float = Field(2.0, gt=0, description="Lockstep: wait for a refresh step's frame (s)")
+    state_timeout_s: float = Field(1.0, gt=0, description="Real time: state older than this is stale (s)")
+    max_steps: int | None = Field(None, ge=1, description="Stop after this many commands (tests, benchmarks)")
+    bus: BusConfig = Field(default_factory=BusConfig)
+
+
+class ControlClient:
+    """See the module docstring. ``run()`` blocks until ``stop()``, a signal, or ``max_steps``.
+
+    Args:
+        config: The client's configuration.
+        model: A PPO model to use instead of loading the checkpoint (tests, benchmarks).
+        link: A grounding link to use instead of building one from ``config.grounding``.
+    """
+
+    def __init__(self, config: ControlConfig, model: Any = None, link: GroundingLink | None = None) -> None:
+        from control_client.runner import PolicyRunner
+
+        self.config = config
+        if model is None:
+            from control_client.policies import load_policy
+
+            model = load_policy(config.method, config.seed, config.checkpoint_dir)
+        self.runner = PolicyRunner(model)
+        self.uses_grounding = config.method == "sgnav"
+        self.link = (
+            link
+            if link is not None or not self.uses_grounding
+            else make_link(config.grounding, config.grounding_timeout_s, config.grounding_token)
+        )
+        self.description = config.description
+        self.session = config.vehicle
+        self._stop = threading.Event()
+        self._events: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self._z = c.null_target_state()
+        self._image: np.ndarray | None = None
+        self._pending: Future | None = None
+        self._pending_step = 0
+        self._step = 0
+        self._state: c.VehicleState | None = None
+        self._state_t = 0.0
+        self._answered_seq = -1
+        self._frame: tuple[c.FrameHeader, np.ndarray] | None = None
+        self._frame_raw: bytes | None = None
+        self._last_valid: float | None = None
+        self._episode_step: int | None = None
+        self._safe_stopped = False
+        self._state_stale = False
+        self._last_error = ""
+        self._publisher: Any = None
+        #: Counters and the actual control periods (s), for tests and the benchmark.
+        self.stats: dict[str, Any] = {
+            "commands": 0,
+            "grounded": 0,
+            "grounding_errors": 0,
+            "safe_stops": 0,
+            "resumed": 0,
+            "busy_refreshes": 0,
+            "periods_s": [],
+            "act_s": [],
+        }
+
+    # ------------------------------------------------------------------ public
+    def stop(self) -> None:
+        """Ask the loop to finish (thread- and signal-safe)."""
+        self._stop.set()
+
+    def run(self) -> dict[str, Any]:
+        """Connect, run the loop, then send a final zero-speed command and close everything."""
+        import zenoh
+
+        restore = self._install_signals()
+        try:
+            session = self._open_bus(zenoh)
+            if session is None:
+                return self.stats
+            try:
+                self._declare(session, zenoh)
+                log.info(
+                    "control %s: %s policy seed %d, grounding %s, %s",
+                    self.config.vehicle,
+                    self.config.method,
+                    self.config.seed,
+                    self.config.grounding if self.uses_grounding else "none",
+                    "lockstep" if self.config.lockstep else f"{self.config.rate_hz:g} Hz",
+                )
+                self._new_episode(None if self.config.lockstep else self._clock())
+                if self.config.lockstep:
+                    self._run_lockstep()
+                else:
+                    self._run_realtime()
+            finally:
+                self._publish(0.0, 0.0, "shutdown")
+                log.info(
+                    "control %s: stopped after %d commands; final zero-speed command sent",
+                    self.config.vehicle,
+                    self.stats["commands"],
+                )
+                session.close()
+        finally:
+            if self.link is not None:
+                self.link.close()
+            restore()
+        return self.stats
+
+    # ------------------------------------------------------------------ bus
+    def _open_bus(self, zenoh: Any) -> Any:
+        """Open the Zenoh session, retrying every second until it opens or the client is stopped."""
+        while not self._stop.is_set():
+            try:
+                return zenoh.open(self.config.bus.to_zenoh())
+            except Exception as error:  # noqa: BLE001 - zenoh raises its own ZError
+                log.warning(
+                    "control %s: cannot open the Zenoh session (%s); retrying", self.config.vehicle, error
+                )
+                self._stop.wait(1.0)
+        return None
+
+    def _declare(self, session: Any, zenoh: Any) -> None:
+        v = self.config.vehicle
+        ring = zenoh.handlers.RingChannel
+        self._camera = session.declare_subscriber(c.camera_key(v), ring(1))
+        self._states = session.declare_subscriber(c.state_key(v), ring(1))
+        put = self._events.put
+        session.declare_subscriber(c.episode_key(v), lambda s: put(("episode", s.payload.to_bytes())))
+        session.declare_subscriber(c.description_key(v), lambda s: put(("description", s.payload.to_bytes())))
+        session.liveliness().declare_subscriber(
+            c.sim_liveliness_key(v), lambda s: put(("sim_alive", s.kind == zenoh.SampleKind.PUT))
+        )
+        # Lockstep must not lose a command (the simulator waits for it); real time must never block.
+        congestion = zenoh.CongestionControl.BLOCK if self.config.lockstep else zenoh.CongestionControl.DROP
+        self._publisher = session.declare_publisher(c.command_key(v), congestion_control=congestion)
+        self._token = session.liveliness().declare_token(c.control_liveliness_key(v))
+
+    def _drain(self) -> None:
+        """Take the newest state and frame (ring buffers of one) and handle queued events."""
+        sample = self._states.try_recv()
+        if sample is not None:
+            try:
+                self._state = c.decode_message(c.VehicleState, sample.payload.to_bytes())
+                self._state_t = self._clock()
+            except c.ContractError as error:
+                log.warning("control: dropped a bad state message: %s", error)
+        sample = self._camera.try_recv()
+        if sample is not None:
+            self._frame_raw = sample.payload.to_bytes()
+            self._frame = None
+        while True:
+            try:
+                kind, payload = self._events.get_nowait()
+            except queue.Empty:
+                break
+            self._on_event(kind, payload)
+
+    def _on_event(self, kind: str, payload: Any) -> None:
+        if kind == "sim_alive":
+            log.info(
+                "control %s: simulator peer %s", self.config.vehicle, "up" if payload else "lost; waiting"
+            )
+            return
+        try:
+            if kind == "episode":
+                event = c.decode_message(c.EpisodeEvent, payload)
+                if event.event == "reset" and not self.config.lockstep:
+                    log.info(
+                        "control %s: new episode (task %s, seed %s)",
+                        self.config.vehicle,
+                        event.task,
+                        event.seed,
+                    )
+                    self._new_episode(self._clock())
+            elif kind == "description":
+                self.description = c.decode_message(c.DescriptionMessage, payload).description
+                log.info("control %s: new description %r", self.config.vehicle, self.description)
+                self._new_episode(None if self.config.lockstep else self._clock())
+        except c.ContractError as error:
+            log.warning("control: dropped a bad %s message: %s", kind, error)
+
+    def _frame_image(self) -> tuple[c.FrameHeader, np.ndarray] | None:
+        """The newest frame, decoded on first use."""
+        if self._frame is None and self._frame_raw is not None:
+            try:
+                self._frame = c.decode_frame(self._frame_raw)
+            except c.ContractError as error:
+                log.warning("control: dropped a bad frame: %s", error)
+                self._frame_raw = None
+        return self._frame
+
+    # ------------------------------------------------------------------ loops
+    def _run_realtime(self) -> None:
+        period = 1.0 / self.config.rate_hz
+        next_t = time.perf_counter()
+        last_t: float | None = None
+        while not self._stop.is_set():
+            now = time.perf_counter()
+            if last_t is not None:
+                self.stats["periods_s"].append(now - last_t)
+            last_t = now
+            self._drain()
+            self._realtime_step(self._clock())
+            if self._done():
+                return
+            next_t += period
+            delay = next_t - time.perf_counter()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.perf_counter()  # overran: start the next period now rather than bursting
+
+    def _realtime_step(self, now: float) -> None:
+        self._poll_grounding(now)
+        if self.uses_grounding and self._step % self.config.refresh_every == 0:
+            frame = self._frame_image()
+            if frame is not None:
+                self._submit(frame[1])
+        if self.config.method == "vision_only" and self._step % self.config.refresh_every == 0:
+            self._update_image()
+        self._step += 1
+        state = self._state
+        stale = state is None or now - self._state_t > self.config.state_timeout_s
+        if stale != self._state_stale:
+            self._state_stale = stale
+            if stale:
+                log.warning(
+                    "control %s: no vehicle state for %.1f s; holding commands",
+                    self.config.vehicle,
+                    self.config.state_timeout_s,
+                )
+            else:
+                log.info("control %s: vehicle state back", self.config.vehicle)
+        if not stale:
+            self._check_episode(state, now)
+            self._command(state, now)
+
+    def _run_lockstep(self) -> None:
+        while not self._stop.is_set():
+            self._drain()
+            state = self._state
+            if state is None or state.seq == self._answered_seq or state.done:
+                self._stop.wait(LOCKSTEP_POLL_S)
+                continue
+            now = float(state.stamp_s)
+            if not self._check_episode(state, now):
+                self._age(1)
+            if state.episode_step % self.config.refresh_every == 0:
+                if self.uses_grounding:
+                    self._ground_now(state)
+                if self.config.method == "vision_only":
+                    self._wait_frame(state)
+                    self._update_image()
+            self._answered_seq = state.seq
+            self._command(state, now)
+            if self._done():
+                return
+
+    def _check_episode(self, state: c.VehicleState, now: float) -> bool:
+        """A state whose episode step went back (to 0) starts a new episode; True if it did."""
+        previous, self._episode_step = self._episode_step, state.episode_step
+        if previous is None or state.episode_step >= previous:
+            return False
+        self._new_episode(now, wait=self.config.lockstep)
+        return True
+
+    def _done(self) -> bool:
+        return self.config.max_steps is not None and self.stats["commands"] >= self.config.max_steps
+
+    # ------------------------------------------------------------------ grounding and z_t
+    def _new_episode(self, now: float | None, wait: bool = False) -> None:
+        """Clear the cache, the step counter and the grounder's session (``wait``: until it is cleared)."""
+        self._z = c.null_target_state()
+        self._step = 0
+        self._last_valid = now
+        self._pending = None
+        self._image = None
+        if self.link is not None:
+            done = self.link.reset_session(self.session)
+            if wait and done is not None:
+                try:
+                    done.result(timeout=self.config.grounding_timeout_s)
+                except Exception:  # noqa: BLE001 - the server may be down: grounding then fails and ages
+                    pass
+
+    def _age(self, steps: int) -> None:
+        from grounding_service.state import age_state
+
+        self._z = age_state(self._z, steps, self.config.max_age_steps)
+
+    def _submit(self, image: np.ndarray) -> None:
+        if self._pending is not None:
+            self.stats["busy_refreshes"] += 1
+            return
+        self._pending = self.link.submit(self._resize(image), self.description, self.session)
+        self._pending_step = self._step
+
+    def _resize(self, image: np.ndarray) -> np.ndarray:
+        size = self.config.ground_size
+        if size is None or (image.shape[1], image.shape[0]) == tuple(size):
+            return image
+        import cv2
+
+        return cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
+
+    def _poll_grounding(self, now: float) -> None:
+        """Age the cache one step; take a finished grounding result if there is one."""
+        self._age(1)
+        if self._pending is None or not self._pending.done():
+            return
+        future, self._pending = self._pending, None
+        self._take(future, self._step - self._pending_step)
+
+    def _take(self, future: Future, steps_old: int) -> None:
+        from grounding_service.state import age_state
+
+        try:
+            result = future.result(timeout=0)
+        except Exception as error:  # noqa: BLE001 - any grounding failure just leaves the cache to age
+            self.stats["grounding_errors"] += 1
+            message = str(error).splitlines()[0] if str(error) else type(error).__name__
+            if message != self._last_error:
+                log.warning("control %s: grounding failed (%s); z_t ages out", self.config.vehicle, message)
+                self._last_error = message
+            return
+        if self._last_error:
+            log.info("control %s: grounding answers again", self.config.vehicle)
+            self._last_error = ""
+        self.stats["grounded"] += 1
+        self._z = age_state(
+            np.asarray(result.z_t, dtype=np.float32), max(0, steps_old), self.config.max_age_steps
+        )
+
+    def _ground_now(self, state: c.VehicleState) -> None:
+        """Lockstep refresh: ground this step's frame and wait for the answer (bounded by the timeout)."""
+        frame = self._wait_frame(state)
+        if frame is None:
+            log.warning(
+                "control %s: no frame for state %d within %.1f s",
+                self.config.vehicle,
+                state.seq,
+                self.config.frame_timeout_s,
+            )
+            return
+        future = self.link.submit(self._resize(frame[1]), self.description, self.session)
+        try:
+            future.result(timeout=self.config.grounding_timeout_s + 1.0)
+        except Exception:  # noqa: BLE001 - reported by _take
+            pass
+        self._take(future, 0)
+
+    def _wait_frame(self, state: c.VehicleState) -> tuple[c.FrameHeader, np.ndarray] | None:
+        """Lockstep: the frame of this state (the simulator publishes both with the same ``seq``)."""
+        deadline = time.monotonic() + self.config.frame_timeout_s
+        while not self._stop.is_set():
+            frame = self._frame_image()
+            if frame is not None and frame[0].seq >= state.seq:
+                return frame
+            if time.monotonic() > deadline:
+                return None
+            self._stop.wait(LOCKSTEP_POLL_S)
+            sample = self._camera.try_recv()
+            if sample is not None:
+                self._frame_raw, self._frame = sample.payload.to_bytes(), None
+        return None
+
+    def _update_image(self) -> None:
+        """Vision-Only: the newest frame at the policy's image size, channels first."""
+        frame = self._frame_image()
+        if frame is None:
+            return
+        import cv2
+
+        small = cv2.resize(frame[1], VISION_IMAGE_SIZE, interpolation=cv2.INTER_AREA)
+        self._image = np.ascontiguousarray(small.transpose(2, 0, 1))
+
+    # ------------------------------------------------------------------ commands
+    def _observation(self, state: c.VehicleState) -> np.ndarray | dict[str, np.ndarray]:
+        o_env = np.asarray(state.o_env, dtype=np.float32)
+        if o_env.shape[0] != self.runner.o_env_dim:
+            raise c.ContractError(
+                f"VehicleState.o_env has {o_env.shape[0]} values, the policy expects {self.runner.o_env_dim}"
+            )
+        if self.runner.is_dict:
+            image = self._image
+            if image is None:
+                image = np.zeros((3, VISION_IMAGE_SIZE[1], VISION_IMAGE_SIZE[0]), dtype=np.uint8)
+            return {"state": o_env, "image": image}
+        return np.concatenate([o_env, self._z]).astype(np.float32)
+
+    def _command(self, state: c.VehicleState, now: float) -> None:
+        if self.uses_grounding:
+            if self._last_valid is None:
+                self._last_valid = now
+            if self._z[CHI] >= 0.5:
+                self._last_valid = now
+                if self._safe_stopped:
+                    self._safe_stopped = False
+                    self.stats["resumed"] += 1
+                    log.info("control %s: target grounded again; resuming", self.config.vehicle)
+            elif not self._safe_stopped and now - self._last_valid > self.config.safe_stop_after_s:
+                self._safe_stopped = True
+                self.stats["safe_stops"] += 1
+                log.warning(
+                    "control %s: SAFE STOP: no valid target for %.1f s; commanding zero speed",
+                    self.config.vehicle,
+                    self.config.safe_stop_after_s,
+                )
+        if self._safe_stopped:
+            self._publish(0.0, 0.0, "safe_stop", state.seq)
+            return
+        try:
+            observation = self._observation(state)
+        except c.ContractError as error:
+            log.error("control %s: %s", self.config.vehicle, error)
+            self._publish(0.0, 0.0, "safe_stop", state.seq)
+            return
+        started = time.perf_counter()
+        action = self.runner.act(observation)
+        self.stats["act_s"].append(time.perf_counter() - started)
+        self._publish(float(action[0]), float(action[1]), "policy", state.seq)
+
+    def _publish(self, delta: float, v_cmd: float, source: str, seq: int | None = None) -> None:
+        if self._publisher is None:
+            return
+        if seq is None:
+            seq = self._state.seq if self._state is not None else 0
+        command = c.Command(vehicle=self.config.vehicle, seq=seq, delta=delta, v_cmd=v_cmd, source=source)
+        self._publisher.put(c.encode_message(command))
+        self.stats["commands"] += 1
+
+    # ------------------------------------------------------------------ misc
+    @staticmethod
+    def _clock() -> float:
+        return time.monotonic()
+
+    def _install_signals(self) -> Any:
+        """SIGINT/SIGTERM stop the loop (main thread only); returns a function restoring the old handlers."""
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+        previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+        for sig in previous:
+            signal.signal(sig, lambda *_: self.stop())
+
+        def restore() -> None:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+        return restore
+
+
+def run_control(config: ControlConfig) -> dict[str, Any]:
+    """``sgnav control run``: build the client and run it until stopped."""
+    import torch
+
+    torch.set_num_threads(1)
+    return ControlClient(config).run()

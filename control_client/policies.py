@@ -1,0 +1,216 @@
+"""Policies of the four methods: environment set-up, network shapes, and safe checkpoint loading.
+
+Checkpoints are stable-baselines3 PPO zips. A zip holds ``data`` (JSON; non-JSON entries such as the
+observation space are cloudpickle blobs) and the weights (``policy.pth``, a torch state dict).
+:func:`safe_load` never unpickles: every cloudpickle entry is replaced by an object rebuilt from this
+code (spaces, policy class and keyword arguments), and the weights are read with
+``torch.load(weights_only=True)``. A tampered zip can therefore carry wrong numbers, not code.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import zipfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from control_client.methods import VISION_IMAGE_SIZE, check_method, spec_for
+from services.errors import ConfigError, ModelNotFoundError
+
+if TYPE_CHECKING:
+    import gymnasium
+    from stable_baselines3 import PPO
+
+    from sim_service.env import EnvConfig, HarbourEnv
+
+#: Shipped checkpoints: ``{method}_seed{seed}.zip`` and ``manifest.json``.
+CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+#: Hidden layers of the policy and value networks (paper/authors: 256-256 tanh).
+NET_ARCH: tuple[int, ...] = (256, 256)
+#: Width of the Vision-Only image embedding (after the small CNN).
+CNN_FEATURES = 128
+
+
+def checkpoint_name(method: str, seed: int) -> str:
+    """File name of a checkpoint, e.g. ``sgnav_seed0.zip``."""
+    return f"{check_method(method)}_seed{int(seed)}.zip"
+
+
+def env_config_for(method: str, **overrides: Any) -> EnvConfig:
+    """The environment configuration ``method`` trains and runs with.
+
+    Args:
+        method: One of ``METHODS``; Vision-Only gets ``observation="image"`` at 84x84, the others
+            ``observation="vector"``.
+        **overrides: Any ``EnvConfig`` field (e.g. ``layout="B"``, ``tasks=(3,)``, ``distractors="all"``).
+    """
+    from services.config import validate
+    from sim_service.env import EnvConfig
+
+    spec = spec_for(method)
+    data: dict[str, Any] = {"observation": spec.observation}
+    if spec.observation == "image":
+        data["image_size"] = VISION_IMAGE_SIZE
+    data.update(overrides)
+    return validate(EnvConfig, data, f"environment of method {method!r}")
+
+
+def make_env(method: str, seed: int, grounder: Any = None, **env_overrides: Any) -> HarbourEnv:
+    """A ``HarbourEnv`` wired with ``method``'s target-state source.
+
+    Args:
+        method: One of ``METHODS``.
+        seed: Seeds the action and observation spaces; episodes are seeded by ``reset(seed=...)``.
+        grounder: A ``grounding_service.Grounder`` to share (SGNav only; one is built if None).
+        **env_overrides: ``EnvConfig`` fields, see :func:`env_config_for`.
+    """
+    from control_client.sources import make_source
+    from sim_service.env import HarbourEnv
+
+    config = env_config_for(method, **env_overrides)
+    source = make_source(method, grounder=grounder)
+    if source is not None:
+        _check_refresh(config, source)
+    env = HarbourEnv(config, target_source=source)
+    env.action_space.seed(int(seed))
+    env.observation_space.seed(int(seed))
+    return env
+
+
+def _check_refresh(config: EnvConfig, source: Any) -> None:
+    """The env's refresh interval must match the cache's steps per refresh, or ages would be wrong."""
+    cache_config = getattr(source, "config", None) or getattr(
+        getattr(source, "grounder", None), "config", None
+    )
+    steps = getattr(cache_config, "steps_per_refresh", config.refresh_interval)
+    if int(steps) != int(config.refresh_interval):
+        raise ConfigError(
+            f"refresh_interval = {config.refresh_interval} but the grounding cache assumes "
+            f"steps_per_refresh = {steps}: set both to the same number of control steps"
+        )
+
+
+def policy_kwargs_for(method: str) -> dict[str, Any]:
+    """SB3 ``policy_kwargs``: 256-256 tanh actor and critic; a small CNN for Vision-Only images."""
+    import torch.nn as nn
+
+    kwargs: dict[str, Any] = {
+        "net_arch": {"pi": list(NET_ARCH), "vf": list(NET_ARCH)},
+        "activation_fn": nn.Tanh,
+    }
+    if spec_for(method).observation == "image":
+        from control_client.vision import StateImageExtractor
+
+        kwargs["features_extractor_class"] = StateImageExtractor
+        kwargs["features_extractor_kwargs"] = {"cnn_features": CNN_FEATURES}
+    return kwargs
+
+
+@functools.lru_cache(maxsize=8)
+def spaces_for(method: str) -> tuple[gymnasium.Space, gymnasium.Space]:
+    """(observation space, action space) of ``method``'s environment, read from a fresh env."""
+    from sim_service.env import HarbourEnv
+
+    env = HarbourEnv(env_config_for(method))
+    try:
+        return env.observation_space, env.action_space
+    finally:
+        env.close()
+
+
+def checkpoint_path(method: str, seed: int, checkpoint_dir: Path | None = None) -> Path:
+    """Where the checkpoint of ``method`` and ``seed`` lives (shipped directory by default)."""
+    return Path(checkpoint_dir or CHECKPOINT_DIR) / checkpoint_name(method, seed)
+
+
+def load_policy(method: str, seed: int, checkpoint_dir: Path | None = None, device: str = "cpu") -> PPO:
+    """Load the trained PPO policy of ``method`` and ``seed`` (safely, see :func:`safe_load`).
+
+    Raises:
+        ModelNotFoundError: No such checkpoint; the message says how to train one.
+    """
+    path = checkpoint_path(method, seed, checkpoint_dir)
+    if not path.is_file():
+        raise ModelNotFoundError(
+            f"no checkpoint for method {method!r} seed {seed} at {path}: train one with "
+            f"`sgnav train --method {method} --seed {seed} --out DIR` and pass that DIR as the checkpoint dir"
+        )
+    return safe_load(path, method, device=device)
+
+
+def safe_load(path: Path, method: str, device: str = "cpu", **overrides: Any) -> PPO:
+    """Load an SB3 PPO zip without unpickling anything from it.
+
+    Args:
+        path: The ``.zip`` file.
+        method: The method it was trained for: decides the spaces, policy class and network shape.
+        device: Torch device.
+        **overrides: Replacements for saved attributes (e.g. ``learning_rate``, ``clip_range`` when the
+            model goes on training; schedules are not restored from the file).
+
+    Raises:
+        ModelNotFoundError: ``path`` is not a readable SB3 zip.
+        ConfigError: Its weights do not fit ``method``'s network.
+    """
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    spec = spec_for(method)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            raw = json.loads(archive.read("data"))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as error:
+        raise ModelNotFoundError(
+            f"{path} is not a stable-baselines3 zip ({error}); retrain or re-download it"
+        ) from None
+    observation_space, action_space = spaces_for(method)
+    from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
+
+    known: dict[str, Any] = {
+        "observation_space": observation_space,
+        "action_space": action_space,
+        "policy_class": MultiInputActorCriticPolicy
+        if spec.policy == "MultiInputPolicy"
+        else ActorCriticPolicy,
+        "policy_kwargs": policy_kwargs_for(method),
+        "learning_rate": 3e-4,
+        "lr_schedule": None,
+        "clip_range": 0.2,
+        "clip_range_vf": None,
+    }
+    known.update(overrides)
+    # Every cloudpickled entry is replaced; those not needed for inference become None.
+    custom = {
+        key: known.get(key)
+        for key, value in raw.items()
+        if isinstance(value, dict) and ":serialized:" in value
+    }
+    custom.update({key: value for key, value in known.items() if key in raw or key in overrides})
+    data, params, _ = load_from_zip_file(path, custom_objects=custom, device=device, print_system_info=False)
+    model = PPO(policy=known["policy_class"], env=None, device=device, _init_setup_model=False)
+    model.__dict__.update(data)
+    model._setup_model()
+    try:
+        model.policy.load_state_dict(params["policy"])
+        if "policy.optimizer" in params:
+            model.policy.optimizer.load_state_dict(params["policy.optimizer"])
+    except (KeyError, RuntimeError, ValueError) as error:
+        first = str(error).splitlines()[0]
+        raise ConfigError(f"{path}: weights do not fit the {method!r} policy network ({first})") from None
+    return model
+
+
+def strip_optimizer(path: Path) -> None:
+    """Rewrite an SB3 zip without its optimizer state (2/3 of an MLP zip), atomically.
+
+    The shipped checkpoints are for inference and evaluation; training resumes from the full
+    periodic checkpoints in the run directory instead.
+    """
+    path = Path(path)
+    tmp = path.with_suffix(".tmp")
+    with zipfile.ZipFile(path) as source, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as target:
+        for item in source.infolist():
+            if item.filename != "policy.optimizer.pth":
+                target.writestr(item, source.read(item.filename))
+    tmp.replace(path)

@@ -1,0 +1,73 @@
+"""A quick deterministic evaluation of a trained policy, run at the end of training.
+
+It is a sanity figure for the run record and the checkpoint manifest (a few episodes a task, episode
+seeds disjoint from training's); the full protocol (100 episodes a task, STA, WTR...) is
+``sgnav eval``'s job.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+#: Episode seeds of the quick evaluation: ``QUICK_EVAL_SEED_BASE + 1000 * task + i``; training's episode
+#: seeds are below 1000 * 1000 + n_envs for every seed < 1000, so the two never meet.
+QUICK_EVAL_SEED_BASE = 5_000_000
+
+
+def run_episode(model: Any, env: Any, seed: int, task: int) -> dict[str, Any]:
+    """Run one deterministic episode; returns the end-of-episode info (outcome, steps, ...)."""
+    obs, info = env.reset(seed=seed, options={"task": task})
+    while True:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            return info
+
+
+def quick_evaluate(
+    model: Any,
+    method: str,
+    episodes_per_task: int,
+    tasks: tuple[int, ...] = (1, 2, 3),
+    grounder: Any = None,
+    **env_overrides: Any,
+) -> dict[str, Any]:
+    """Success rate and outcome counts per task over ``episodes_per_task`` deterministic episodes.
+
+    Args:
+        model: A PPO model (``predict``).
+        method: Its method, which decides the env's observation and target-state source.
+        episodes_per_task: Episodes per task.
+        tasks: Tasks to evaluate.
+        grounder: Grounder to share (SGNav).
+        **env_overrides: ``EnvConfig`` fields (layout, distractors...).
+
+    Returns:
+        ``{"episodes_per_task": n, "task1": {"success_rate": r, "outcomes": {...}, "mean_steps": s}, ...}``.
+    """
+    from rich.progress import Progress
+
+    from control_client.policies import make_env
+
+    env = make_env(method, QUICK_EVAL_SEED_BASE, grounder=grounder, **env_overrides)
+    report: dict[str, Any] = {"episodes_per_task": episodes_per_task, "deterministic": True}
+    try:
+        with Progress(transient=True) as progress:
+            bar = progress.add_task(f"quick eval {method}", total=episodes_per_task * len(tasks))
+            for task in tasks:
+                outcomes: Counter[str] = Counter()
+                steps: list[int] = []
+                for i in range(episodes_per_task):
+                    info = run_episode(model, env, QUICK_EVAL_SEED_BASE + 1000 * task + i, task)
+                    outcomes[str(info.get("outcome", "timeout"))] += 1
+                    steps.append(int(info.get("steps", info.get("step", 0))))
+                    progress.advance(bar)
+                report[f"task{task}"] = {
+                    "success_rate": round(outcomes["success"] / max(1, episodes_per_task), 4),
+                    "outcomes": dict(outcomes),
+                    "mean_steps": round(sum(steps) / max(1, len(steps)), 1),
+                }
+    finally:
+        env.close()
+    return report

@@ -1,0 +1,100 @@
+"""The whole Experiment-1 training set (4 methods x 3 seeds) and the checkpoint manifest."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from control_client.callbacks import write_json_atomic
+from control_client.methods import METHODS
+from control_client.training import TrainConfig, git_commit, run_training
+
+#: Seeds of the paper's protocol.
+SEEDS: tuple[int, ...] = (0, 1, 2)
+MANIFEST = "manifest.json"
+
+
+def _train_quietly(config: TrainConfig, resume: bool) -> dict[str, Any]:
+    """Worker of a parallel run: one training, no live progress bar (several would interleave)."""
+    return run_training(config.model_copy(update={"progress_bar": False}), resume=resume)
+
+
+def run_all(
+    base: TrainConfig,
+    methods: tuple[str, ...] = METHODS,
+    seeds: tuple[int, ...] = SEEDS,
+    parallel: int = 1,
+    resume: bool = False,
+) -> dict[str, Any]:
+    """Train every (method, seed) with ``base``'s settings into ``base.out``; then write the manifest.
+
+    Args:
+        base: Settings shared by all runs (its method and seed are replaced per run).
+        methods: Methods to train; the slowest (SGNav, grounding in the loop) go first.
+        seeds: Seeds per method.
+        parallel: 1 trains one run at a time; 2 runs two processes side by side.
+        resume: Continue each run from its newest periodic checkpoint.
+    """
+    from rich.console import Console
+    from rich.progress import Progress
+
+    console = Console(stderr=True)
+    configs = [base.model_copy(update={"method": m, "seed": s}) for m in methods for s in seeds]
+    if parallel <= 1:
+        for config in configs:
+            record = run_training(config, resume=resume)
+            console.log(_summary(record))
+    else:
+        with (
+            ProcessPoolExecutor(max_workers=parallel, mp_context=get_context("spawn")) as pool,
+            Progress(console=console) as progress,
+        ):
+            bar = progress.add_task(f"Exp-1 training ({parallel} at a time)", total=len(configs))
+            futures = {pool.submit(_train_quietly, config, resume): config for config in configs}
+            for future in as_completed(futures):
+                progress.console.log(_summary(future.result()))
+                progress.advance(bar)
+    return write_manifest(base.out)
+
+
+def _summary(record: dict[str, Any]) -> str:
+    evaluation = record.get("eval", {})
+    rates = " ".join(
+        f"T{key[-1]} {value['success_rate']:.0%}"
+        for key, value in evaluation.items()
+        if key.startswith("task")
+    )
+    return (
+        f"{record['method']} seed {record['seed']}: {record['timesteps']} steps, "
+        f"{record['episodes']} episodes, {record['wall_s']:.0f} s; quick eval {rates or 'n/a'}"
+    )
+
+
+def write_manifest(directory: Path) -> dict[str, Any]:
+    """Collect every run record in ``directory`` into ``manifest.json`` (atomically); returns it."""
+    directory = Path(directory)
+    entries = []
+    for record_path in sorted(directory.glob("*_seed*.json")):
+        record = json.loads(record_path.read_text(encoding="utf-8"))
+        zip_path = record_path.with_suffix(".zip")
+        if not zip_path.is_file():
+            continue
+        entries.append(
+            {
+                "file": zip_path.name,
+                "bytes": zip_path.stat().st_size,
+                **{k: record.get(k) for k in ("method", "seed", "preset", "timesteps", "episodes", "wall_s")},
+                "commit": record.get("commit") or git_commit(),
+                "date": record.get("date")
+                or dt.datetime.fromtimestamp(zip_path.stat().st_mtime, dt.UTC).isoformat(timespec="seconds"),
+                "train_success_rate_last100": record.get("train_success_rate_last100"),
+                "eval": record.get("eval"),
+            }
+        )
+    manifest = {"checkpoints": entries, "written": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")}
+    write_json_atomic(directory / MANIFEST, manifest)
+    return manifest

@@ -1,0 +1,290 @@
+"""PPO training of the four methods (paper section 4.2, Experiment 1): one run per method and seed.
+
+A :class:`TrainConfig` maps onto stable-baselines3's ``PPO`` keyword arguments; everything else
+(outcome logging, the episode budget, progress, periodic checkpoints) is a callback. A run writes::
+
+    {out}/{method}_seed{seed}.zip           final policy (optimizer state stripped: inference only)
+    {out}/{method}_seed{seed}.json          run record: budget used, wall time, quick evaluation
+    {runs_dir}/{method}_seed{seed}/         TensorBoard logs and full periodic checkpoints (resume)
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import functools
+import subprocess
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from control_client.callbacks import write_json_atomic
+from control_client.methods import MethodName, check_method
+from services.config import validate
+from services.errors import ConfigError
+
+#: Total timesteps the run is given when its budget is counted in episodes (the callback stops it).
+_EPISODE_BUDGET_CEILING = 10**9
+
+
+class PPOSettings(BaseModel):
+    """The PPO hyper-parameters (stable-baselines3 names). Defaults: paper / authors' release, with a
+    higher learning rate and more epochs per rollout, which learn this task in far fewer samples."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    learning_rate: float = Field(3e-4, gt=0, le=1)
+    n_steps: int = Field(512, ge=8, description="Rollout length per environment")
+    batch_size: int = Field(256, ge=2)
+    n_epochs: int = Field(10, ge=1)
+    gamma: float = Field(0.99, gt=0, le=1)
+    gae_lambda: float = Field(0.95, ge=0, le=1)
+    clip_range: float = Field(0.2, gt=0, le=1)
+    ent_coef: float = Field(0.001, ge=0)
+    vf_coef: float = Field(0.5, ge=0)
+    max_grad_norm: float = Field(0.5, gt=0)
+
+
+class TrainConfig(BaseModel):
+    """One training run. Exactly one budget applies: ``timesteps`` if set, else ``episodes``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    method: MethodName = "sgnav"
+    seed: int = Field(0, ge=0)
+    preset: str = "paper"
+    timesteps: int | None = Field(None, ge=1)
+    episodes: int | None = Field(9000, ge=1, description="Paper protocol: 9,000 episodes a method")
+    n_envs: int = Field(4, ge=1, le=64)
+    vec_env: Literal["dummy", "subproc"] = "dummy"
+    out: Path = Path("runs/train")
+    runs_dir: Path = Field(Path("runs/train"), description="TensorBoard logs and periodic checkpoints")
+    checkpoint_every: int = Field(20_000, ge=1, description="Timesteps between periodic checkpoints")
+    eval_episodes_per_task: int = Field(20, ge=0, description="Quick deterministic evaluation after training")
+    progress_bar: bool = True
+    tensorboard: bool = True
+    ppo: PPOSettings = Field(default_factory=PPOSettings)
+    env: dict[str, Any] = Field(default_factory=lambda: {"layout": "A", "tasks": [1, 2, 3]})
+
+    @model_validator(mode="after")
+    def _budget(self) -> TrainConfig:
+        if self.timesteps is None and self.episodes is None:
+            raise ValueError("set a budget: timesteps or episodes")
+        return self
+
+    @property
+    def run_name(self) -> str:
+        return f"{self.method}_seed{self.seed}"
+
+
+#: Named budgets. ``paper`` is the protocol of the paper; ``quick`` is what ships (see the README:
+#: 9,000 episodes x 4 methods x 3 seeds is ~25 M steps, far beyond 3 hours on 2 cores); ``ci`` proves
+#: the pipeline end to end in seconds.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {"episodes": 9000, "timesteps": None},
+    "quick": {"timesteps": 150_000, "episodes": None, "checkpoint_every": 25_000},
+    "ci": {
+        "timesteps": 1024,
+        "episodes": None,
+        "n_envs": 2,
+        "checkpoint_every": 512,
+        "eval_episodes_per_task": 1,
+        "ppo": {"n_steps": 256, "batch_size": 128, "n_epochs": 2},
+    },
+}
+
+
+def build_config(preset: str = "paper", base: dict[str, Any] | None = None, **overrides: Any) -> TrainConfig:
+    """A validated :class:`TrainConfig`: preset, then a config file's data, then CLI overrides.
+
+    Raises:
+        ConfigError: Unknown preset or an invalid field (the message names it).
+    """
+    if preset not in PRESETS:
+        raise ConfigError(f"preset {preset!r} is unknown: use one of {', '.join(PRESETS)}")
+    data: dict[str, Any] = {"preset": preset, **_deep_copy(PRESETS[preset])}
+    for layer in (base or {}, {k: v for k, v in overrides.items() if v is not None}):
+        for key, value in layer.items():
+            if key == "ppo" and isinstance(value, dict):
+                data["ppo"] = {**data.get("ppo", {}), **value}
+            else:
+                data[key] = value
+    if "timesteps" in overrides and overrides["timesteps"] is not None:
+        data["episodes"] = None
+    elif "episodes" in overrides and overrides["episodes"] is not None:
+        data["timesteps"] = None
+    if "method" in data:
+        check_method(str(data["method"]))
+    return validate(TrainConfig, data, f"training config (preset {preset!r})")
+
+
+def _deep_copy(data: dict[str, Any]) -> dict[str, Any]:
+    return {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+
+
+def ppo_kwargs(config: TrainConfig) -> dict[str, Any]:
+    """``PPO(...)`` keyword arguments of ``config`` (policy_kwargs from the method's network shape)."""
+    from control_client.policies import policy_kwargs_for
+
+    batch = min(config.ppo.batch_size, config.ppo.n_steps * config.n_envs)
+    return {
+        **config.ppo.model_dump(),
+        "batch_size": batch,
+        "policy_kwargs": policy_kwargs_for(config.method),
+        "seed": config.seed,
+        "device": "cpu",
+        "verbose": 0,
+    }
+
+
+def _make_one(method: str, rank_seed: int, env: dict[str, Any], grounder: Any = None) -> Any:
+    """One monitored env (module level, so SubprocVecEnv can pickle it)."""
+    from stable_baselines3.common.monitor import Monitor
+
+    from control_client.policies import make_env
+
+    return Monitor(make_env(method, rank_seed, grounder=grounder, **env))
+
+
+def make_vec_env(config: TrainConfig, grounder: Any = None) -> Any:
+    """The seeded vectorised training env. With ``dummy`` all envs share one grounder (models load
+    once); ``subproc`` workers build their own."""
+    import torch
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    torch.set_num_threads(1)
+    if config.vec_env == "subproc":
+        factories = [
+            functools.partial(_make_one, config.method, config.seed + i, config.env)
+            for i in range(config.n_envs)
+        ]
+        vec = SubprocVecEnv(factories, start_method="spawn")
+    else:
+        if grounder is None and config.method == "sgnav":
+            from grounding_service.pipeline import Grounder
+
+            grounder = Grounder()
+        factories = [
+            functools.partial(_make_one, config.method, config.seed + i, config.env, grounder)
+            for i in range(config.n_envs)
+        ]
+        vec = DummyVecEnv(factories)
+    return vec
+
+
+def git_commit(repo: Path | None = None) -> str:
+    """The commit the code is at (``unknown`` outside a git checkout)."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=repo or Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None) -> dict[str, Any]:
+    """Train one policy and write its final zip and run record; returns the record.
+
+    Args:
+        config: The run.
+        resume: Continue from the newest periodic checkpoint of this run, if any.
+        grounder: A grounder to share (SGNav with ``dummy`` envs); one is built if None.
+    """
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CallbackList
+    from stable_baselines3.common.utils import set_random_seed
+
+    from control_client.callbacks import (
+        EpisodeOutcomeCallback,
+        PeriodicCheckpointCallback,
+        RichProgressCallback,
+        latest_checkpoint,
+    )
+    from control_client.policies import safe_load, strip_optimizer
+
+    torch.set_num_threads(1)
+    set_random_seed(config.seed)
+    run_dir = config.runs_dir / config.run_name
+    ckpt_dir = run_dir / "checkpoints"
+    if grounder is None and config.method == "sgnav" and config.vec_env == "dummy":
+        from grounding_service.pipeline import Grounder
+
+        grounder = Grounder()
+    vec = make_vec_env(config, grounder)
+    found = latest_checkpoint(ckpt_dir) if resume else None
+    done_steps, done_episodes = 0, 0
+    if found is not None:
+        path, state = found
+        done_steps, done_episodes = int(state["timesteps"]), int(state["episodes"])
+        model = safe_load(
+            path, config.method, learning_rate=config.ppo.learning_rate, clip_range=config.ppo.clip_range
+        )
+        model.set_env(vec)
+    else:
+        tb = str(run_dir / "tensorboard") if config.tensorboard else None
+        from control_client.methods import spec_for
+
+        model = PPO(spec_for(config.method).policy, vec, tensorboard_log=tb, **ppo_kwargs(config))
+    # PPO seeds env i with seed + i, which would replay seed s+1's episodes in seed s's env 1: spread
+    # the seeds apart (env i's first episode: seed * 1000 + i; later resets follow its own RNG).
+    vec.seed(config.seed * 1000 + done_episodes)
+    outcomes = EpisodeOutcomeCallback(config.episodes if config.timesteps is None else None, done_episodes)
+    checkpoints = PeriodicCheckpointCallback(ckpt_dir, config.checkpoint_every, outcomes)
+    callbacks = [outcomes, checkpoints]
+    if config.timesteps is not None:
+        total, unit = config.timesteps, "steps"
+    else:
+        total, unit = int(config.episodes or 0), "episodes"
+    if config.progress_bar:
+        callbacks.append(RichProgressCallback(outcomes, total, unit, config.run_name))
+    remaining = (
+        max(0, config.timesteps - done_steps) if config.timesteps is not None else _EPISODE_BUDGET_CEILING
+    )
+    started = time.perf_counter()
+    if remaining > 0 and (config.timesteps is not None or done_episodes < total):
+        model.learn(
+            remaining,
+            callback=CallbackList(callbacks),
+            tb_log_name="ppo",
+            reset_num_timesteps=found is None,
+        )
+    checkpoints.save()
+    wall_s = time.perf_counter() - started
+    vec.close()
+    config.out.mkdir(parents=True, exist_ok=True)
+    final = config.out / f"{config.run_name}.zip"
+    tmp = config.out / f"{config.run_name}.tmp.zip"
+    model.save(tmp)
+    strip_optimizer(tmp)
+    tmp.replace(final)
+    record: dict[str, Any] = {
+        "method": config.method,
+        "seed": config.seed,
+        "preset": config.preset,
+        "timesteps": int(model.num_timesteps),
+        "episodes": int(outcomes.episodes),
+        "train_outcomes": dict(outcomes.totals),
+        "train_success_rate_last100": round(outcomes.success_rate(), 4),
+        "wall_s": round(wall_s, 1),
+        "commit": git_commit(),
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "n_envs": config.n_envs,
+        "ppo": config.ppo.model_dump(),
+        "env": config.env,
+    }
+    if config.eval_episodes_per_task > 0:
+        from control_client.quick_eval import quick_evaluate
+
+        record["eval"] = quick_evaluate(
+            model, config.method, config.eval_episodes_per_task, grounder=grounder
+        )
+    write_json_atomic(config.out / f"{config.run_name}.json", record)
+    return record
