@@ -1,0 +1,175 @@
+"""Prometheus metrics of one app, and the ASGI middleware that records them and bounds request bodies.
+
+Each app owns its ``CollectorRegistry`` (several apps in one test process do not collide). With
+``--workers N`` every worker process reports its own counts.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Awaitable, Callable, MutableMapping
+from typing import Any
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+
+from grounding_service.server.errors import PayloadTooLargeError, error_body
+
+Scope = MutableMapping[str, Any]
+Message = MutableMapping[str, Any]
+Receive = Callable[[], Awaitable[Message]]
+Send = Callable[[Message], Awaitable[None]]
+ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+
+#: Latency buckets in seconds: 1 ms .. 10 s, dense where the lite backend lives (5-50 ms).
+LATENCY_BUCKETS_S = (
+    0.001,
+    0.0025,
+    0.005,
+    0.0075,
+    0.01,
+    0.015,
+    0.02,
+    0.03,
+    0.05,
+    0.075,
+    0.1,
+    0.25,
+    0.5,
+    1,
+    2.5,
+    10,
+)
+UNMATCHED_ROUTE = "<unmatched>"
+
+
+class Metrics:
+    """The server's Prometheus collectors."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        self.requests = Counter(
+            "sgnav_http_requests",
+            "HTTP requests by route, method and status.",
+            ["route", "method", "status"],
+            registry=self.registry,
+        )
+        self.latency = Histogram(
+            "sgnav_http_request_duration_seconds",
+            "HTTP request latency by route (s).",
+            ["route"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=self.registry,
+        )
+        self.stages = Histogram(
+            "sgnav_grounding_stage_duration_seconds",
+            "Latency of each grounding stage (s).",
+            ["stage"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=self.registry,
+        )
+        self.frames = Counter(
+            "sgnav_grounded_frames",
+            "Frames grounded, by source (http or zenoh).",
+            ["source"],
+            registry=self.registry,
+        )
+        self.inflight = Gauge(
+            "sgnav_http_inflight_requests", "Requests being handled.", registry=self.registry
+        )
+        self.overloaded = Counter(
+            "sgnav_overload_rejections",
+            "Requests refused with 503 because the queue was full.",
+            registry=self.registry,
+        )
+        self.ready = Gauge("sgnav_ready", "1 once the backend is loaded and warmed.", registry=self.registry)
+        self.sessions = Gauge("sgnav_sessions", "Sessions remembered.", registry=self.registry)
+
+    def observe_stages(self, timings_ms: dict[str, float], source: str) -> None:
+        """Record one grounded frame's per-stage timings (milliseconds in, seconds out)."""
+        for stage, milliseconds in timings_ms.items():
+            self.stages.labels(stage).observe(max(0.0, float(milliseconds)) / 1000.0)
+        self.frames.labels(source).inc()
+
+
+def _route_of(scope: Scope) -> str:
+    route = scope.get("route")
+    path = getattr(route, "path", None)
+    return path if isinstance(path, str) else UNMATCHED_ROUTE
+
+
+class ServiceMiddleware:
+    """Pure ASGI middleware: request counts and latency by route template, and a body-size limit.
+
+    A declared ``Content-Length`` over the limit is answered 413 before the body is read; a chunked
+    body is counted as it streams and stopped with :class:`PayloadTooLargeError` (also 413).
+    """
+
+    def __init__(self, app: ASGIApp, metrics: Metrics, max_body_bytes: int) -> None:
+        self.app = app
+        self.metrics = metrics
+        self.max_body_bytes = max_body_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        status = {"code": 500}
+
+        async def send_recording(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                status["code"] = int(message["status"])
+            await send(message)
+
+        self.metrics.inflight.inc()
+        try:
+            declared = _content_length(scope)
+            if declared is not None and declared > self.max_body_bytes:
+                await _reject_too_large(send_recording, declared, self.max_body_bytes)
+                return
+            await self.app(scope, self._bounded(receive), send_recording)
+        finally:
+            self.metrics.inflight.dec()
+            route = _route_of(scope)
+            self.metrics.requests.labels(route, scope["method"], str(status["code"])).inc()
+            self.metrics.latency.labels(route).observe(time.perf_counter() - started)
+
+    def _bounded(self, receive: Receive) -> Receive:
+        seen = 0
+        limit = self.max_body_bytes
+
+        async def receive_bounded() -> Message:
+            nonlocal seen
+            message = await receive()
+            if message["type"] == "http.request":
+                seen += len(message.get("body", b""))
+                if seen > limit:
+                    raise PayloadTooLargeError(f"request body exceeds {limit} bytes: send a smaller image")
+            return message
+
+        return receive_bounded
+
+
+def _content_length(scope: Scope) -> int | None:
+    for name, value in scope.get("headers", ()):
+        if name == b"content-length":
+            try:
+                return int(value)
+            except ValueError:
+                return None
+    return None
+
+
+async def _reject_too_large(send: Send, declared: int, limit: int) -> None:
+    body = json.dumps(
+        error_body("payload_too_large", f"request body is {declared} bytes; the limit is {limit} bytes")
+    ).encode("utf-8")
+    await send(
+        {
+            "type": "http.response.start",
+            "status": 413,
+            "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())],
+        }
+    )
+    await send({"type": "http.response.body", "body": body})

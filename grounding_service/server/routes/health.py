@@ -1,0 +1,38 @@
+"""``/healthz`` (process up), ``/readyz`` (backend loaded and warmed) and ``/metrics`` (Prometheus)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response
+from fastapi.responses import JSONResponse
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from grounding_service.server.deps import Authorized, ServiceDep
+from grounding_service.server.errors import error_body
+from grounding_service.server.schemas import ErrorResponse, Health, Readiness
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", response_model=Health)
+async def healthz() -> Health:
+    """The process is up and answering."""
+    return Health(status="ok")
+
+
+@router.get("/readyz", response_model=Readiness, responses={503: {"model": ErrorResponse}})
+async def readyz(service: ServiceDep) -> Readiness | JSONResponse:
+    """200 once the backend's models are loaded and warmed; 503 (with Retry-After) until then."""
+    if service.ready:
+        return Readiness(status="ready", backend=service.backend_name)
+    if service.failure:
+        message = f"backend {service.config.grounding.backend!r} failed to load: {service.failure}"
+        return JSONResponse(error_body("backend_failed", message), 503, headers={"Retry-After": "60"})
+    message = f"backend {service.config.grounding.backend!r} is loading and warming up"
+    retry = str(service.config.concurrency.retry_after_s)
+    return JSONResponse(error_body("not_ready", message), 503, headers={"Retry-After": retry})
+
+
+@router.get("/metrics", dependencies=[Authorized], response_class=Response)
+async def metrics(service: ServiceDep) -> Response:
+    """Prometheus metrics: requests by route and status, latency per route and per grounding stage."""
+    return Response(generate_latest(service.metrics.registry), media_type=CONTENT_TYPE_LATEST)

@@ -1,0 +1,44 @@
+"""Sessions (vehicles): the description grounded for each, the HTTP twin of the bus's description key."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from typing import Annotated
+
+import anyio.to_thread
+from fastapi import APIRouter, Path, Response
+
+from grounding_service.server.deps import Authorized, ServiceDep
+from grounding_service.server.errors import NotFoundError
+from grounding_service.server.schemas import SESSION_ERRORS, DescriptionBody, SessionOut
+from services.contract import VEHICLE_ID_PATTERN
+
+router = APIRouter(prefix="/sessions", tags=["sessions"], dependencies=[Authorized], responses=SESSION_ERRORS)
+SessionId = Annotated[str, Path(pattern=VEHICLE_ID_PATTERN, description="Session (vehicle) id, e.g. asv0")]
+
+
+@router.put("/{session_id}/description", response_model=SessionOut)
+@router.post("/{session_id}/description", response_model=SessionOut)
+async def set_description(session_id: SessionId, body: DescriptionBody, service: ServiceDep) -> SessionOut:
+    """Set the description grounded for a session; a new one resets its target cache."""
+    sessions = service.require_ready()
+    info = await anyio.to_thread.run_sync(sessions.set_description, session_id, body.description)
+    return SessionOut(**asdict(info))
+
+
+@router.get("/{session_id}", response_model=SessionOut)
+async def get_session(session_id: SessionId, service: ServiceDep) -> SessionOut:
+    """What the server remembers of a session: description, frames grounded, idle time."""
+    info = service.require_ready().info(session_id)
+    if info is None:
+        raise NotFoundError(f"session {session_id!r} is unknown (never used, expired or deleted)")
+    return SessionOut(**asdict(info))
+
+
+@router.delete("/{session_id}", status_code=204, response_class=Response)
+async def delete_session(session_id: SessionId, service: ServiceDep) -> Response:
+    """Forget a session: its description and target cache."""
+    sessions = service.require_ready()
+    if not await anyio.to_thread.run_sync(sessions.drop, session_id):
+        raise NotFoundError(f"session {session_id!r} is unknown (never used, expired or deleted)")
+    return Response(status_code=204)

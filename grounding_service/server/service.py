@@ -1,0 +1,163 @@
+"""The state one app owns: the Grounder (built once, in the lifespan), sessions, admission, metrics."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import anyio.to_thread
+
+from grounding_service.config import GroundingConfig
+from grounding_service.pipeline import Grounder
+from grounding_service.server.admission import Admission
+from grounding_service.server.errors import NotReadyError, OverloadedError, RequestInputError
+from grounding_service.server.images import decode_b64, decode_image
+from grounding_service.server.metrics import Metrics
+from grounding_service.server.parsing import GroundJob
+from grounding_service.server.sessions import GroundingSessions
+from grounding_service.server.settings import ServerConfig
+from services.contract import GroundingResult
+from services.errors import InputError, SGNavError
+
+if TYPE_CHECKING:
+    from grounding_service.stream import GroundingStream
+
+log = logging.getLogger("sgnav.server")
+
+GrounderFactory = Callable[[GroundingConfig], Grounder]
+
+
+def default_grounder(config: GroundingConfig) -> Grounder:
+    """The Grounder with the backend named in ``config`` (models load here)."""
+    return Grounder(config)
+
+
+class GroundingService:
+    """Everything a request handler needs; one per app."""
+
+    def __init__(
+        self,
+        config: ServerConfig,
+        grounder_factory: GrounderFactory = default_grounder,
+        on_failure: Callable[[str], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.metrics = Metrics()
+        self._factory = grounder_factory
+        self._on_failure = on_failure
+        self.admission: Admission | None = None
+        self.grounder: Grounder | None = None
+        self.sessions: GroundingSessions | None = None
+        self.stream: GroundingStream | None = None
+        self.ready = False
+        #: Set once the backend is warmed up (or failed): lets callers wait without polling.
+        self.settled = threading.Event()
+        self.failure: str | None = None
+        self._closed = False
+        self.started_at = time.monotonic()
+
+    # ------------------------------------------------------------------ lifecycle
+    async def start(self) -> None:
+        """Build the Grounder and warm it up in a worker thread; the server answers /healthz meanwhile."""
+        self.admission = Admission(self.config.concurrency)
+        try:
+            await anyio.to_thread.run_sync(self._load, abandon_on_cancel=True)
+        except asyncio.CancelledError:
+            raise
+        except Exception as error:  # noqa: BLE001 - any load failure must reach /readyz and the log
+            self.failure = str(error) if isinstance(error, SGNavError) else f"{type(error).__name__}: {error}"
+            log.error("grounding backend failed to load: %s", self.failure)
+            if self._on_failure is not None:
+                self._on_failure(self.failure)
+        finally:
+            self.settled.set()
+
+    def _load(self) -> None:
+        started = time.perf_counter()
+        log.info("loading grounding backend %r", self.config.grounding.backend)
+        grounder = self._factory(self.config.grounding)
+        grounder.warmup()
+        sessions = GroundingSessions(grounder, self.config.grounding.session_ttl_s, self.config.max_sessions)
+        if self._closed:
+            return
+        self.grounder, self.sessions = grounder, sessions
+        if self.config.zenoh:
+            from grounding_service.stream import GroundingStream
+
+            stream = GroundingStream(self.config.stream, grounder, sessions=sessions, metrics=self.metrics)
+            stream.start()
+            self.stream = stream
+        self.ready = True
+        self.metrics.ready.set(1)
+        log.info("grounding backend %r ready in %.1f s", grounder.backend_name, time.perf_counter() - started)
+
+    async def sweep_forever(self) -> None:
+        """Expire idle sessions every ``session_sweep_s`` seconds."""
+        while True:
+            await asyncio.sleep(self.config.session_sweep_s)
+            if self.sessions is not None:
+                expired = await anyio.to_thread.run_sync(self.sessions.expire)
+                if expired:
+                    log.info("expired %d idle session(s)", expired)
+                self.metrics.sessions.set(len(self.sessions))
+
+    async def close(self) -> None:
+        """Stop the stream (closing its Zenoh session); idempotent."""
+        self._closed = True
+        self.ready = False
+        self.metrics.ready.set(0)
+        if self.stream is not None:
+            stream, self.stream = self.stream, None
+            await anyio.to_thread.run_sync(stream.stop)
+
+    # ------------------------------------------------------------------ requests
+    def require_ready(self) -> GroundingSessions:
+        """The sessions table, or :class:`NotReadyError` (503) while loading."""
+        if not self.ready or self.sessions is None:
+            state = f"failed to load: {self.failure}" if self.failure else "is loading and warming up"
+            raise NotReadyError(
+                f"the grounding backend {self.config.grounding.backend!r} {state}; poll GET /readyz",
+                self.config.concurrency.retry_after_s,
+            )
+        return self.sessions
+
+    @property
+    def backend_name(self) -> str:
+        return self.grounder.backend_name if self.grounder is not None else self.config.grounding.backend
+
+    async def ground(self, jobs: list[GroundJob]) -> list[GroundingResult]:
+        """Decode and ground ``jobs`` in a worker thread, under admission control."""
+        sessions = self.require_ready()
+        assert self.admission is not None
+        try:
+            results = await self.admission.run(self._ground_jobs, sessions, jobs)
+        except OverloadedError:
+            self.metrics.overloaded.inc()
+            raise
+        for result in results:
+            self.metrics.observe_stages(result.timings_ms, "http")
+        self.metrics.sessions.set(len(sessions))
+        return results
+
+    def _ground_jobs(self, sessions: GroundingSessions, jobs: list[GroundJob]) -> list[GroundingResult]:
+        limits = self.config.limits
+        images = []
+        # Every frame is decoded before any is grounded: a bad frame refuses the batch untouched.
+        for job in jobs:
+            data = decode_b64(job.payload, job.field) if isinstance(job.payload, str) else job.payload
+            images.append(decode_image(data, limits, job.field))
+        results = []
+        for index, (job, image) in enumerate(zip(jobs, images, strict=True)):
+            try:
+                results.append(sessions.ground(image, job.description, job.session))
+            except RequestInputError:
+                raise
+            except InputError as error:
+                if len(jobs) == 1:
+                    raise
+                raise RequestInputError(f"frame {index}: {error}") from None
+        return results

@@ -1,0 +1,124 @@
+"""Configuration of the grounding server: one pydantic model, built once by the CLI (or a test), passed down.
+
+Nothing here reads the environment: ``sgnav serve`` reads the bearer token (``--token-file`` or
+``SGNAV_API_TOKEN``) once and puts it into :class:`ServerConfig`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
+
+from grounding_service.config import GroundingConfig
+from services.bus import BusConfig
+from services.config import load_file
+from services.errors import ConfigError
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8000
+#: Largest request body accepted, in bytes (a 640x480 PNG is ~0.3-0.9 MB; base64 adds a third).
+MAX_BODY_BYTES = 16 * 1024 * 1024
+#: Largest decoded image, in pixels (width * height); checked from the PNG/JPEG header before decoding.
+MAX_IMAGE_PIXELS = 4096 * 4096
+#: Largest image side, in pixels (the wire contract's frame header allows the same).
+MAX_IMAGE_SIDE = 8192
+#: Pillow's own decompression-bomb warning starts above this pixel count; our limit stays below it.
+PIL_WARNING_PIXELS = 89_478_485
+#: Frames in one ``POST /ground/batch`` call.
+MAX_BATCH_ITEMS = 16
+#: Model calls running at once (threads); further admitted requests wait in a bounded queue.
+MAX_CONCURRENCY = 4
+#: Requests allowed to wait for a model slot; beyond that the server answers 503 with Retry-After.
+MAX_QUEUE = 64
+#: Seconds a client should wait after a 503 before retrying (the Retry-After header).
+RETRY_AFTER_S = 1
+#: Sessions (vehicles) remembered at once; the least recently used one is dropped beyond this.
+MAX_SESSIONS = 4096
+#: How often idle sessions are swept, in seconds.
+SESSION_SWEEP_S = 10.0
+#: Instance name of the liveliness token ``sgnav/alive/grounding/{instance}``.
+DEFAULT_INSTANCE = "grounding0"
+
+
+class LimitsConfig(BaseModel):
+    """Input limits of the HTTP API."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    max_body_bytes: int = Field(default=MAX_BODY_BYTES, gt=0, description="Largest request body (bytes)")
+    max_image_pixels: int = Field(
+        default=MAX_IMAGE_PIXELS, gt=0, le=PIL_WARNING_PIXELS, description="Largest decoded image (pixels)"
+    )
+    max_image_side: int = Field(default=MAX_IMAGE_SIDE, gt=0, description="Largest image side (pixels)")
+    max_batch_items: int = Field(default=MAX_BATCH_ITEMS, gt=0, le=256)
+
+
+class ConcurrencyConfig(BaseModel):
+    """Bounded concurrency: ``max_concurrency`` model calls at once, ``max_queue`` waiting, then 503."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    max_concurrency: int = Field(default=MAX_CONCURRENCY, ge=1, le=256)
+    max_queue: int = Field(default=MAX_QUEUE, ge=0, le=100_000)
+    retry_after_s: int = Field(default=RETRY_AFTER_S, ge=1, le=3600)
+
+
+class StreamConfig(BaseModel):
+    """The Zenoh grounding stream: where it joins the bus and how it announces itself."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    bus: BusConfig = Field(default_factory=BusConfig)
+    instance: str = Field(default=DEFAULT_INSTANCE, pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    workers: int = Field(default=1, ge=1, le=64, description="Threads grounding frames (one vehicle each)")
+
+
+class ServerConfig(BaseModel):
+    """Everything ``sgnav serve`` needs; YAML files hold the same fields (``--config``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    host: str = DEFAULT_HOST
+    port: int = Field(default=DEFAULT_PORT, ge=0, le=65535, description="0 picks a free port")
+    workers: int = Field(default=1, ge=1, le=64, description="Server processes; each loads the models once")
+    grounding: GroundingConfig = Field(default_factory=GroundingConfig)
+    limits: LimitsConfig = Field(default_factory=LimitsConfig)
+    concurrency: ConcurrencyConfig = Field(default_factory=ConcurrencyConfig)
+    max_sessions: int = Field(default=MAX_SESSIONS, ge=1)
+    session_sweep_s: float = Field(default=SESSION_SWEEP_S, gt=0)
+    token: SecretStr | None = Field(
+        default=None, description="Bearer token required on /ground, /sessions, /metrics"
+    )
+    zenoh: bool = Field(default=False, description="Also run the Zenoh grounding stream in this process")
+    stream: StreamConfig = Field(default_factory=StreamConfig)
+    log_level: str = Field(default="info", pattern=r"^(critical|error|warning|info|debug)$")
+
+    @model_validator(mode="after")
+    def _one_stream_per_process_group(self) -> ServerConfig:
+        if self.zenoh and self.workers > 1:
+            raise ValueError(
+                f"--zenoh runs one grounding stream per process; with workers={self.workers} each one would "
+                "ground every frame: use --workers 1, or run `sgnav ground stream` separately"
+            )
+        if self.token is not None and not self.token.get_secret_value().strip():
+            raise ValueError("the bearer token is empty: put a non-empty token in the token file")
+        return self
+
+
+def load_server_config(path: str | Path | None) -> ServerConfig:
+    """A :class:`ServerConfig` from a YAML/JSON file, or the defaults when ``path`` is None."""
+    if path is None:
+        return ServerConfig()
+    return load_file(ServerConfig, path)
+
+
+def read_token_file(path: str | Path) -> str:
+    """The bearer token in ``path`` (surrounding whitespace stripped)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"--token-file {path}: no such file")
+    token = path.read_text(encoding="utf-8").strip()
+    if not token:
+        raise ConfigError(f"--token-file {path}: the file is empty; put the token on its first line")
+    return token
