@@ -34,8 +34,11 @@ _HORIZON_MARGIN = 0.04
 #: Rows whose colour step reaches this share of the strongest step count as horizon candidates; the
 #: highest is chosen, since objects lie below the horizon and a high estimate is the safe error.
 _HORIZON_SHARE = 0.6
-#: A step weaker than this (CIELAB units) means no visible horizon.
-_HORIZON_MIN_STEP = 6.0
+#: A step weaker than this (RGB units, 0-255) means no visible horizon.
+_HORIZON_MIN_STEP = 8.0
+#: The horizon search samples about this many rows and columns of the image.
+_HORIZON_ROWS = 160
+_HORIZON_COLUMNS = 48
 #: Colour tests look at no more than about this many pixels (large crops are subsampled).
 _MAX_COLOUR_PIXELS = 6000
 
@@ -84,16 +87,17 @@ def iou(a: Box, b: Box) -> float:
 def estimate_horizon(image: np.ndarray) -> float | None:
     """Row of the sky/water boundary, in pixels, or None when no clear boundary is visible.
 
-    Rows are summarised by their median CIELAB colour on a reduced image; the horizon is the
-    highest row with a strong colour step between the bands above and below it.
+    Rows are summarised by their median RGB colour over a strided sample of columns; the horizon
+    is the highest row with a strong colour step between the bands above and below it.
     """
     height, width = image.shape[:2]
     if height < 16 or width < 4:
         return None
-    small_h = min(120, height)
-    small = cv2.resize(image, (min(64, width), small_h), interpolation=cv2.INTER_AREA)
-    lab = cv2.cvtColor(small, cv2.COLOR_RGB2LAB).astype(np.float32)
-    rows = np.median(lab, axis=1)  # (small_h, 3)
+    # a strided sample is enough for row colours and costs a few microseconds
+    step_y, step_x = max(1, height // _HORIZON_ROWS), max(1, width // _HORIZON_COLUMNS)
+    sample = image[::step_y, ::step_x]
+    small_h = sample.shape[0]
+    rows = np.median(sample, axis=1).astype(np.float32)  # (small_h, 3)
     band = max(2, small_h // 30)
     csum = np.vstack([np.zeros((1, 3), np.float32), np.cumsum(rows, axis=0)])
     lo = max(band, int(_HORIZON_MARGIN * small_h))
@@ -112,7 +116,7 @@ def estimate_horizon(image: np.ndarray) -> float | None:
     run_end = first
     while run_end + 1 < len(step) and step[run_end + 1] >= step[run_end]:
         run_end += 1
-    return float(r[run_end]) * height / small_h
+    return float(r[run_end]) * step_y
 
 
 def colour_mask(hsv: np.ndarray, colour: ColourRange) -> np.ndarray:

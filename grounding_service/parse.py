@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 import unicodedata
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Literal
 
 from grounding_service import vocabulary as V
@@ -19,6 +20,8 @@ from services.errors import InputError
 
 #: Longest description accepted, in characters (the wire contract's DescriptionMessage limit).
 MAX_DESCRIPTION_CHARS = 2000
+#: Parsed descriptions kept in memory (specs are immutable).
+PARSE_CACHE_SIZE = 1024
 #: Longest phrase (in words) of any vocabulary entry; bounds the longest-first matcher.
 _MAX_PHRASE_WORDS = max(len(k.split()) for k in (*V.CATEGORY_SYNONYMS, *V.COLOUR_NAMES, *V.NEGATION_CUES))
 _CONJUNCTIONS = frozenset(("and", "or", "nor", "&"))
@@ -409,6 +412,12 @@ def parse_description(text: str) -> TargetSpec:
         raise InputError(f"description is {len(text)} characters long; the limit is {MAX_DESCRIPTION_CHARS}")
     if not any(ch.isalpha() for ch in text):
         raise InputError(f"description {text[:40]!r} has no letters: describe the target in words")
+    return _parse_valid(text)
+
+
+@lru_cache(maxsize=PARSE_CACHE_SIZE)
+def _parse_valid(text: str) -> TargetSpec:
+    """Parse a validated description (cached: a vehicle repeats its description every refresh)."""
     items = _match(_expand_hyphens(_tokens(_normalise(text))))
     positive, negated_scopes = _scopes(items)
     groups = _groups(positive)
