@@ -97,6 +97,15 @@ def _effective_thresholds(config: Thresholds, backend: GroundingBackend) -> Thre
     return Thresholds.model_validate({**config.model_dump(), **update}) if update else config
 
 
+def _horizon(image: np.ndarray, detections: list) -> float | None:
+    """The horizon row: the backend's own estimate (``extras["horizon_y"]``) if it made one."""
+    for det in detections:
+        value = det.extras.get("horizon_y") if isinstance(det.extras, dict) else None
+        if value is not None and np.isfinite(value):
+            return float(value)
+    return estimate_horizon(image)
+
+
 @dataclass
 class _Session:
     cache: TargetStateCache
@@ -206,7 +215,7 @@ class Grounder:
             positives, negatives = [], []
         t_detect = time.perf_counter()
 
-        horizon = estimate_horizon(pixels) if positives else None
+        horizon = _horizon(pixels, positives) if positives else None
         if self.config.filtering:
             candidates = filter_candidates(
                 pixels, spec, list(positives), list(negatives), self.thresholds, horizon

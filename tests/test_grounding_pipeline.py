@@ -205,3 +205,16 @@ def test_config_validation() -> None:
         GroundingConfig.model_validate({"unknown_key": 1})
     cfg = GroundingConfig.model_validate({"thresholds": {"geometry": {"buoy": {"max_area": 0.1}}}})
     assert cfg.thresholds.geometry["buoy"].max_area == 0.1 and "tanker" in cfg.thresholds.geometry
+
+
+def test_backend_horizon_estimate_is_used() -> None:
+    class TellsHorizon(SynthBackend):
+        def detect(self, image, positive, negative):
+            pos, neg = super().detect(image, positive, negative)
+            tag = lambda d: type(d)(d.box, d.score, d.phrase, d.negative, {"horizon_y": 10.0})  # noqa: E731
+            return [tag(d) for d in pos], [tag(d) for d in neg]
+
+    img, boxes = draw_scene([Obj("floating_marker", "magenta", 200, 60, 30)])  # above the painted horizon
+    assert Grounder(GroundingConfig(), SynthBackend()).ground(img, "the magenta ball").target is None
+    told = Grounder(GroundingConfig(), TellsHorizon()).ground(img, "the magenta ball")
+    assert told.target is not None and iou(tuple(told.target.box), boxes[0]) > 0.7
