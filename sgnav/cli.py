@@ -70,13 +70,14 @@ def main(argv: list[str] | None = None) -> None:
     except SGNavError as error:
         typer.secho(f"error: {error}", err=True, fg=typer.colors.RED)
         sys.exit(2)
-    except click.exceptions.Abort:
+    # typer >= 0.29 raises its own (vendored) click exceptions, not click's: catch both families.
+    except (click.exceptions.Abort, typer.Abort):
         typer.secho("aborted", err=True)
         sys.exit(130)
-    except click.exceptions.ClickException as error:
-        error.show()
+    except (click.exceptions.ClickException, typer.TyperException) as error:
+        error.show()  # type: ignore[union-attr]
         sys.exit(error.exit_code)
-    except click.exceptions.Exit as exit_:
+    except (click.exceptions.Exit, typer.Exit) as exit_:
         sys.exit(exit_.exit_code)
 
 
