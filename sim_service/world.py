@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr
+from pydantic import BaseModel, ConfigDict, Field
 from shapely.geometry import Point as ShapelyPoint
 from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
@@ -108,7 +108,6 @@ class SceneObject(BaseModel):
     speed_mps: float = 0.0
     #: Distance (m) along the closed route loop at t = 0.
     route_phase_m: float = 0.0
-    _static_footprint: Polygon | None = PrivateAttr(default=None)
 
     @property
     def moving(self) -> bool:
@@ -154,10 +153,12 @@ class SceneObject(BaseModel):
     def footprint(self, t: float = 0.0) -> Polygon:
         """Waterline footprint polygon (east-north metres) at time ``t`` seconds."""
         if not self.moving:
-            if self._static_footprint is None:
-                self._static_footprint = Polygon(self.outline_world(0.0))
             return self._static_footprint
         return Polygon(self.outline_world(t))
+
+    @cached_property
+    def _static_footprint(self) -> Polygon:
+        return Polygon(self.outline_world(0.0))
 
     def standoff_region(self, t: float = 0.0) -> BaseGeometry:
         """The success region: the footprint grown by ``standoff_m``."""

@@ -1,0 +1,155 @@
+"""Flat (vectorised) meshes of objects and structures, and polygon clipping in the camera frame."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from shapely.geometry import Polygon
+from shapely.geometry.polygon import orient
+
+from sim_service.render_models import Model, build_model
+from sim_service.world import SceneObject, Structure
+
+#: Polygons are clipped to |x| <= GUARD * z (camera frame) so pixel coordinates stay small.
+GUARD = 3.0
+
+
+@dataclass
+class FlatMesh:
+    """All faces of one object (or all walls of the scene) as flat arrays.
+
+    Attributes:
+        vertices: (V, 3) body-frame (or world) points, metres.
+        starts: (F + 1,) offsets of each face's vertices in ``vertices``.
+        normals: (F, 3) outward unit normals.
+        centroids: (F, 3) face centroids.
+        colours: per-face colour names.
+        part: (F,) part index of each face.
+    """
+
+    vertices: np.ndarray
+    starts: np.ndarray
+    normals: np.ndarray
+    centroids: np.ndarray
+    colours: list[str]
+    part: np.ndarray
+
+
+@dataclass
+class CompiledModel:
+    mesh: FlatMesh | None
+    spheres: list[tuple[int, np.ndarray, float, str]]  # (part index, centre, radius, colour)
+    parts_on_deck: np.ndarray  # (P,) bool
+    n_parts: int
+    deck_m: float
+    radius_m: float  # bounding radius about the body origin (horizontal)
+    face_rgb: np.ndarray  # (F, 3) unlit palette colour of each face
+
+
+def _flatten(faces: list[np.ndarray], normals: list[np.ndarray], colours: list[str],
+             part: list[int]) -> FlatMesh:
+    sizes = [len(f) for f in faces]
+    return FlatMesh(
+        vertices=np.concatenate(faces).astype(float),
+        starts=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+        normals=np.asarray(normals, dtype=float),
+        centroids=np.asarray([f.mean(axis=0) for f in faces], dtype=float),
+        colours=list(colours),
+        part=np.asarray(part, dtype=np.int64),
+    )
+
+
+def compile_model(obj: SceneObject, palette: dict[str, tuple[int, int, int]]) -> CompiledModel:
+    """Build and flatten the model of ``obj``; ``palette`` maps colour names to RGB."""
+    model: Model = build_model(obj)
+    faces, normals, colours, part_of = [], [], [], []
+    spheres = []
+    for index, part in enumerate(model.parts):
+        if part.sphere is not None:
+            spheres.append((index, part.sphere[0], part.sphere[1], part.colours[0]))
+            continue
+        faces += part.faces
+        normals += part.normals
+        colours += [obj.colour if c == "body" else c for c in part.colours]
+        part_of += [index] * len(part.faces)
+    mesh = _flatten(faces, normals, colours, part_of) if faces else None
+    return CompiledModel(
+        mesh=mesh, spheres=spheres,
+        parts_on_deck=np.array([p.on_deck for p in model.parts], dtype=bool),
+        n_parts=len(model.parts), deck_m=model.deck_m,
+        radius_m=0.5 * float(np.hypot(obj.size_m, obj.width_m)) + 0.1,
+        face_rgb=np.asarray([palette[c] for c in mesh.colours], float).reshape(-1, 3) if mesh
+        else np.zeros((0, 3)),
+    )
+
+
+@dataclass
+class StructureMesh:
+    """Every wall (vertical quad) and low top face of the scene's structures, world frame."""
+
+    walls: np.ndarray  # (N, 4, 3)
+    wall_normals: np.ndarray  # (N, 2) outward, horizontal
+    wall_structure: np.ndarray  # (N,) index into ``structures``
+    tops: list[np.ndarray]  # per structure: (k, 3) top polygon at its height
+    structures: list[Structure]
+
+
+def compile_structures(structures: list[Structure]) -> StructureMesh:
+    walls, normals, owner, tops = [], [], [], []
+    for index, structure in enumerate(structures):
+        ring = np.asarray(orient(Polygon(structure.polygon), sign=1.0).exterior.coords)[:-1]
+        h = structure.height_m
+        for i in range(len(ring)):
+            a, b = ring[i], ring[(i + 1) % len(ring)]
+            edge = b - a
+            length = float(np.hypot(*edge))
+            if length < 1e-6:
+                continue
+            walls.append([[*a, 0.0], [*b, 0.0], [*b, h], [*a, h]])
+            normals.append([edge[1] / length, -edge[0] / length])
+            owner.append(index)
+        tops.append(np.column_stack([ring, np.full(len(ring), h)]))
+    return StructureMesh(
+        walls=np.asarray(walls, dtype=float).reshape(-1, 4, 3),
+        wall_normals=np.asarray(normals, dtype=float).reshape(-1, 2),
+        wall_structure=np.asarray(owner, dtype=np.int64),
+        tops=tops, structures=list(structures),
+    )
+
+
+def needs_clip(points_cam: np.ndarray, near: float) -> bool:
+    """True when a camera-frame polygon leaves the near plane or the lateral guard band."""
+    z = points_cam[:, 2]
+    return bool((z < near).any() or (np.abs(points_cam[:, 0]) > GUARD * z).any()
+                or (np.abs(points_cam[:, 1]) > GUARD * z).any())
+
+
+def clip_polygon(points_cam: np.ndarray, near: float) -> np.ndarray:
+    """Clip a camera-frame polygon (k, 3) to z >= near and the guard band (Sutherland-Hodgman).
+
+    Returns:
+        The clipped polygon (m, 3); m < 3 when nothing is left.
+    """
+    planes = (
+        np.array([0.0, 0.0, 1.0, -near]),
+        np.array([-1.0, 0.0, GUARD, 0.0]), np.array([1.0, 0.0, GUARD, 0.0]),
+        np.array([0.0, -1.0, GUARD, 0.0]), np.array([0.0, 1.0, GUARD, 0.0]),
+    )
+    poly = points_cam
+    for plane in planes:
+        if len(poly) == 0:
+            break
+        d = poly @ plane[:3] + plane[3]
+        if (d >= 0).all():
+            continue
+        out = []
+        for i in range(len(poly)):
+            j = (i + 1) % len(poly)
+            if d[i] >= 0:
+                out.append(poly[i])
+            if (d[i] >= 0) != (d[j] >= 0):
+                s = d[i] / (d[i] - d[j])
+                out.append(poly[i] + s * (poly[j] - poly[i]))
+        poly = np.asarray(out).reshape(-1, 3)
+    return poly
