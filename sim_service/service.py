@@ -52,6 +52,7 @@ from services.contract import (
 )
 from services.errors import ContractError, SGNavError
 from sim_service.env import EnvConfig, HarbourEnv
+from sim_service.world import build_scene
 
 log = logging.getLogger("sgnav.sim")
 
@@ -122,6 +123,8 @@ class SimService:
             update={"tasks": (config.task,), "layout": config.layout, "distractors": config.distractors}
         )
         self.env = HarbourEnv(env_config)
+        # Fail on an unknown layout or a broken scene file before joining the bus.
+        build_scene(config.task, config.layout, config.distractors, config.seed, env_config.world_dir)
         self._reset_args: dict[str, Any] = {"task": config.task, "layout": config.layout,
                                             "distractors": config.distractors}
 

@@ -64,7 +64,7 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
 
         from services.bus import parse_endpoints
-        from sim_service.service import run
+        from sim_service.service import SimService
 
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
         overrides: dict[str, Any] = {
@@ -77,13 +77,14 @@ def register(app: typer.Typer) -> None:
         if connect is not None and listen is None:
             overrides["listen"] = []  # connecting to a router: do not also claim the default port
         cfg = build_config(config, overrides)
-        console = Console(stderr=True)
+        service = SimService(cfg)  # validates the scene before anything is printed or opened
+        console = Console(stderr=True, soft_wrap=True)
         console.print(
             f"sim {cfg.vehicle}: task {cfg.task}, layout {cfg.layout}, distractors {cfg.distractors}, "
             f"seed {cfg.seed}, {cfg.mode}, {cfg.camera_width}x{cfg.camera_height} {cfg.encoding}, "
             f"listen {cfg.bus.listen or '-'}, connect {cfg.bus.connect or '-'}"
         )
-        stats = run(cfg)
+        stats = service.run()
         console.print(
             f"sim {cfg.vehicle} stopped: {stats.steps} steps, {stats.episodes} episodes, "
             f"{stats.commands} commands ({stats.invalid_commands} invalid, "

@@ -177,8 +177,9 @@ def test_bad_commands_are_ignored_counted_and_the_service_keeps_running() -> Non
 
 def test_episode_end_event_then_next_episode_and_stop_after_n() -> None:
     env = EnvConfig(compute_shortest_path=False, max_episode_steps=4)
-    with running_service(seed=10, episodes=2, env=env) as (service, peer):
+    with running_service(seed=10, episodes=2, env=env, encoding="jpeg") as (service, peer):
         seq = peer.reset(seed=10).info["state_seq"]
+        assert peer.frame(seq).shape == (48, 64, 3)  # a JPEG frame decodes to the header's size
         assert peer.episode().event == "reset"
         for _ in range(4):
             peer.send(seq, 0.0, 0.5)
@@ -213,9 +214,29 @@ def test_realtime_holds_the_latest_command_and_stops_when_it_goes_stale() -> Non
         assert speeds[-1] < 0.6 * max(speeds)
 
 
-def test_cli_runs_until_sigterm_and_rejects_bad_flags() -> None:
-    bad = subprocess.run([SGNAV_EXE, "sim", "run", "--task", "7"], capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "task" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+def test_config_file_with_flags_on_top(tmp_path) -> None:  # noqa: ANN001
+    from services.errors import ConfigError
+    from sim_service.service_cli import build_config
+
+    path = tmp_path / "sim.yaml"
+    path.write_text("task: 3\nseed: 4\nmode: lockstep\nbus: {listen: ['tcp/127.0.0.1:7999']}\n")
+    cfg = build_config(path, {"seed": 9, "connect": ["tcp/127.0.0.1:7000"], "listen": None})
+    assert (cfg.task, cfg.seed, cfg.mode) == (3, 9, "lockstep")
+    assert cfg.bus.listen == ["tcp/127.0.0.1:7999"] and cfg.bus.connect == ["tcp/127.0.0.1:7000"]
+    path.write_text("rate_hz: -1\n")
+    with pytest.raises(ConfigError, match="rate_hz"):
+        build_config(path, {})
+    with pytest.raises(ConfigError, match="layout 'Z'"):
+        SimService(SimServiceConfig(layout="Z"))
+
+
+@pytest.mark.parametrize(("flags", "field"), [(["--task", "7"], "task"), (["--layout", "Z"], "layout")])
+def test_cli_rejects_bad_flags_in_one_line(flags: list[str], field: str) -> None:
+    bad = subprocess.run([SGNAV_EXE, "sim", "run", *flags], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and field in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_cli_runs_until_sigterm() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     process = subprocess.Popen(
         [SGNAV_EXE, "sim", "run", "--mode", "lockstep", "--camera-width", "64", "--camera-height", "48",
