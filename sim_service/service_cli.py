@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from typer import Option as Opt
 
 from services.config import load_file, validate
 
@@ -32,30 +33,27 @@ def register(app: typer.Typer) -> None:
 
     @app.command("run")
     def run_command(
-        vehicle: Annotated[str | None, typer.Option(help="Vehicle id in the key expressions [asv0]")] = None,
-        task: Annotated[int | None, typer.Option(help="Task 1, 2 or 3 [1]")] = None,
-        layout: Annotated[str | None, typer.Option(help="Layout A, B, C or D [A]")] = None,
+        vehicle: Annotated[str | None, Opt(help="Vehicle id in the keys (default: asv0)")] = None,
+        task: Annotated[int | None, Opt(help="Task 1, 2 or 3 (default: 1)")] = None,
+        layout: Annotated[str | None, Opt(help="Layout A, B, C or D (default: A)")] = None,
         distractors: Annotated[
-            str | None, typer.Option(help="none, colour, shape, semantic or all [none]")
+            str | None, Opt(help="none, colour, shape, semantic or all (default: none)")
         ] = None,
-        seed: Annotated[int | None, typer.Option(help="Seed of the first episode [0]")] = None,
+        seed: Annotated[int | None, Opt(help="Seed of the first episode (default: 0)")] = None,
         mode: Annotated[
-            str | None,
-            typer.Option(help="realtime (wall clock) or lockstep (one step per command) [realtime]"),
+            str | None, Opt(help="realtime (wall clock) or lockstep (a step per command) (default: realtime)")
         ] = None,
-        rate_hz: Annotated[float | None, typer.Option(help="Realtime step rate, Hz [10]")] = None,
-        camera_width: Annotated[int | None, typer.Option(help="Frame width, px [640]")] = None,
-        camera_height: Annotated[int | None, typer.Option(help="Frame height, px [480]")] = None,
-        encoding: Annotated[str | None, typer.Option(help="Frame encoding rgb8 or jpeg [rgb8]")] = None,
+        rate_hz: Annotated[float | None, Opt(help="Realtime step rate, Hz (default: 10)")] = None,
+        camera_width: Annotated[int | None, Opt(help="Frame width, px (default: 640)")] = None,
+        camera_height: Annotated[int | None, Opt(help="Frame height, px (default: 480)")] = None,
+        encoding: Annotated[str | None, Opt(help="Frame encoding rgb8 or jpeg (default: rgb8)")] = None,
         listen: Annotated[
-            str | None, typer.Option(help="Comma-separated Zenoh endpoints to listen on [tcp/127.0.0.1:7447]")
+            str | None, Opt(help="Comma-separated endpoints to listen on (default: tcp/127.0.0.1:7447)")
         ] = None,
-        connect: Annotated[
-            str | None, typer.Option(help="Comma-separated Zenoh endpoints to connect to")
-        ] = None,
-        episodes: Annotated[int | None, typer.Option(help="Exit after this many episodes [run on]")] = None,
+        connect: Annotated[str | None, Opt(help="Comma-separated endpoints to connect to")] = None,
+        episodes: Annotated[int | None, Opt(help="Exit after this many episodes (default: run on)")] = None,
         config: Annotated[
-            Path | None, typer.Option("--config", help="YAML file of SimServiceConfig; flags override it")
+            Path | None, Opt("--config", help="YAML file of SimServiceConfig; flags override it")
         ] = None,
     ) -> None:
         """Run the simulator as a service: frames, state and episode events out, commands in."""
