@@ -64,7 +64,7 @@ ABSENT_DESCRIPTIONS = (
 )
 #: Real-photo descriptions -> YOLO class index (classes.txt of floating-buoys).
 REAL_QUERIES = {"the red buoy": 0, "the green buoy": 1, "the white buoy": 2, "the black buoy": 5}
-console = Console()
+console = Console(width=150)
 
 
 def iou(a: tuple | list, b: tuple | list) -> float:

@@ -82,17 +82,19 @@ class ColourRange(_Strict):
 
 
 def _default_colours() -> dict[str, ColourRange]:
-    chroma = {"sat_min": 70, "val_min": 45}
+    # Lenient on purpose: haze and distance desaturate colours, and a missed rejection costs less
+    # than rejecting the true target. Classes are told apart by hue, not by saturation.
+    chroma = {"sat_min": 45, "val_min": 40}
     return {
         "red": ColourRange(hue_low=170, hue_high=7, **chroma),
         "orange": ColourRange(hue_low=8, hue_high=19, **chroma),
         "yellow": ColourRange(hue_low=20, hue_high=35, **chroma),
-        "green": ColourRange(hue_low=36, hue_high=88, sat_min=50, val_min=35),
+        "green": ColourRange(hue_low=36, hue_high=88, sat_min=40, val_min=35),
         "blue": ColourRange(hue_low=89, hue_high=130, **chroma),
-        "magenta": ColourRange(hue_low=131, hue_high=169, sat_min=60, val_min=45),
-        "white": ColourRange(sat_max=45, val_min=175),
-        "black": ColourRange(val_max=55),
-        "grey": ColourRange(sat_max=45, val_min=56, val_max=174),
+        "magenta": ColourRange(hue_low=131, hue_high=169, **chroma),
+        "white": ColourRange(sat_max=50, val_min=170),
+        "black": ColourRange(sat_max=90, val_max=105),  # haze lifts distant black to dark grey
+        "grey": ColourRange(sat_max=50, val_min=60, val_max=190),
     }
 
 
