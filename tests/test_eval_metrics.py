@@ -169,8 +169,9 @@ def test_path_efficiency_over_successes_only():
 
 def test_aggregate_is_mean_and_sample_std_over_seeds():
     # the paper's "0.3 +- 0.6" for one collision in 300 episodes over three seeds
-    agg = metrics.aggregate([metrics.MetricValue(0.0, 100), metrics.MetricValue(0.0, 100),
-                             metrics.MetricValue(1.0, 100)])
+    agg = metrics.aggregate(
+        [metrics.MetricValue(0.0, 100), metrics.MetricValue(0.0, 100), metrics.MetricValue(1.0, 100)]
+    )
     assert agg.mean == pytest.approx(1 / 3) and agg.std == pytest.approx(math.sqrt(1 / 3))
     assert agg.n == 300 and agg.seeds == 3
     # N/A seeds (no success) are left out of mean and std; a single seed has no std
@@ -182,5 +183,17 @@ def test_aggregate_is_mean_and_sample_std_over_seeds():
 def test_compute_by_name_covers_every_paper_metric():
     by_seed = [[episode("success")], [episode("timeout")]]
     assert metrics.compute("SR", by_seed).mean == 50.0
-    assert set(metrics.METRICS) >= {"SR", "STA", "GA", "WTR", "CTR", "DRR", "ColR", "CT", "PE",
-                                    "DRR_colour", "DRR_shape", "DRR_semantic"}
+    assert set(metrics.METRICS) >= {
+        "SR",
+        "STA",
+        "GA",
+        "WTR",
+        "CTR",
+        "DRR",
+        "ColR",
+        "CT",
+        "PE",
+        "DRR_colour",
+        "DRR_shape",
+        "DRR_semantic",
+    }

@@ -18,10 +18,10 @@ SHARED = Path(__file__).resolve().parents[1] / ".." / "shared"
 
 def test_paper_data_is_the_reference_csv():
     values = paper.load()
-    assert values[("exp1", "1", "layoutA", "sgnav", "SR")] == paper.PaperValue(97.0, 1.2)
+    assert values[("exp1", "1", "layoutA", "sgnav", "STA")].text() == "98.59 ± 0.64"
     # the paper's file calls full SGNav of Exp 5 "sgnav_full"; the project calls it "sgnav"
-    assert values[("exp5", "3", "layoutA", "sgnav", "SR")] == paper.PaperValue(90.0, 1.8)
-    assert values[("exp2", "all", "synonym", "sgnav", "SR")] == paper.PaperValue(87.7, None)
+    assert values[("exp5", "3", "layoutA", "sgnav", "SR")].mean == 90.0
+    assert values[("exp2", "all", "synonym", "sgnav", "SR")].text() == "87.7"
 
 
 @pytest.mark.shared
@@ -69,7 +69,7 @@ def test_every_experiment_table_renders_without_results():
         text = builder([], values)
         assert text.count("\n") >= 2, name
     exp2 = tables.exp2([], values)
-    assert ">= 75" in exp2 and "90.0" in exp2  # GA floor for unseen types, SR seen
+    assert ">= 75" in exp2 and "| 90 |" in exp2  # GA floor for unseen types, SR seen
 
 
 def test_select_and_parse_seeds():

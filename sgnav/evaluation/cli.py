@@ -34,6 +34,9 @@ def eval_command(
     runtime_frames: Annotated[
         int, typer.Option(min=1, help="Runtime refresh frames per task (paper: 1000)")
     ] = 1000,
+    max_episode_steps: Annotated[
+        int | None, typer.Option(min=1, help="Step limit per episode (default: the environment's)")
+    ] = None,
     limit: Annotated[
         int | None, typer.Option(min=0, help="Stop after this many new episodes (resume later)")
     ] = None,
@@ -70,6 +73,7 @@ def eval_command(
             "grounding_config": grounding_config,
             "runtime_frames": runtime_frames,
             "limit": limit,
+            "max_episode_steps": max_episode_steps,
             "plots": plots,
             "gallery": gallery,
             "policy_factory": policy_factory,

@@ -8,6 +8,7 @@ here only to score the episode; the policy sees nothing but its observation.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
 import time
@@ -58,12 +59,17 @@ def load_factory(spec: str) -> Callable[..., Any]:
         ) from None
 
 
-def instruction(task: int, kind: str) -> str:
-    """The sentence of paper Table 5 for ``task`` and instruction type ``kind`` (sim_service data)."""
+@functools.lru_cache(maxsize=1)
+def _tasks_file() -> Any:
     from services.config import load_file
     from sim_service.world_data import DATA_DIR, TasksFile
 
-    instructions = load_file(TasksFile, DATA_DIR / "tasks.yaml").tasks[int(task)].instructions
+    return load_file(TasksFile, DATA_DIR / "tasks.yaml")
+
+
+def instruction(task: int, kind: str) -> str:
+    """The sentence of paper Table 5 for ``task`` and instruction type ``kind`` (sim_service data)."""
+    instructions = _tasks_file().tasks[int(task)].instructions
     try:
         return str(getattr(instructions, kind))
     except AttributeError:
@@ -161,6 +167,7 @@ class EpisodeRunner:
         checkpoint_dir: Where the policies live (shipped checkpoints if None).
         policy_factory: ``module:function(method, seed, checkpoint_dir)`` returning a policy with
             ``predict(obs, deterministic=True) -> (action, state)``.
+        max_episode_steps: Step limit of every episode (None: the environment's default).
     """
 
     def __init__(
@@ -169,8 +176,13 @@ class EpisodeRunner:
         grounding_config: Path | None = None,
         checkpoint_dir: Path | None = None,
         policy_factory: str = DEFAULT_POLICY_FACTORY,
+        max_episode_steps: int | None = None,
     ) -> None:
         self.backend = backend
+        #: ``EnvConfig`` overrides of every environment (a shorter step limit for quick runs).
+        self.env_overrides: dict[str, Any] = (
+            {} if max_episode_steps is None else {"max_episode_steps": int(max_episode_steps)}
+        )
         self.grounding_config = grounding_config
         self.checkpoint_dir = checkpoint_dir
         self.policy_factory = policy_factory
@@ -225,7 +237,7 @@ class EpisodeRunner:
         key = (cell.method, seed, cell.variant)
         grounder = self.grounder(cell.variant) if cell.uses_grounding else None
         if key not in self._envs:
-            self._envs[key] = make_env(cell.method, seed, grounder=grounder)
+            self._envs[key] = make_env(cell.method, seed, grounder=grounder, **self.env_overrides)
         return self._envs[key], grounder
 
     # ------------------------------------------------------------------ one episode

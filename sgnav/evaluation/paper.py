@@ -19,10 +19,19 @@ _METHOD_ALIASES = {"sgnav_full": "sgnav"}
 
 @dataclass(frozen=True)
 class PaperValue:
-    """One published figure: mean and std (None where the paper gives none)."""
+    """One published figure: mean and std (None where the paper gives none), and both as printed."""
 
     mean: float
     std: float | None
+    mean_text: str = ""
+    std_text: str = ""
+
+    def text(self) -> str:
+        """The figure as the paper prints it, e.g. ``98.59 ± 0.64``."""
+        mean = self.mean_text or f"{self.mean:g}"
+        if self.std is None:
+            return mean
+        return f"{mean} ± {self.std_text or f'{self.std:g}'}"
 
 
 PaperKey = tuple[str, str, str, str, str]  # experiment, task, setting, method, metric
@@ -35,5 +44,8 @@ def load(path: Path = PAPER_RESULTS) -> dict[PaperKey, PaperValue]:
         for row in csv.DictReader(handle):
             method = _METHOD_ALIASES.get(row["method"], row["method"])
             key = (row["experiment"], row["task"], row["setting"], method, row["metric"])
-            values[key] = PaperValue(float(row["mean"]), float(row["std"]) if row["std"] else None)
+            std = row["std"].strip()
+            values[key] = PaperValue(
+                float(row["mean"]), float(std) if std else None, row["mean"].strip(), std
+            )
     return values

@@ -187,10 +187,14 @@ def trajectories(panels: Sequence[tuple[str, Any, Sequence[EpisodeRecord]]], pat
                     linewidth=1.4,
                     label=f"{METHOD_LABELS.get(method_id, method_id)}: {record.outcome}",
                 )
+        xs, ys = zip(*scene.water_bounds, strict=True)
+        margin = 0.08 * max(max(xs) - min(xs), max(ys) - min(ys))
+        ax.set_xlim(min(xs) - margin, max(xs) + margin)
+        ax.set_ylim(min(ys) - margin, max(ys) + margin)
         ax.set_aspect("equal")
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("east (m)")
         ax.set_ylabel("north (m)")
-        ax.legend(fontsize=6, loc="best")
+        ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2)
     fig.suptitle(title, fontsize=10)
     return _save(fig, path)

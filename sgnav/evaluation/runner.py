@@ -45,6 +45,8 @@ class EvalConfig(BaseModel):
     backend: Literal["lite", "hf"] = "lite"
     grounding_config: Path | None = None
     policy_factory: str = DEFAULT_POLICY_FACTORY
+    #: Step limit of every episode (None: the environment's default, 600 steps = 60 s).
+    max_episode_steps: int | None = Field(default=None, ge=1)
     runtime_frames: int = Field(default=1000, ge=1, description="refresh frames per task (Tasks 1, 3)")
     plots: bool = True
     gallery: bool = True
@@ -127,6 +129,7 @@ def plan(config: EvalConfig, runner: EpisodeRunner) -> tuple[dict[str, list[Job]
                     checkpoint=runner.checkpoint_label(cell.method, seed),
                     grounding=variant_grounding,
                     factory=config.policy_factory,
+                    env=runner.env_overrides,
                 )
                 folder = (
                     f"{cell.method_id}-t{cell.task}-{cell.layout}-{cell.distractors}-"
@@ -150,6 +153,7 @@ def _runner_kwargs(config: EvalConfig) -> dict[str, Any]:
         "grounding_config": config.grounding_config,
         "checkpoint_dir": config.checkpoint_dir,
         "policy_factory": config.policy_factory,
+        "max_episode_steps": config.max_episode_steps,
     }
 
 
@@ -317,8 +321,14 @@ def run(config: EvalConfig, runner: EpisodeRunner | None = None, command: str | 
             f"{store.root} already holds {len(present)} of this run's episodes: pass --resume to continue "
             f"it, or choose another --out"
         )
+    if not config.resume:
+        (config.out / WALL_TIME_FILE).unlink(missing_ok=True)
     pending = [job for job in jobs if not store.has(job.folder, job.seed, job.index)]
-    new = execute(config, pending, store, runner) if pending else 0
+    try:
+        new = execute(config, pending, store, runner) if pending else 0
+    finally:  # a run stopped by limit, error or Ctrl-C still counts its time
+        counted = time.monotonic() - started
+        _add_wall_time(config, counted)
     missing = len(pending) - new
     rows: dict[str, list[Row]] = {}
     if missing == 0:
@@ -332,7 +342,7 @@ def run(config: EvalConfig, runner: EpisodeRunner | None = None, command: str | 
             write_csv(config.out / "runtime.csv", rows["runtime"])
     result = RunResult(rows, missing == 0, new, missing, config.out)
     if missing == 0:
-        _write_meta(config, result, command, time.monotonic() - started)
+        _write_meta(config, result, command, _add_wall_time(config, time.monotonic() - started - counted))
         from sgnav.evaluation.report import write_outputs
 
         write_outputs(config, result, store, per_experiment, runner)
@@ -354,6 +364,8 @@ def reductions(config: EvalConfig) -> str:
         notes.append(f"policy seeds {', '.join(map(str, config.seeds))} (paper: 3 seeds)")
     if "runtime" in config.experiments and config.runtime_frames < FULL_RUNTIME_FRAMES:
         notes.append(f"{config.runtime_frames} runtime frames per task (paper: {FULL_RUNTIME_FRAMES})")
+    if config.max_episode_steps is not None:
+        notes.append(f"episodes limited to {config.max_episode_steps} steps")
     missing = [e for e in [*EXPERIMENTS, "runtime"] if e not in config.experiments]
     if missing:
         notes.append(f"not run: {', '.join(missing)}")
@@ -384,22 +396,37 @@ def _commit() -> str:
     return out.stdout.strip() + (" (with uncommitted changes)" if dirty.stdout.strip() else "")
 
 
+#: Accumulated wall time of a run and its resumptions (seconds).
+WALL_TIME_FILE = "wall_time.json"
+
+
+def _add_wall_time(config: EvalConfig, seconds: float) -> float:
+    """Add ``seconds`` to the run's wall time (a fresh run starts from zero); return the total."""
+    import os
+
+    path = config.out / WALL_TIME_FILE
+    total = seconds
+    if path.is_file():
+        total += float(json.loads(path.read_text(encoding="utf-8")).get("seconds", 0.0))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{WALL_TIME_FILE}.tmp")
+    tmp.write_text(json.dumps({"seconds": total}), encoding="utf-8")
+    os.replace(tmp, path)
+    return total
+
+
 def _write_meta(config: EvalConfig, result: RunResult, command: str | None, wall_time_s: float) -> None:
     import datetime
     import os
 
-    previous = {}
     path = config.out / "run.json"
-    if path.is_file():
-        previous = json.loads(path.read_text(encoding="utf-8"))
     meta = {
         "config": config.model_dump(mode="json"),
         "experiments": sorted(result.rows),
         "command": command or "sgnav eval",
         "commit": _commit(),
         "finished": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        # A resumed run adds its wall time to that of the runs before it.
-        "wall_time_s": wall_time_s + (float(previous.get("wall_time_s", 0.0)) if config.resume else 0.0),
+        "wall_time_s": wall_time_s,
         "reduced": reductions(config),
     }
     tmp = path.with_name(".run.json.tmp")

@@ -26,6 +26,8 @@ if TYPE_CHECKING:
 RUNTIME_TASKS: tuple[int, ...] = (1, 3)
 #: Stage names in table order; stages the grounder reports beyond these follow them.
 COMPONENT_ORDER: tuple[str, ...] = ("prompts", "detection", "filtering", "verification", "state")
+#: The grounder's ``timings_ms`` keys -> the component names of the table.
+STAGE_NAMES: dict[str, str] = {"detect": "detection", "filter": "filtering", "verify": "verification"}
 #: Keys of ``timings_ms`` that are sums of the others (not components).
 TOTAL_KEYS: frozenset[str] = frozenset({"total", "total_ms"})
 POLICY = "policy"
@@ -64,7 +66,11 @@ def collect(config: EvalConfig, runner: EpisodeRunner) -> tuple[list[dict[str, f
                 window = out.policy_ms[k * stride : (k + 1) * stride]
                 if not window:
                     continue  # the episode ended on this refresh: no control step follows it
-                frame = {name: float(v) for name, v in timings.items() if name not in TOTAL_KEYS}
+                frame = {
+                    STAGE_NAMES.get(name, name): float(v)
+                    for name, v in timings.items()
+                    if name not in TOTAL_KEYS
+                }
                 frame[POLICY] = window[0]
                 refreshes.append(frame)
                 windows.append(window)

@@ -69,7 +69,7 @@ def _paper(
     paper: dict[PaperKey, PaperValue], exp: str, task: str, setting: str, method: str, metric: str
 ) -> str:
     value = paper.get((exp, task, setting, method, metric))
-    return fmt(value.mean, value.std, metric) if value else NA
+    return value.text() if value else NA
 
 
 def _table(header: Sequence[str], lines: Sequence[Sequence[str]]) -> str:
@@ -125,7 +125,7 @@ def exp2(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
                 floor = paper.get(("exp2", "all", "unseen_min", "sgnav", "GA"))
                 line.append(f">= {floor.mean:.0f}" if floor else NA)
             else:
-                line.append(fmt(value.mean, value.std, metric) if value else NA)
+                line.append(value.text() if value else NA)
         lines.append(line)
     return _table(header, lines)
 
