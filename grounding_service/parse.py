@@ -378,6 +378,7 @@ def _inherit(spec: TargetSpec, source: TargetSpec) -> TargetSpec:
 
 
 # --------------------------------------------------------------------------- public API
+@lru_cache(maxsize=PARSE_CACHE_SIZE)
 def parse_phrase(text: str) -> TargetSpec:
     """Parse a short prompt phrase ("yellow boat", "floating magenta object") without scope handling.
 
