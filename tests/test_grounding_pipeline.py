@@ -218,3 +218,9 @@ def test_backend_horizon_estimate_is_used() -> None:
     assert Grounder(GroundingConfig(), SynthBackend()).ground(img, "the magenta ball").target is None
     told = Grounder(GroundingConfig(), TellsHorizon()).ground(img, "the magenta ball")
     assert told.target is not None and iou(tuple(told.target.box), boxes[0]) > 0.7
+
+
+@pytest.mark.parametrize("name", ["lite", "hf"])
+def test_load_backend_builds_the_named_backend_lazily(name: str) -> None:
+    backend = load_backend(GroundingConfig(backend=name))
+    assert backend.name == name  # weights load on first use, not here
