@@ -91,6 +91,20 @@ def test_registered_id_and_spaces() -> None:
     env.close()
 
 
+def test_importing_sim_service_is_light_and_registers_once_gymnasium_loads() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, sim_service\n"
+        "assert 'gymnasium' not in sys.modules and 'numpy' not in sys.modules, 'heavy import'\n"
+        "import gymnasium\n"
+        "assert gymnasium.spec(sim_service.ENV_ID).entry_point == 'sim_service.env:HarbourEnv'\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+
+
 def test_gym_make_step_limit_becomes_a_timeout_outcome() -> None:
     env = gymnasium.make(sim_service.ENV_ID, config=EnvConfig(max_episode_steps=15))
     env.reset(seed=0)
