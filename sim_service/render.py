@@ -4,15 +4,15 @@ Per frame: sky and still sea (precomputed per episode), object reflections, movi
 glint, then structures and objects as projected 3-D primitives in painter's order (far to near),
 so occlusion is real. Objects are ordered by distance; a structure wall is drawn after every
 object behind its plane that it overlaps in the image, and before the others. An id mask is
-drawn alongside (objects 1..254, structures 255): truth boxes come from the pixels actually
-drawn, and visible fraction = visible pixels / pixels of the object drawn alone on an unbounded
-image.
+drawn alongside (object ``i`` as ``i + 1``, structures as 255): truth boxes come from the pixels
+actually drawn, and visible fraction = visible pixels / pixels of the object drawn alone on an
+image without edges.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -21,59 +21,41 @@ from shapely.geometry import Point
 from services.errors import ConfigError
 from sim_service.camera import CameraConfig, PinholeCamera
 from sim_service.render_background import SeaSky
-from sim_service.render_geometry import (
-    GUARD,
-    CompiledModel,
-    StructureMesh,
-    clip_polygon,
-    compile_model,
-    compile_structures,
-)
-from sim_service.render_models import sphere_outline
+from sim_service.render_geometry import StructureMesh, clip_polygon, compile_model, compile_structures
+from sim_service.render_objects import AMBIENT, DIFFUSE, DrawnObject, ObjectBatch
 from sim_service.truth import FrameTruth, ObjectTruth
 from sim_service.world import Pose, Scene
 
 STRUCTURE_ID = 255
 MAX_OBJECTS = 254
-AMBIENT, DIFFUSE = 0.52, 0.55
-#: Shades are rounded to this step so that faces of one part share few fill calls.
-SHADE_STEP = 0.12
-#: Reflections: share of the object's colour in the water, and the farthest reflected object.
-REFLECTION_MIX, REFLECTION_RANGE_M = 0.38, 160.0
+#: Share of an object's colour in its reflection (the rest is the water's).
+REFLECTION_MIX = 0.38
 #: Larger silhouettes are rasterised at reduced scale to count their unoccluded pixels.
 SILHOUETTE_MAX_PIXELS = 250_000
-#: Objects less tall than this on screen (pixels) get one shade per colour (fewer fill calls).
-FLAT_SHADE_PIXELS = 14
-SPHERE_DISCS = ((1.0, 0.0, 0.62), (0.78, 0.18, 0.95), (0.3, 0.42, -1.0))  # radius, offset, shade
 
 
 @dataclass
-class _Drawn:
-    """One object's projected geometry for this frame."""
+class _Wall:
+    """A projected structure face (a wall, or the top of a structure lower than the eye)."""
 
-    index: int
-    rank_key: float
-    #: Parts in drawing order: (polygons, colours, stacked); stacked parts (shaded sphere discs)
-    #: overlap on purpose and are filled one polygon at a time, the first being the silhouette.
-    parts: list[tuple[list[np.ndarray], list[tuple[int, int, int]], bool]] = field(default_factory=list)
-    reflections: list[tuple[list[np.ndarray], tuple[int, int, int]]] = field(default_factory=list)
-    u_range: tuple[float, float] = (math.inf, -math.inf)
-    bbox: list[float] = field(default_factory=lambda: [math.inf, math.inf, -math.inf, -math.inf])
-
-    def extend(self, bbox: np.ndarray) -> None:
-        """Grow the pixel bbox by ``bbox`` = (u0, v0, u1, v1)."""
-        self.bbox = [min(self.bbox[0], bbox[0]), min(self.bbox[1], bbox[1]),
-                     max(self.bbox[2], bbox[2]), max(self.bbox[3], bbox[3])]
+    poly: np.ndarray
+    rgb: tuple[int, int, int] | None
+    key: float  # distance, for ordering among structure faces
+    owner: int
+    point: np.ndarray | None = None  # a point of the wall (east, north); None for tops
+    normal: np.ndarray | None = None
+    rank: int = 0
 
 
 @dataclass
 class _SceneCache:
     scene: Scene
     sky: SeaSky
-    models: list[CompiledModel]
+    objects: ObjectBatch
     structures: StructureMesh
     palette: dict[str, np.ndarray]
     sun: np.ndarray
+    footprints: list
 
 
 class Renderer:
@@ -83,7 +65,6 @@ class Renderer:
         self.config = camera or CameraConfig()
         self.camera = PinholeCamera(self.config)
         self._cache: _SceneCache | None = None
-        self._unit_circle = sphere_outline(20)
 
     # ------------------------------------------------------------------ public API
     def render(self, scene: Scene, pose: Pose, t: float = 0.0) -> tuple[np.ndarray, FrameTruth]:
@@ -93,12 +74,18 @@ class Renderer:
             ``(frame, truth)``: frame (H, W, 3) uint8 RGB and its ground truth.
         """
         frame, mask, drawn = self._draw(scene, pose, t, colour=True)
+        assert frame is not None
         return frame, self._truth(scene, pose, t, mask, drawn)
 
     def truth_only(self, scene: Scene, pose: Pose, t: float = 0.0) -> FrameTruth:
         """Ground truth at ``pose`` and ``t`` without shading pixels (id mask only)."""
         _, mask, drawn = self._draw(scene, pose, t, colour=False)
         return self._truth(scene, pose, t, mask, drawn)
+
+    def id_mask(self, scene: Scene, pose: Pose, t: float = 0.0) -> np.ndarray:
+        """The id mask (H, W) uint8: object ``i`` of ``scene.objects`` as ``i + 1``,
+        structures as 255, water and sky as 0."""
+        return self._draw(scene, pose, t, colour=False)[1]
 
     # ------------------------------------------------------------------ caching
     def _prepare(self, scene: Scene) -> _SceneCache:
@@ -108,267 +95,135 @@ class Renderer:
             raise ConfigError(f"scene has {len(scene.objects)} objects: the renderer draws at most "
                               f"{MAX_OBJECTS}")
         sky = SeaSky(self.camera, scene.appearance)
+        palette = {k: np.asarray(v, dtype=float) for k, v in scene.palette.items()}
+        sun = sky.sun_direction()
+        models = [compile_model(o, scene.palette) for o in scene.objects]
         self._cache = _SceneCache(
-            scene=scene, sky=sky, models=[compile_model(o, scene.palette) for o in scene.objects],
-            structures=compile_structures(scene.structures),
-            palette={k: np.asarray(v, dtype=float) for k, v in scene.palette.items()},
-            sun=sky.sun_direction(),
+            scene=scene, sky=sky, objects=ObjectBatch(scene, models, self.camera, palette, sun, sky.haze_rgb),
+            structures=compile_structures(scene.structures), palette=palette, sun=sun,
+            footprints=[None if o.moving else o.footprint() for o in scene.objects],
         )
         return self._cache
 
-    # ------------------------------------------------------------------ colour helpers
-    def _shade(self, cache: _SceneCache, colour: str, normal: np.ndarray, distance: float) -> tuple:
-        shade = AMBIENT + DIFFUSE * max(0.0, float(normal @ cache.sun))
-        shade = round(shade / SHADE_STEP) * SHADE_STEP
-        return self._haze(cache, cache.palette[colour] * shade, distance)
+    # ------------------------------------------------------------------ structures
+    def _project(self, points_cam: np.ndarray) -> np.ndarray | None:
+        pts = clip_polygon(points_cam, self.config.near_m)
+        return np.rint(self.camera.project(pts)).astype(np.int32) if len(pts) >= 3 else None
 
-    def _haze(self, cache: _SceneCache, rgb: np.ndarray, distance: float) -> tuple[int, int, int]:
-        transmission = math.exp(-cache.scene.appearance.haze_density_per_m * distance)
-        out = np.clip(rgb * transmission + cache.sky.haze_rgb * (1 - transmission), 0, 255)
-        return (int(out[0]), int(out[1]), int(out[2]))
-
-    # ------------------------------------------------------------------ projection
-    def _project_mesh(self, verts_cam: np.ndarray, starts: np.ndarray, faces: np.ndarray
-                      ) -> tuple[list[np.ndarray | None], np.ndarray]:
-        """Pixel polygons (int32 (k, 2)) of ``faces`` (None: clipped away) and their bbox."""
-        near = self.config.near_m
-        z = verts_cam[:, 2]
-        bad = (z < near) | (np.abs(verts_cam[:, 0]) > GUARD * z) | (np.abs(verts_cam[:, 1]) > GUARD * z)
-        zc = np.maximum(z, 1e-6)
-        uv = np.stack([self.camera.cx + self.camera.fx * verts_cam[:, 0] / zc,
-                       self.camera.cy + self.camera.fy * verts_cam[:, 1] / zc], axis=1)
-        uvi = np.rint(np.clip(uv, -1e6, 1e6)).astype(np.int32)
-        out: list[np.ndarray | None] = []
-        clipped = np.logical_or.reduceat(bad, starts[:-1])[faces] if bad.any() else np.zeros(len(faces), bool)
-        extra = []
-        bounds = starts.tolist()
-        for f, clip in zip(faces.tolist(), clipped.tolist(), strict=True):
-            a, b = bounds[f], bounds[f + 1]
-            if clip:
-                pts = clip_polygon(verts_cam[a:b], near)
-                poly = np.rint(self.camera.project(pts)).astype(np.int32) if len(pts) >= 3 else None
-                if poly is not None:
-                    extra.append(poly)
-            else:
-                poly = uvi[a:b]
-            out.append(poly)
-        used = uvi[np.repeat(np.isin(np.arange(len(bounds) - 1), faces[~clipped]), np.diff(starts))]
-        pts = np.concatenate([used, *extra]) if len(used) or extra else np.zeros((1, 2))
-        return out, np.concatenate([pts.min(axis=0), pts.max(axis=0)])
-
-    def _face_colours(self, cache: _SceneCache, base: np.ndarray, normals: np.ndarray,
-                      distance: float) -> np.ndarray:
-        """Lit, shade-quantised, hazed face colours (F, 3) int."""
-        shade = AMBIENT + DIFFUSE * np.maximum(normals @ cache.sun, 0.0)
-        shade = np.round(shade / SHADE_STEP) * SHADE_STEP
-        transmission = math.exp(-cache.scene.appearance.haze_density_per_m * distance)
-        rgb = base * (shade[:, None] * transmission) + cache.sky.haze_rgb * (1 - transmission)
-        return np.clip(rgb, 0, 255).astype(np.int64)
-
-    def _object(self, cache: _SceneCache, index: int, pose: Pose, t: float, rot: np.ndarray,
-                origin: np.ndarray, colour: bool) -> _Drawn | None:
-        obj, model = cache.scene.objects[index], cache.models[index]
-        e, n, psi = obj.pose(t)
-        rel = np.array([e, n, 0.0]) - origin
-        distance = math.hypot(rel[0], rel[1])
-        if distance - model.radius_m > self.config.max_range_m:
-            return None
-        centre = rot @ (rel + np.array([0.0, 0.0, 0.5 * obj.height_m]))
-        reach = model.radius_m + obj.height_m
-        half = self.camera.cx / self.camera.fx
-        if centre[2] < -reach or abs(centre[0]) - reach > half * (centre[2] + reach):
-            return None
-        c, s = math.cos(psi), math.sin(psi)
-        body = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        drawn = _Drawn(index=index, rank_key=distance)
-        parts: dict[int, tuple[list, list, bool]] = {}
-        mesh = model.mesh
-        if mesh is not None:
-            normals = mesh.normals @ body.T
-            visible = np.flatnonzero((normals * (mesh.centroids @ body.T + rel)).sum(axis=1) < 0)
-            verts = mesh.vertices @ (rot @ body).T + rot @ rel
-            polys, bbox = self._project_mesh(verts, mesh.starts, visible)
-            drawn.extend(bbox)
-            if colour and bbox[3] - bbox[1] < FLAT_SHADE_PIXELS:
-                normals = np.zeros_like(normals)  # small on screen: one shade per colour
-            rgb = self._face_colours(cache, model.face_rgb[visible], normals[visible], distance) \
-                if colour else None
-            for k, (f, poly) in enumerate(zip(visible.tolist(), polys, strict=True)):
+    def _structures(self, cache: _SceneCache, rot: np.ndarray, origin: np.ndarray,
+                    colour: bool) -> list[_Wall]:
+        mesh, batch = cache.structures, cache.objects
+        out: list[_Wall] = []
+        if len(mesh.walls):
+            walls = mesh.walls - origin
+            a, ab = walls[:, 0, :2], walls[:, 1, :2] - walls[:, 0, :2]
+            s = np.clip(-(a * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-9), 0, 1)
+            dist = np.hypot(*(a + s[:, None] * ab).T)
+            front = (mesh.wall_normals * (a + 0.5 * ab)).sum(axis=1) < 0
+            cam = (walls.reshape(-1, 3) @ rot.T).reshape(-1, 4, 3)
+            keep = front & (cam[:, :, 2].max(axis=1) > self.config.near_m) & (dist < self.config.max_range_m)
+            for w in np.flatnonzero(keep).tolist():
+                poly = self._project(cam[w])
                 if poly is None:
                     continue
-                entry = parts.setdefault(int(mesh.part[f]), ([], [], False))
-                entry[0].append(poly)
-                if rgb is not None:
-                    entry[1].append((int(rgb[k, 0]), int(rgb[k, 1]), int(rgb[k, 2])))
-        for part, centre_b, radius, name in model.spheres:
-            sphere = self._sphere(cache, centre_b, radius, name, body, rel, rot, colour, distance)
-            if sphere is not None:
-                parts[part] = (sphere[0], sphere[1], True)
-                drawn.extend(np.concatenate([sphere[0][0].min(axis=0), sphere[0][0].max(axis=0)]))
-        if not parts:
-            return None
-        eye_above_deck = self.config.mount_height_m > model.deck_m
-        for p in sorted(parts, key=lambda p: (model.parts_on_deck[p] == eye_above_deck, p)):
-            drawn.parts.append(parts[p])
-        if colour and distance < REFLECTION_RANGE_M and drawn.bbox[3] - drawn.bbox[1] >= 3:
-            # mirror the drawn polygons about the object's waterline row (flat-water reflection);
-            # one fill for the whole object, in its first part's colour
-            flip = 2 * int(round(self.camera.cy + self.camera.fy * (rot[1] @ rel) / max(rot[2] @ rel, 1e-6)))
-            mirrored = []
-            for polys, _, stacked in drawn.parts:
-                for p in polys[:1] if stacked else polys:
-                    q = p.copy()
-                    q[:, 1] = flip - q[:, 1]
-                    mirrored.append(q)
-            drawn.reflections.append((mirrored, drawn.parts[0][1][0]))
-        drawn.u_range = (drawn.bbox[0], drawn.bbox[2])
-        return drawn
-
-    def _sphere(self, cache: _SceneCache, centre_b: np.ndarray, radius: float, name: str,
-                body: np.ndarray, rel: np.ndarray, rot: np.ndarray, colour: bool,
-                distance: float) -> tuple[list[np.ndarray], list[tuple]] | None:
-        """Shaded discs of a sphere, cut at the waterline; the first disc is its silhouette."""
-        point = body @ centre_b + rel
-        cam = rot @ point
-        if cam[2] <= self.config.near_m + radius:
-            return None
-        u = self.camera.cx + self.camera.fx * cam[0] / cam[2]
-        v = self.camera.cy + self.camera.fy * cam[1] / cam[2]
-        r_px = self.camera.fx * radius / cam[2]
-        water = rot @ np.array([point[0], point[1], rel[2]])
-        v_water = self.camera.cy + self.camera.fy * water[1] / water[2]
-        sun_cam = rot @ cache.sun
-        light = np.array([sun_cam[0], sun_cam[1]])
-        light = light / (np.linalg.norm(light) + 1e-9)
-        polys, colours = [], []
-        for scale, offset, shade in SPHERE_DISCS if colour else SPHERE_DISCS[:1]:
-            pts = np.array([u, v]) + r_px * (scale * self._unit_circle + offset * light)
-            pts[:, 1] = np.minimum(pts[:, 1], v_water)
-            polys.append(np.rint(pts).astype(np.int32))
-            if colour:
-                rgb = cache.palette[name]
-                rgb = rgb * shade if shade > 0 else 0.45 * rgb + 0.55 * np.array([255.0, 255, 255])
-                colours.append(self._haze(cache, rgb, distance))
-        return polys, colours
-
-    # ------------------------------------------------------------------ structures
-    def _structures(self, cache: _SceneCache, pose: Pose, rot: np.ndarray, origin: np.ndarray,
-                    colour: bool) -> list[dict]:
-        mesh = cache.structures
-        if len(mesh.walls) == 0:
-            return []
-        walls = mesh.walls - origin
-        mid = walls[:, :2, :2].mean(axis=1)
-        front = (mesh.wall_normals * mid).sum(axis=1) < 0
-        items = []
-        cam = walls.reshape(-1, 3) @ rot.T
-        cam = cam.reshape(-1, 4, 3)
-        a, b = walls[:, 0, :2], walls[:, 1, :2]
-        ab = b - a
-        s = np.clip(-(a * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-9), 0, 1)
-        dist = np.hypot(*(a + s[:, None] * ab).T)
-        for w in np.flatnonzero(front & (cam[:, :, 2].max(axis=1) > self.config.near_m)
-                                & (dist < self.config.max_range_m)):
-            poly = self._project_mesh(cam[w], np.array([0, 4]), np.array([0]))[0][0]
-            if poly is None:
-                continue
-            structure = mesh.structures[mesh.wall_structure[w]]
-            normal = np.array([*mesh.wall_normals[w], 0.0])
-            rgb = self._shade(cache, structure.colour, normal, float(dist[w])) if colour else None
-            items.append({"poly": poly, "rgb": rgb, "key": float(np.hypot(*mid[w])),
-                          "owner": int(mesh.wall_structure[w]), "point": walls[w, 0, :2],
-                          "normal": mesh.wall_normals[w]})
+                structure = mesh.structures[mesh.wall_structure[w]]
+                rgb = None
+                if colour:
+                    shade = AMBIENT + DIFFUSE * max(0.0, float(mesh.wall_normals[w] @ cache.sun[:2]))
+                    rgb = batch.haze(cache.palette[structure.colour] * shade, float(dist[w]))
+                out.append(_Wall(poly, rgb, float(np.hypot(*(a[w] + 0.5 * ab[w]))),
+                                 int(mesh.wall_structure[w]), mesh.walls[w, 0, :2], mesh.wall_normals[w]))
         for index, top in enumerate(mesh.tops):
             structure = mesh.structures[index]
             if structure.height_m >= self.config.mount_height_m:
                 continue  # seen from below: its top is hidden
-            pts = (top - origin) @ rot.T
-            poly = self._project_mesh(pts, np.array([0, len(pts)]), np.array([0]))[0][0]
+            poly = self._project((top - origin) @ rot.T)
             if poly is None:
                 continue
             near = float(np.hypot(*(top[:, :2] - origin[:2]).T).min())
-            rgb = self._shade(cache, structure.colour, np.array([0.0, 0.0, 1.0]), near) if colour else None
-            items.append({"poly": poly, "rgb": rgb, "key": near, "owner": index, "top": True})
-        return items
+            rgb = None
+            if colour:
+                shade = AMBIENT + DIFFUSE * max(0.0, float(cache.sun[2]))
+                rgb = batch.haze(cache.palette[structure.colour] * shade * 1.08, near)
+            out.append(_Wall(poly, rgb, near, index))
+        return out
+
+    def _order(self, cache: _SceneCache, drawn: list[DrawnObject], walls: list[_Wall]
+               ) -> dict[int, list[_Wall]]:
+        """Insertion rank of each structure face among the far-to-near objects."""
+        if not walls:
+            return {}
+        centres = cache.objects.poses[[d.index for d in drawn], :2].reshape(-1, 2)
+        u0 = np.array([d.bbox[0] for d in drawn])
+        u1 = np.array([d.bbox[2] for d in drawn])
+        owner_rank: dict[int, int] = {}
+        for wall in walls:
+            if wall.point is None:
+                continue
+            lo, hi = wall.poly[:, 0].min(), wall.poly[:, 0].max()
+            behind = ((centres - wall.point) @ wall.normal < 0) & (u1 >= lo) & (u0 <= hi)
+            wall.rank = int(np.flatnonzero(behind).max()) + 1 if behind.any() else 0
+            owner_rank[wall.owner] = max(owner_rank.get(wall.owner, 0), wall.rank)
+        layers: dict[int, list[_Wall]] = {}
+        for wall in sorted(walls, key=lambda w: (-w.key, w.point is not None)):
+            if wall.point is None:
+                wall.rank = owner_rank.get(wall.owner, 0)  # a top goes with its walls
+            layers.setdefault(wall.rank, []).append(wall)
+        return layers
 
     # ------------------------------------------------------------------ frame
     def _draw(self, scene: Scene, pose: Pose, t: float, colour: bool
-              ) -> tuple[np.ndarray | None, np.ndarray, list[_Drawn]]:
+              ) -> tuple[np.ndarray | None, np.ndarray, list[DrawnObject]]:
         cache = self._prepare(scene)
-        rot = self.camera.rotation(pose[2])
-        origin = self.camera.origin(pose)
-        drawn = [d for i in range(len(scene.objects))
-                 if (d := self._object(cache, i, pose, t, rot, origin, colour)) is not None]
-        drawn.sort(key=lambda d: -d.rank_key)  # far to near
-        items = self._structures(cache, pose, rot, origin, colour)
-        layers = self._order(scene, t, origin, drawn, items)
-        h, w = self.config.height, self.config.width
-        mask = np.zeros((h, w), np.uint8)
+        rot, origin = self.camera.rotation(pose[2]), self.camera.origin(pose)
+        drawn = cache.objects.project(pose, t, colour)
+        layers = self._order(cache, drawn, self._structures(cache, rot, origin, colour))
+        mask = np.zeros((self.config.height, self.config.width), np.uint8)
         frame = None
         if colour:
-            frame = np.empty((h, w, 3), np.uint8)
+            frame = np.empty((self.config.height, self.config.width, 3), np.uint8)
             cache.sky.draw_base(frame, pose)
             for d in drawn:
-                for polys, rgb in d.reflections:
-                    row = max(min(int(p[:, 1].min()) for p in polys), 0)
-                    water = cache.sky.water_rgb(row)
-                    mixed = REFLECTION_MIX * np.asarray(rgb) + (1 - REFLECTION_MIX) * water
-                    cv2.fillPoly(frame, polys, tuple(int(c) for c in mixed))
+                if d.reflection is not None:
+                    polys, rgb = d.reflection
+                    water = cache.sky.water_rgb(2 * cache.sky.sea_top - d.bbox[1])
+                    mixed = REFLECTION_MIX * rgb + (1 - REFLECTION_MIX) * water
+                    cv2.fillPoly(frame, polys, (int(mixed[0]), int(mixed[1]), int(mixed[2])))
             cache.sky.add_waves(frame, pose, t)
         for rank in range(len(drawn) + 1):
-            for item in layers.get(rank, ()):
+            for wall in layers.get(rank, ()):
                 if frame is not None:
-                    cv2.fillPoly(frame, [item["poly"]], item["rgb"])
-                cv2.fillPoly(mask, [item["poly"]], STRUCTURE_ID)
+                    cv2.fillPoly(frame, [wall.poly], wall.rgb)
+                cv2.fillPoly(mask, [wall.poly], STRUCTURE_ID)
             if rank == len(drawn):
                 break
             d = drawn[rank]
-            for polys, colours, stacked in d.parts:
+            for part in d.parts:
                 if frame is not None:
-                    if stacked:
-                        for poly, rgb in zip(polys, colours, strict=True):
-                            cv2.fillPoly(frame, [poly], rgb)
-                    else:
-                        groups: dict[tuple, list[np.ndarray]] = {}
-                        for poly, rgb in zip(polys, colours, strict=True):
-                            groups.setdefault(rgb, []).append(poly)
-                        for rgb, group in groups.items():
-                            cv2.fillPoly(frame, group, rgb)
-                cv2.fillPoly(mask, polys[:1] if stacked else polys, d.index + 1)
+                    for rgb, polys in part.fills:
+                        cv2.fillPoly(frame, polys, rgb)
+                cv2.fillPoly(mask, part.polys, d.index + 1)
+            d.unoccluded_px = self._unoccluded(mask, d)
         return frame, mask, drawn
 
-    def _order(self, scene: Scene, t: float, origin: np.ndarray, drawn: list[_Drawn],
-               items: list[dict]) -> dict[int, list[dict]]:
-        """Insertion rank of each structure item among the far-to-near objects."""
-        if not items:
-            return {}
-        centres = np.array([scene.objects[d.index].position(t) for d in drawn]).reshape(-1, 2)
-        u0 = np.array([d.u_range[0] for d in drawn])
-        u1 = np.array([d.u_range[1] for d in drawn])
-        rank_of_owner: dict[int, int] = {}
-        layers: dict[int, list[dict]] = {}
-        walls = [i for i in items if "top" not in i]
-        for item in walls:
-            lo, hi = item["poly"][:, 0].min(), item["poly"][:, 0].max()
-            behind = ((centres - item["point"]) @ item["normal"] < 0) & (u1 >= lo) & (u0 <= hi)
-            rank = int(np.flatnonzero(behind).max()) + 1 if behind.any() else 0
-            item["rank"] = rank
-            rank_of_owner[item["owner"]] = max(rank_of_owner.get(item["owner"], 0), rank)
-        for item in items:
-            if "top" in item:
-                item["rank"] = rank_of_owner.get(item["owner"], 0)
-        for item in sorted(items, key=lambda i: (-i["key"], "top" not in i)):
-            layers.setdefault(item["rank"], []).append(item)
-        return layers
+    def _unoccluded(self, mask: np.ndarray, d: DrawnObject) -> float:
+        """Pixels of ``d`` with nothing in front and no image edge (counted as it is drawn)."""
+        h, w = mask.shape
+        x0, y0, x1, y1 = _roi(d.bbox, w, h)
+        inside = d.bbox[0] >= 0 and d.bbox[1] >= 0 and d.bbox[2] < w and d.bbox[3] < h
+        if not inside:  # cropped by the image edge: rasterise it alone
+            return _silhouette_pixels(d)
+        if x1 <= x0 or y1 <= y0:
+            return 0.0
+        return float(np.count_nonzero(mask[y0:y1, x0:x1] == d.index + 1))
 
     # ------------------------------------------------------------------ truth
     def _truth(self, scene: Scene, pose: Pose, t: float, mask: np.ndarray,
-               drawn: list[_Drawn]) -> FrameTruth:
+               drawn: list[DrawnObject]) -> FrameTruth:
         h, w = mask.shape
-        found: dict[int, tuple[tuple[int, int, int, int] | None, float]] = {}
+        found: dict[int, tuple[tuple[int, int, int, int], float]] = {}
         for d in drawn:
-            x0, y0 = max(int(math.floor(d.bbox[0])), 0), max(int(math.floor(d.bbox[1])), 0)
-            x1, y1 = min(int(math.ceil(d.bbox[2])) + 1, w), min(int(math.ceil(d.bbox[3])) + 1, h)
+            x0, y0, x1, y1 = _roi(d.bbox, w, h)
             if x1 <= x0 or y1 <= y0:
                 continue
             hit = mask[y0:y1, x0:x1] == d.index + 1
@@ -377,31 +232,38 @@ class Renderer:
                 continue
             rows, cols = np.flatnonzero(hit.any(axis=1)), np.flatnonzero(hit.any(axis=0))
             box = (x0 + int(cols[0]), y0 + int(rows[0]), x0 + int(cols[-1]) + 1, y0 + int(rows[-1]) + 1)
-            found[d.index] = (box, min(1.0, count / max(_silhouette_pixels(d), 1.0)))
+            found[d.index] = (box, min(1.0, count / max(d.unoccluded_px, 1.0)))
+        cache = self._prepare(scene)
         camera = Point(pose[0], pose[1])
         objects = []
         for i, obj in enumerate(scene.objects):
             box, fraction = found.get(i, (None, 0.0))
+            footprint = cache.footprints[i] or obj.footprint(t)
             objects.append(ObjectTruth(
                 id=obj.id, category=obj.category, colour=obj.colour, size_m=obj.size_m, box=box,
-                visible_fraction=fraction, distance_m=float(obj.footprint(t).distance(camera)),
+                visible_fraction=fraction, distance_m=float(footprint.distance(camera)),
             ))
         return FrameTruth(width=w, height=h, target_id=scene.target_id, objects=objects)
 
 
-def _silhouette_pixels(drawn: _Drawn) -> float:
-    """Pixels the object covers drawn alone on an image without edges."""
+def _roi(bbox: np.ndarray, width: int, height: int) -> tuple[int, int, int, int]:
+    """Integer image region (x0, y0, x1, y1), clipped to the image, holding pixel bbox ``bbox``."""
+    return (max(int(math.floor(bbox[0])), 0), max(int(math.floor(bbox[1])), 0),
+            min(int(math.ceil(bbox[2])) + 1, width), min(int(math.ceil(bbox[3])) + 1, height))
+
+
+def _silhouette_pixels(drawn: DrawnObject) -> float:
+    """Pixels the object covers drawn alone, fill call for fill call, on an edgeless image."""
     x0, y0 = math.floor(drawn.bbox[0]), math.floor(drawn.bbox[1])
     width = int(math.ceil(drawn.bbox[2])) - x0 + 2
     height = int(math.ceil(drawn.bbox[3])) - y0 + 2
     scale = min(1.0, math.sqrt(SILHOUETTE_MAX_PIXELS / max(width * height, 1)))
-    canvas = np.zeros((max(int(height * scale) + 2, 1), max(int(width * scale) + 2, 1)), np.uint8)
-    offset = np.array([x0, y0])
-    for polys, _, stacked in drawn.parts:
-        polys = polys[:1] if stacked else polys
+    canvas = np.zeros((int(height * scale) + 2, int(width * scale) + 2), np.uint8)
+    offset = np.array([x0, y0], dtype=np.int32)
+    for part in drawn.parts:
         if scale == 1.0:
-            shifted = [p - offset for p in polys]
+            shifted = [p - offset for p in part.polys]
         else:
-            shifted = [np.rint((p - offset) * scale).astype(np.int32) for p in polys]
+            shifted = [np.rint((p - offset) * scale).astype(np.int32) for p in part.polys]
         cv2.fillPoly(canvas, shifted, 1)
     return float(np.count_nonzero(canvas)) / (scale * scale)

@@ -251,7 +251,7 @@ class Scene(BaseModel):
 
 
 # --------------------------------------------------------------------------- building
-def _rng(seed: int, *stream: str) -> np.random.Generator:
+def seeded_rng(seed: int, *stream: str) -> np.random.Generator:
     """An independent generator per named purpose, so one change does not shift the others."""
     keys = [zlib.crc32(s.encode()) for s in stream]
     return np.random.default_rng([int(seed) & 0xFFFFFFFF, *keys])
@@ -286,7 +286,7 @@ def _place_objects(world: WorldFiles, layout: LayoutFile, seed: int) -> list[Sce
     taken: dict[str, BaseGeometry] = {s.id: Polygon(s.polygon) for s in layout.structures}
     placed: list[SceneObject] = []
     for spec in layout.objects:
-        rng = _rng(seed, "placement", spec.id)
+        rng = seeded_rng(seed, "placement", spec.id)
         radius = layout.placement_jitter_m if spec.jitter_m is None else spec.jitter_m
         de, dn = rng.uniform(-radius, radius, size=2)
         role = spec.role
@@ -316,7 +316,7 @@ def _place_objects(world: WorldFiles, layout: LayoutFile, seed: int) -> list[Sce
 
 
 def _start_pose(layout: LayoutFile, targets: list[SceneObject], seed: int) -> Pose:
-    rng = _rng(seed, "start")
+    rng = seeded_rng(seed, "start")
     start = layout.start
     angle, radius = rng.uniform(0, 2 * math.pi), start.position_jitter_m * math.sqrt(rng.uniform())
     east, north = start.east + radius * math.cos(angle), start.north + radius * math.sin(angle)
@@ -332,7 +332,7 @@ def _start_pose(layout: LayoutFile, targets: list[SceneObject], seed: int) -> Po
 
 def _appearance(world: WorldFiles, seed: int) -> Appearance:
     r = world.appearance.randomisation
-    rng = _rng(seed, "appearance")
+    rng = seeded_rng(seed, "appearance")
     return Appearance(
         sun_azimuth_rad=_wrap(math.radians(rng.uniform(*r.sun_azimuth_deg))),
         sun_elevation_rad=math.radians(rng.uniform(*r.sun_elevation_deg)),
@@ -357,7 +357,7 @@ def _distractors(
     out: list[SceneObject] = []
     for name in names:
         spec = world.distractors.tasks[task][name]  # type: ignore[index]
-        de, dn = _rng(seed, "distractor", str(task), name).uniform(-0.5, 0.5, size=2)
+        de, dn = seeded_rng(seed, "distractor", str(task), name).uniform(-0.5, 0.5, size=2)
         base = np.array([target.east_m, target.north_m]) + spec.lateral_m * right + spec.depth_m * fwd
         object_id = f"distractor_{name}_{spec.colour}_{spec.category}"
         heading = _wrap(sight + math.radians(spec.heading_rel_deg))

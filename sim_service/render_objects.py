@@ -1,0 +1,251 @@
+"""Scene objects as one batched mesh: per frame, every object is culled, lit, hazed and projected
+with a handful of array operations; only the slicing into fill polygons is per face.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from sim_service.camera import PinholeCamera
+from sim_service.render_geometry import GUARD, CompiledModel, clip_polygon
+from sim_service.render_models import sphere_outline
+from sim_service.world import Pose, Scene
+
+AMBIENT, DIFFUSE = 0.52, 0.55
+#: Shades are rounded to this step so that faces of one part share few fill calls.
+SHADE_STEP = 0.12
+#: Objects less tall than this on screen (pixels) get one shade per colour (fewer fill calls).
+FLAT_SHADE_PIXELS = 14
+#: Sphere shading discs: (radius scale, offset towards the light, shade; < 0: highlight).
+SPHERE_DISCS = ((1.0, 0.0, 0.62), (0.78, 0.18, 0.95), (0.3, 0.42, -1.0))
+SPHERE_VERTICES = 20
+
+RGB = tuple[int, int, int]
+
+
+@dataclass
+class DrawnPart:
+    """One part's pixel polygons: ``polys`` (its silhouette, for the id mask) and ``fills``
+    ((colour, polygons) fill calls in order)."""
+
+    polys: list[np.ndarray]
+    fills: list[tuple[RGB, list[np.ndarray]]]
+
+
+@dataclass
+class DrawnObject:
+    """One object's projected geometry for this frame."""
+
+    index: int
+    distance_m: float
+    parts: list[DrawnPart] = field(default_factory=list)
+    reflection: tuple[list[np.ndarray], np.ndarray] | None = None  # (polygons, colour RGB)
+    bbox: np.ndarray = field(default_factory=lambda: np.array([np.inf, np.inf, -np.inf, -np.inf]))
+    #: Pixels it covers with nothing in front and no image edge (set while drawing).
+    unoccluded_px: float = 0.0
+
+    def extend(self, polys: list[np.ndarray]) -> None:
+        pts = np.concatenate(polys)
+        self.bbox = np.concatenate([np.minimum(self.bbox[:2], pts.min(axis=0)),
+                                    np.maximum(self.bbox[2:], pts.max(axis=0))])
+
+
+def _lit(base: np.ndarray, normals: np.ndarray, sun: np.ndarray) -> np.ndarray:
+    shade = AMBIENT + DIFFUSE * np.maximum(normals @ sun, 0.0)
+    return base * (np.round(shade / SHADE_STEP) * SHADE_STEP)[:, None]
+
+
+class ObjectBatch:
+    """Every object of one scene as flat arrays (world frame), for one camera."""
+
+    def __init__(self, scene: Scene, models: list[CompiledModel], camera: PinholeCamera,
+                 palette: dict[str, np.ndarray], sun: np.ndarray, haze_rgb: np.ndarray) -> None:
+        self.scene, self.models, self.camera = scene, models, camera
+        self.palette, self.sun, self.haze_rgb = palette, sun, haze_rgb
+        self.unit_circle = sphere_outline(SPHERE_VERTICES)
+        objects = scene.objects
+        self.poses = np.array([o.pose(0.0) for o in objects], dtype=float).reshape(-1, 3)
+        self.movers = [i for i, o in enumerate(objects) if o.moving]
+        self.heights = np.array([o.height_m for o in objects])
+        self.radii = np.array([m.radius_m for m in models])
+        eye = camera.config.mount_height_m
+        verts, starts, normals, cents, owner, rank, lit, flat = [], [0], [], [], [], [], [], []
+        self.vert_range, self.face_range = [], []
+        for i, model in enumerate(models):
+            mesh = model.mesh
+            v0, f0 = sum(len(v) for v in verts), len(owner)
+            if mesh is not None:
+                verts.append(mesh.vertices)
+                starts += (mesh.starts[1:] + v0).tolist()
+                normals.append(mesh.normals)
+                cents.append(mesh.centroids)
+                owner += [i] * len(mesh.colours)
+                on_deck = model.parts_on_deck[mesh.part]
+                # deck parts after the hull when the eye is above the deck, before it otherwise
+                rank += ((on_deck != (eye > model.deck_m)) * 1000 + mesh.part).tolist()
+                lit.append(model.face_rgb)
+                flat.append(model.face_rgb * (AMBIENT + 0.5 * DIFFUSE))
+            self.vert_range.append((v0, v0 + (len(mesh.vertices) if mesh else 0)))
+            self.face_range.append((f0, len(owner)))
+        self.body_verts = np.concatenate(verts) if verts else np.zeros((0, 3))
+        self.body_normals = np.concatenate(normals) if normals else np.zeros((0, 3))
+        self.body_cents = np.concatenate(cents) if cents else np.zeros((0, 3))
+        self.starts = np.asarray(starts, dtype=np.int64)
+        self.owner = np.asarray(owner, dtype=np.int64)
+        self.rank = np.asarray(rank, dtype=np.int64)
+        self.base_flat = np.concatenate(flat) if flat else np.zeros((0, 3))
+        self.base_lit_body = np.concatenate(lit) if lit else np.zeros((0, 3))
+        self.verts = self.body_verts.copy()
+        self.normals = self.body_normals.copy()
+        self.cents = self.body_cents.copy()
+        for i in range(len(objects)):
+            self._place(i, self.poses[i])
+        self.base_lit = _lit(self.base_lit_body, self.normals, sun)
+        self.spheres = [(i, part, centre, radius, name) for i, m in enumerate(models)
+                        for part, centre, radius, name in m.spheres]
+
+    def _place(self, i: int, pose: np.ndarray) -> None:
+        """Move object ``i``'s slice of the world arrays to ``pose`` (east, north, heading)."""
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        body = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        shift = np.array([pose[0], pose[1], 0.0])
+        (v0, v1), (f0, f1) = self.vert_range[i], self.face_range[i]
+        self.verts[v0:v1] = self.body_verts[v0:v1] @ body.T + shift
+        self.normals[f0:f1] = self.body_normals[f0:f1] @ body.T
+        self.cents[f0:f1] = self.body_cents[f0:f1] @ body.T + shift
+
+    # ------------------------------------------------------------------ per frame
+    def project(self, pose: Pose, t: float, colour: bool) -> list[DrawnObject]:
+        """Projected objects at camera ``pose`` and time ``t``, far to near."""
+        cam, cfg = self.camera, self.camera.config
+        for i in self.movers:
+            self.poses[i] = self.scene.objects[i].pose(t)
+            self._place(i, self.poses[i])
+            if colour:
+                f0, f1 = self.face_range[i]
+                self.base_lit[f0:f1] = _lit(self.base_lit_body[f0:f1], self.normals[f0:f1], self.sun)
+        rot, origin = cam.rotation(pose[2]), cam.origin(pose)
+        rel = np.column_stack([self.poses[:, :2] - origin[:2], np.full(len(self.poses), -origin[2])])
+        distance = np.hypot(rel[:, 0], rel[:, 1])
+        centre = (rel + np.column_stack([np.zeros((len(rel), 2)), 0.5 * self.heights])) @ rot.T
+        reach = self.radii + self.heights
+        half = cam.cx / cam.fx
+        active = ((distance - self.radii <= cfg.max_range_m) & (centre[:, 2] >= -reach)
+                  & (np.abs(centre[:, 0]) - reach <= half * (centre[:, 2] + reach)))
+        if not active.any():
+            return []
+        front = active[self.owner] & ((self.normals * (self.cents - origin)).sum(axis=1) < 0)
+        vc = (self.verts - origin) @ rot.T
+        z = vc[:, 2]
+        bad = (z < cfg.near_m) | (np.abs(vc[:, 0]) > GUARD * z) | (np.abs(vc[:, 1]) > GUARD * z)
+        zc = np.maximum(z, 1e-6)
+        uv = np.column_stack([cam.cx + cam.fx * vc[:, 0] / zc, cam.cy + cam.fy * vc[:, 1] / zc])
+        uvi = np.rint(np.clip(uv, -1e6, 1e6)).astype(np.int32)
+        face_bad = np.logical_or.reduceat(bad, self.starts[:-1]) if len(self.starts) > 1 else bad[:0]
+        keys = None
+        if colour and len(self.owner):
+            on_screen = cam.fy * self.heights / np.maximum(centre[:, 2], 1e-3)
+            flat = (on_screen < FLAT_SHADE_PIXELS)[self.owner][:, None]
+            trans = np.exp(-self.scene.appearance.haze_density_per_m * distance)[self.owner][:, None]
+            rgb = np.where(flat, self.base_flat, self.base_lit) * trans + self.haze_rgb * (1 - trans)
+            rgb = np.clip(rgb, 0, 255).astype(np.int64)
+            keys = (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
+        bounds = self.starts.tolist()
+        has_verts = np.array([v1 > v0 for v0, v1 in self.vert_range])
+        vstarts = np.array([v0 for v0, _ in self.vert_range])[has_verts]
+        lo = np.full((len(self.poses), 2), np.inf)
+        hi = np.full((len(self.poses), 2), -np.inf)
+        any_bad = np.zeros(len(self.poses), bool)
+        if len(vstarts):
+            lo[has_verts] = np.minimum.reduceat(uvi, vstarts)
+            hi[has_verts] = np.maximum.reduceat(uvi, vstarts)
+            any_bad[has_verts] = np.logical_or.reduceat(bad, vstarts)
+        out = []
+        for i in np.flatnonzero(active)[np.argsort(-distance[active], kind="stable")].tolist():
+            drawn = DrawnObject(index=i, distance_m=float(distance[i]))
+            if not any_bad[i]:  # every vertex projects: their bounds enclose the silhouette
+                drawn.bbox = np.concatenate([lo[i], hi[i]]).astype(float)
+            f0, f1 = self.face_range[i]
+            faces = f0 + np.flatnonzero(front[f0:f1])
+            parts: dict[int, tuple[list, dict]] = {}
+            for f, rank, clip in zip(faces.tolist(), self.rank[faces].tolist(),
+                                     face_bad[faces].tolist(), strict=True):
+                a, b = bounds[f], bounds[f + 1]
+                if clip:
+                    pts = clip_polygon(vc[a:b], cfg.near_m)
+                    if len(pts) < 3:
+                        continue
+                    poly = np.rint(cam.project(pts)).astype(np.int32)
+                else:
+                    poly = uvi[a:b]
+                entry = parts.setdefault(rank, ([], {}))
+                entry[0].append(poly)
+                if keys is not None:
+                    entry[1].setdefault(int(keys[f]), []).append(poly)
+            for rank in sorted(parts):
+                polys, groups = parts[rank]
+                fills = [(((k >> 16) & 255, (k >> 8) & 255, k & 255), g) for k, g in groups.items()]
+                drawn.parts.append(DrawnPart(polys, fills))
+                if any_bad[i]:
+                    drawn.extend(polys)
+            self._spheres(drawn, i, rot, rel[i], colour, float(distance[i]))
+            if drawn.parts:
+                if colour:
+                    self._reflect(drawn, rot, rel[i])
+                out.append(drawn)
+        return out
+
+    def _spheres(self, drawn: DrawnObject, i: int, rot: np.ndarray, rel: np.ndarray, colour: bool,
+                 distance: float) -> None:
+        cam = self.camera
+        for obj, part, centre_b, radius, name in self.spheres:
+            if obj != i:
+                continue
+            c, s = math.cos(self.poses[i][2]), math.sin(self.poses[i][2])
+            point = np.array([c * centre_b[0] - s * centre_b[1], s * centre_b[0] + c * centre_b[1],
+                              centre_b[2]]) + rel
+            pc = rot @ point
+            if pc[2] <= cam.config.near_m + radius:
+                continue
+            u, v = cam.cx + cam.fx * pc[0] / pc[2], cam.cy + cam.fy * pc[1] / pc[2]
+            r_px = cam.fx * radius / pc[2]
+            water = rot @ np.array([point[0], point[1], rel[2]])
+            v_water = cam.cy + cam.fy * water[1] / water[2]
+            sun_cam = rot @ self.sun
+            light = sun_cam[:2] / (np.linalg.norm(sun_cam[:2]) + 1e-9)
+            fills = []
+            for scale, offset, shade in SPHERE_DISCS if colour else SPHERE_DISCS[:1]:
+                pts = np.array([u, v]) + r_px * (scale * self.unit_circle + offset * light)
+                pts[:, 1] = np.minimum(pts[:, 1], v_water)  # the water hides the lower cap
+                poly = np.rint(pts).astype(np.int32)
+                rgb = self.palette[name]
+                rgb = rgb * shade if shade > 0 else 0.45 * rgb + 0.55 * 255.0
+                fills.append((self.haze(rgb, distance), [poly]))
+            drawn.parts.insert(min(part, len(drawn.parts)), DrawnPart([fills[0][1][0]], fills))
+            drawn.extend([fills[0][1][0]])
+
+    def _reflect(self, drawn: DrawnObject, rot: np.ndarray, rel: np.ndarray) -> None:
+        """Mirror the drawn polygons about the object's waterline row (calm-water reflection)."""
+        if drawn.bbox[3] - drawn.bbox[1] < 3:
+            return
+        depth = max(float(rot[2] @ rel), 1e-6)
+        flip = 2 * int(round(self.camera.cy + self.camera.fy * float(rot[1] @ rel) / depth))
+        mirrored = []
+        for part in drawn.parts:  # every part is convex: its outline is its points' hull
+            pts = part.polys[0] if len(part.polys) == 1 else np.concatenate(part.polys)
+            hull = cv2.convexHull(pts).reshape(-1, 2)
+            hull[:, 1] = flip - hull[:, 1]
+            mirrored.append(hull)
+        name = self.scene.objects[drawn.index].colour
+        colour = np.asarray(self.haze(self.palette[name] * 0.8, drawn.distance_m), dtype=float)
+        drawn.reflection = (mirrored, colour)
+
+    def haze(self, rgb: np.ndarray, distance: float) -> RGB:
+        """``rgb`` seen through ``distance`` metres of haze."""
+        trans = math.exp(-self.scene.appearance.haze_density_per_m * distance)
+        out = np.clip(np.asarray(rgb) * trans + self.haze_rgb * (1 - trans), 0, 255)
+        return (int(out[0]), int(out[1]), int(out[2]))
