@@ -36,7 +36,10 @@ def run_download(
     )
 
     request = DownloadRequest(
-        models=(("detector", validate_repo_id("detector", detector)), ("clip", validate_repo_id("clip", clip))),
+        models=(
+            ("detector", validate_repo_id("detector", detector)),
+            ("clip", validate_repo_id("clip", clip)),
+        ),
         cache_dir=cache_dir,
         local_dir=local_dir,
         endpoint=endpoint,
@@ -56,19 +59,30 @@ def register(app: typer.Typer) -> None:
     @app.command("download")
     def download_command(
         detector: Annotated[
-            str, typer.Option(help="Detector Hub id (GroundingDINO, or an OWLv2 id such as "
-                                   "google/owlv2-base-patch16-ensemble).")
+            str,
+            typer.Option(
+                help="Detector Hub id (GroundingDINO, or an OWLv2 id such as "
+                "google/owlv2-base-patch16-ensemble)."
+            ),
         ] = DEFAULT_DETECTOR,
         clip: Annotated[str, typer.Option(help="CLIP Hub id.")] = DEFAULT_CLIP,
         cache_dir: Annotated[
-            Path | None, typer.Option(help="Hugging Face cache dir to fill (default: the library's cache); "
-                                           "set hf.cache_dir to it.")
+            Path | None,
+            typer.Option(
+                help="Hugging Face cache dir to fill (default: the library's cache); set hf.cache_dir to it."
+            ),
         ] = None,
         local_dir: Annotated[
-            Path | None, typer.Option(help="Also save each model as a plain directory DIR/<name>, for "
-                                           "hf.detector / hf.clip.")
+            Path | None,
+            typer.Option(
+                help="Also save each model as a plain directory DIR/<name>, for hf.detector / hf.clip."
+            ),
         ] = None,
-        endpoint: Annotated[str | None, typer.Option(help="Hub mirror URL (default: huggingface.co).")] = None,
+        endpoint: Annotated[
+            str | None, typer.Option(help="Hub mirror URL (default: huggingface.co).")
+        ] = None,
     ) -> None:
         """Fetch the hf backend's weights (needs internet; about 1.3 GB for the defaults)."""
-        run_download(detector=detector, clip=clip, cache_dir=cache_dir, local_dir=local_dir, endpoint=endpoint)
+        run_download(
+            detector=detector, clip=clip, cache_dir=cache_dir, local_dir=local_dir, endpoint=endpoint
+        )

@@ -56,17 +56,36 @@ def build_tiny_grounding_dino(directory: Path) -> Path:
     (directory / "vocab.txt").write_text("\n".join(vocab) + "\n", encoding="utf-8")
     tokenizer = BertTokenizer(vocab=str(directory / "vocab.txt"))
     backbone = SwinConfig(
-        embed_dim=16, depths=[1, 1, 1, 1], num_heads=[1, 1, 1, 1], window_size=4,
-        image_size=TINY_IMAGE_SIDE, out_features=["stage2", "stage3", "stage4"], out_indices=[2, 3, 4],
+        embed_dim=16,
+        depths=[1, 1, 1, 1],
+        num_heads=[1, 1, 1, 1],
+        window_size=4,
+        image_size=TINY_IMAGE_SIDE,
+        out_features=["stage2", "stage3", "stage4"],
+        out_indices=[2, 3, 4],
     )
     text = BertConfig(
-        vocab_size=len(vocab), hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
-        intermediate_size=37, max_position_embeddings=512,
+        vocab_size=len(vocab),
+        hidden_size=32,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        intermediate_size=37,
+        max_position_embeddings=512,
     )
     config = GroundingDinoConfig(
-        backbone_config=backbone, text_config=text, d_model=32, encoder_layers=1, decoder_layers=2,
-        encoder_ffn_dim=32, decoder_ffn_dim=32, encoder_attention_heads=2, decoder_attention_heads=2,
-        num_queries=30, num_feature_levels=4, encoder_n_points=2, decoder_n_points=2,
+        backbone_config=backbone,
+        text_config=text,
+        d_model=32,
+        encoder_layers=1,
+        decoder_layers=2,
+        encoder_ffn_dim=32,
+        decoder_ffn_dim=32,
+        encoder_attention_heads=2,
+        decoder_attention_heads=2,
+        num_queries=30,
+        num_feature_levels=4,
+        encoder_n_points=2,
+        decoder_n_points=2,
     )
     model = GroundingDinoForObjectDetection(config).eval()
     image_processor = GroundingDinoImageProcessorPil(
@@ -112,15 +131,24 @@ def _clip_tokenizer(directory: Path):
 def _clip_tower_configs(tokenizer, vocab_size: int, image_size: int, patch_size: int, max_text: int):
     """Text and vision tower settings, 32 wide, with the tokenizer's special ids."""
     text = dict(
-        vocab_size=vocab_size, hidden_size=32, intermediate_size=37, num_hidden_layers=1,
-        num_attention_heads=2, max_position_embeddings=max_text,
+        vocab_size=vocab_size,
+        hidden_size=32,
+        intermediate_size=37,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        max_position_embeddings=max_text,
         # Pooling takes the EOS position; wrong ids make it silently pick position 0.
-        bos_token_id=tokenizer.bos_token_id, eos_token_id=tokenizer.eos_token_id,
+        bos_token_id=tokenizer.bos_token_id,
+        eos_token_id=tokenizer.eos_token_id,
         pad_token_id=tokenizer.pad_token_id,
     )
     vision = dict(
-        hidden_size=32, intermediate_size=37, num_hidden_layers=1, num_attention_heads=2,
-        image_size=image_size, patch_size=patch_size,
+        hidden_size=32,
+        intermediate_size=37,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        image_size=image_size,
+        patch_size=patch_size,
     )
     return text, vision
 

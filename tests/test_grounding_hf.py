@@ -43,8 +43,14 @@ def model_dirs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def backend(model_dirs: dict[str, Path]) -> HFBackend:
-    config = HFBackendConfig(detector=str(model_dirs["dino"]), clip=str(model_dirs["clip"]),
-                             dino_box_threshold=LOW_THRESHOLD, nms_iou=1.0, max_detections=900, device="cpu")
+    config = HFBackendConfig(
+        detector=str(model_dirs["dino"]),
+        clip=str(model_dirs["clip"]),
+        dino_box_threshold=LOW_THRESHOLD,
+        nms_iou=1.0,
+        max_detections=900,
+        device="cpu",
+    )
     hf = HFBackend(config)
     hf.warmup()
     return hf
@@ -55,7 +61,9 @@ def image() -> np.ndarray:
     return np.random.default_rng(7).integers(0, 256, (90, 160, 3), dtype=np.uint8)
 
 
-def _reference_assignment(model_dir: Path, image: np.ndarray, phrases: list[str]) -> dict[int, tuple[int, float]]:
+def _reference_assignment(
+    model_dir: Path, image: np.ndarray, phrases: list[str]
+) -> dict[int, tuple[int, float]]:
     """Per query: (phrase index, score), from the processor's own tokenisation of the caption."""
     from transformers import AutoModelForZeroShotObjectDetection, AutoProcessor
 
@@ -115,7 +123,9 @@ def test_detect_assigns_each_box_to_its_best_phrase(backend: HFBackend, model_di
 
 def test_thresholds_and_caps_apply(model_dirs, image) -> None:
     base = dict(detector=str(model_dirs["dino"]), clip=str(model_dirs["clip"]), device="cpu")
-    loose = HFBackend(HFBackendConfig(**base, dino_box_threshold=LOW_THRESHOLD, nms_iou=1.0, max_detections=900))
+    loose = HFBackend(
+        HFBackendConfig(**base, dino_box_threshold=LOW_THRESHOLD, nms_iou=1.0, max_detections=900)
+    )
     plus, minus = loose.detect(image, POSITIVE, NEGATIVE)
     scores = sorted((d.score for d in plus + minus), reverse=True)
     cut = scores[len(scores) // 2]
@@ -129,12 +139,18 @@ def test_thresholds_and_caps_apply(model_dirs, image) -> None:
 
 
 def test_nms_keeps_one_of_overlapping_boxes_of_a_phrase(model_dirs, image) -> None:
-    config = HFBackendConfig(detector=str(model_dirs["dino"]), clip=str(model_dirs["clip"]), device="cpu",
-                             dino_box_threshold=LOW_THRESHOLD, nms_iou=0.3, max_detections=900)
+    config = HFBackendConfig(
+        detector=str(model_dirs["dino"]),
+        clip=str(model_dirs["clip"]),
+        device="cpu",
+        dino_box_threshold=LOW_THRESHOLD,
+        nms_iou=0.3,
+        max_detections=900,
+    )
     plus, minus = HFBackend(config).detect(image, POSITIVE, NEGATIVE)
     for group in (plus, minus):
         for i, a in enumerate(group):
-            for b in group[i + 1:]:
+            for b in group[i + 1 :]:
                 if a.phrase == b.phrase:
                     assert _iou(a.box, b.box) <= 0.3 + 1e-9
 
@@ -147,8 +163,15 @@ def _iou(a, b) -> float:
 
 
 def test_long_prompt_sets_split_into_chunks_under_the_token_limit(model_dirs, image) -> None:
-    config = HFBackendConfig(detector=str(model_dirs["dino"]), clip=str(model_dirs["clip"]), device="cpu",
-                             dino_box_threshold=LOW_THRESHOLD, max_text_tokens=24, nms_iou=1.0, max_detections=900)
+    config = HFBackendConfig(
+        detector=str(model_dirs["dino"]),
+        clip=str(model_dirs["clip"]),
+        device="cpu",
+        dino_box_threshold=LOW_THRESHOLD,
+        max_text_tokens=24,
+        nms_iou=1.0,
+        max_detections=900,
+    )
     hf = HFBackend(config)
     positive = ["yellow patrol boat", "small yellow boat on the water"]
     negative = ["pier", "red buoy", "green marker", "wave", "white ship", "harbour crane", "dock ladder"]
@@ -169,8 +192,13 @@ def test_long_prompt_sets_split_into_chunks_under_the_token_limit(model_dirs, im
 
 
 def test_a_phrase_longer_than_the_budget_is_cut_to_fit(model_dirs, image) -> None:
-    config = HFBackendConfig(detector=str(model_dirs["dino"]), clip=str(model_dirs["clip"]), device="cpu",
-                             dino_box_threshold=LOW_THRESHOLD, max_text_tokens=16)
+    config = HFBackendConfig(
+        detector=str(model_dirs["dino"]),
+        clip=str(model_dirs["clip"]),
+        device="cpu",
+        dino_box_threshold=LOW_THRESHOLD,
+        max_text_tokens=16,
+    )
     hf = HFBackend(config)
     long_description = "yellow patrol boat " * 20
     phrases = build_phrases([long_description], ["pier"])
@@ -210,11 +238,15 @@ def test_verify_matches_clip_on_the_widened_crops(backend: HFBackend, model_dirs
     config = backend.config
     patches = []
     for box in boxes:
-        x1, y1, x2, y2 = crop_window(box, (image.shape[1], image.shape[0]), config.crop_margin, config.min_crop_px)
+        x1, y1, x2, y2 = crop_window(
+            box, (image.shape[1], image.shape[0]), config.crop_margin, config.min_crop_px
+        )
         patches.append(image[y1:y2, x1:x2])
     with torch.no_grad():
         img = model.get_image_features(**processor(images=patches, return_tensors="pt")).pooler_output
-        txt = model.get_text_features(**processor.tokenizer(prompts, padding=True, return_tensors="pt")).pooler_output
+        txt = model.get_text_features(
+            **processor.tokenizer(prompts, padding=True, return_tensors="pt")
+        ).pooler_output
     expected = torch.nn.functional.normalize(img, dim=-1) @ torch.nn.functional.normalize(txt, dim=-1).T
     np.testing.assert_allclose(similarity, expected.numpy(), atol=1e-5)
     assert backend.verify(image, [], prompts).shape == (0, 3)
@@ -230,8 +262,9 @@ def test_crop_window_widens_small_boxes_and_clips_to_the_image() -> None:
 
 
 def test_text_features_are_cached_per_prompt_tuple(model_dirs, image) -> None:
-    config = HFBackendConfig(detector=str(model_dirs["dino"]), clip=str(model_dirs["clip"]), device="cpu",
-                             text_cache_size=2)
+    config = HFBackendConfig(
+        detector=str(model_dirs["dino"]), clip=str(model_dirs["clip"]), device="cpu", text_cache_size=2
+    )
     hf = HFBackend(config)
     box = [(10.0, 10.0, 50.0, 50.0)]
     first = hf.verify(image, box, ["yellow boat", "boat"])
@@ -258,8 +291,15 @@ def test_embed_text_is_unit_norm_and_separates_texts(backend: HFBackend) -> None
 def test_owlv2_detector_assigns_each_box_to_its_best_query(model_dirs, image) -> None:
     from transformers import AutoModelForZeroShotObjectDetection, AutoProcessor
 
-    config = HFBackendConfig(detector=str(model_dirs["owl"]), detector_kind="owlv2", clip=str(model_dirs["clip"]),
-                             owlv2_box_threshold=0.01, nms_iou=1.0, max_detections=900, device="cpu")
+    config = HFBackendConfig(
+        detector=str(model_dirs["owl"]),
+        detector_kind="owlv2",
+        clip=str(model_dirs["clip"]),
+        owlv2_box_threshold=0.01,
+        nms_iou=1.0,
+        max_detections=900,
+        device="cpu",
+    )
     plus, minus = HFBackend(config).detect(image, POSITIVE, NEGATIVE)
     assert plus or minus
     phrases = build_phrases(POSITIVE, NEGATIVE)
@@ -277,7 +317,10 @@ def test_owlv2_detector_assigns_each_box_to_its_best_query(model_dirs, image) ->
     boxes[:, [1, 3]] = boxes[:, [1, 3]].clip(max=height)
     sides = np.minimum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
     expected = sorted(
-        (s, label) for s, label, side in zip(reference["scores"].tolist(), reference["labels"].tolist(), sides)
+        (s, label)
+        for s, label, side in zip(
+            reference["scores"].tolist(), reference["labels"].tolist(), sides, strict=True
+        )
         if side >= config.min_box_px
     )[::-1]
     got = sorted(((d.score, d.phrase) for d in plus + minus), reverse=True)
@@ -294,7 +337,9 @@ def test_missing_local_directory_names_the_fix(tmp_path: Path, model_dirs) -> No
 
 
 def test_missing_hub_model_says_how_to_download(tmp_path: Path, model_dirs) -> None:
-    config = HFBackendConfig(clip=str(model_dirs["clip"]), cache_dir=str(tmp_path / "empty-cache"), device="cpu")
+    config = HFBackendConfig(
+        clip=str(model_dirs["clip"]), cache_dir=str(tmp_path / "empty-cache"), device="cpu"
+    )
     with pytest.raises(ModelNotFoundError) as error:
         HFBackend(config).detect(np.zeros((32, 32, 3), np.uint8), ["boat"], [])
     message = str(error.value)
@@ -311,3 +356,60 @@ def test_directory_without_weights_or_of_the_wrong_kind(tmp_path: Path, model_di
     wrong = HFBackendConfig(detector=str(model_dirs["owl"]), clip=str(model_dirs["clip"]), device="cpu")
     with pytest.raises(ModelNotFoundError, match="detector_kind"):
         HFBackend(wrong).warmup()
+
+
+def test_device_and_precision_resolution() -> None:
+    from grounding_service.backends.hf_loading import resolve_device, resolve_dtype
+    from services.errors import ConfigError
+
+    assert resolve_device("cpu") == "cpu"
+    if torch.cuda.is_available():
+        assert resolve_device("auto") == "cuda" and resolve_device("cuda") == "cuda"
+    else:
+        with pytest.raises(ConfigError, match=r"hf\.device = 'cuda'.*not available"):
+            resolve_device("cuda")
+        assert resolve_device("auto") in ("mps", "cpu")
+    assert resolve_dtype("cuda", fp16=True) == torch.float16
+    assert resolve_dtype("cuda:1", fp16=False) == torch.float32
+    assert resolve_dtype("cpu", fp16=True) == torch.float32  # fp16 is a CUDA-only setting
+
+
+def test_config_validation_and_defaults() -> None:
+    from services.config import validate
+    from services.errors import ConfigError
+
+    default = HFBackendConfig()
+    assert (default.detector, default.clip) == (
+        "IDEA-Research/grounding-dino-tiny",
+        "openai/clip-vit-base-patch32",
+    )
+    assert default.box_threshold == default.dino_box_threshold
+    owl = HFBackendConfig(detector_kind="owlv2")
+    assert (
+        owl.detector == "google/owlv2-base-patch16-ensemble" and owl.box_threshold == owl.owlv2_box_threshold
+    )
+    with pytest.raises(ConfigError, match=r"field 'device' = 'gpu'"):
+        validate(HFBackendConfig, {"device": "gpu"}, "grounding.yaml")
+    with pytest.raises(ConfigError, match=r"field 'dino_box_threshold' = 1.5"):
+        validate(HFBackendConfig, {"dino_box_threshold": 1.5}, "grounding.yaml")
+    with pytest.raises(ConfigError, match=r"field 'box_thresh'"):
+        validate(HFBackendConfig, {"box_thresh": 0.3}, "grounding.yaml")
+
+
+def test_half_precision_path_runs(model_dirs, image, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fp16 casts used on CUDA, exercised on CPU (no GPU here; CPU float16 kernels suffice)."""
+    import grounding_service.backends.hf as hf_module
+
+    monkeypatch.setattr(hf_module, "resolve_dtype", lambda device, fp16: torch.float16)
+    config = HFBackendConfig(
+        detector=str(model_dirs["dino"]),
+        clip=str(model_dirs["clip"]),
+        device="cpu",
+        dino_box_threshold=LOW_THRESHOLD,
+    )
+    hf = HFBackend(config)
+    assert next(hf._loaded().detector.parameters()).dtype == torch.float16
+    plus, minus = hf.detect(image, POSITIVE, NEGATIVE)
+    assert plus or minus
+    similarity = hf.verify(image, [d.box for d in (plus + minus)[:3]], POSITIVE)
+    assert similarity.dtype == np.float32 and np.all(np.abs(similarity) <= 1.0)

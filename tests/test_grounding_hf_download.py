@@ -42,7 +42,9 @@ class _HubHandler(BaseHTTPRequestHandler):
     def log_message(self, *args: object) -> None:  # keep test output quiet
         pass
 
-    def _send(self, status: int, body: bytes = b"", headers: dict[str, str] | None = None, head: bool = False):
+    def _send(
+        self, status: int, body: bytes = b"", headers: dict[str, str] | None = None, head: bool = False
+    ):
         self.send_response(status)
         for key, value in (headers or {}).items():
             self.send_header(key, value)
@@ -64,8 +66,10 @@ class _HubHandler(BaseHTTPRequestHandler):
             if kind == "revision":
                 body = {"id": repo, "sha": COMMIT, "siblings": [{"rfilename": name} for name in files]}
             else:  # tree
-                body = [{"type": "file", "path": name, "size": len(data), "oid": hashlib.sha1(data).hexdigest()}
-                        for name, data in files.items()]
+                body = [
+                    {"type": "file", "path": name, "size": len(data), "oid": hashlib.sha1(data).hexdigest()}
+                    for name, data in files.items()
+                ]
             self._send(200, json.dumps(body).encode(), {"Content-Type": "application/json"}, head)
             return
         if len(parts) >= 5 and parts[2] == "resolve":
@@ -135,8 +139,9 @@ def test_download_fills_the_cache_and_the_backend_loads_by_hub_id(hub: _Hub, tmp
     assert f"cache_dir: {cache}" in out and f"detector: {DETECTOR_ID}" in out
 
     served = len(hub.requests)
-    config = HFBackendConfig(detector=DETECTOR_ID, clip=CLIP_ID, cache_dir=str(cache), device="cpu",
-                             dino_box_threshold=0.05)
+    config = HFBackendConfig(
+        detector=DETECTOR_ID, clip=CLIP_ID, cache_dir=str(cache), device="cpu", dino_box_threshold=0.05
+    )
     backend = HFBackend(config)
     backend.warmup()
     image = np.random.default_rng(3).integers(0, 256, (64, 96, 3), dtype=np.uint8)
@@ -146,9 +151,17 @@ def test_download_fills_the_cache_and_the_backend_loads_by_hub_id(hub: _Hub, tmp
 
 
 def test_local_dir_gives_plain_directories_for_the_config(hub: _Hub, tmp_path: Path, capsys) -> None:
-    results = run_download(detector=DETECTOR_ID, clip=CLIP_ID, cache_dir=tmp_path / "cache",
-                           local_dir=tmp_path / "models", endpoint=hub.url)
-    assert [r.path for r in results] == [tmp_path / "models" / "tiny-grounding-dino", tmp_path / "models" / "tiny-clip"]
+    results = run_download(
+        detector=DETECTOR_ID,
+        clip=CLIP_ID,
+        cache_dir=tmp_path / "cache",
+        local_dir=tmp_path / "models",
+        endpoint=hub.url,
+    )
+    assert [r.path for r in results] == [
+        tmp_path / "models" / "tiny-grounding-dino",
+        tmp_path / "models" / "tiny-clip",
+    ]
     out = capsys.readouterr().out
     assert f"detector: {tmp_path / 'models' / 'tiny-grounding-dino'}" in out
     config = HFBackendConfig(detector=str(results[0].path), clip=str(results[1].path), device="cpu")

@@ -93,7 +93,9 @@ class HFBackend:
         device = resolve_device(cfg.device)
         dtype = resolve_dtype(device, cfg.fp16)
         detector_processor = load_pretrained(AutoProcessor, cfg.detector, "detector", cfg)
-        detector = load_pretrained(AutoModelForZeroShotObjectDetection, cfg.detector, "detector", cfg, dtype=dtype)
+        detector = load_pretrained(
+            AutoModelForZeroShotObjectDetection, cfg.detector, "detector", cfg, dtype=dtype
+        )
         expected = "owlv2" if cfg.detector_kind == "owlv2" else "grounding-dino"
         found = detector.config.model_type.replace("_", "-")
         if found != expected:
@@ -145,8 +147,13 @@ class HFBackend:
         minus: list[Detection] = []
         for r in kept:
             phrase = phrases[r.phrase]
-            detection = Detection(box=r.box, score=r.score, phrase=phrase.original, negative=phrase.negative,
-                                  extras={"chunk": r.chunk, "query": r.query, "detector": self.config.detector_kind})
+            detection = Detection(
+                box=r.box,
+                score=r.score,
+                phrase=phrase.original,
+                negative=phrase.negative,
+                extras={"chunk": r.chunk, "query": r.query, "detector": self.config.detector_kind},
+            )
             (minus if phrase.negative else plus).append(detection)
         return plus, minus
 
@@ -163,7 +170,9 @@ class HFBackend:
         token_ids = phrase_token_ids(tokenizer, phrases, budget)
         return chunk_phrases(token_ids, budget), token_ids
 
-    def _detect_grounding_dino(self, models: _Models, image: np.ndarray, phrases: list[Phrase]) -> list[RawBox]:
+    def _detect_grounding_dino(
+        self, models: _Models, image: np.ndarray, phrases: list[Phrase]
+    ) -> list[RawBox]:
         import torch
 
         chunks, token_ids = self._chunks(models, phrases)
@@ -186,8 +195,9 @@ class HFBackend:
         with torch.inference_mode():
             outputs = models.detector(**inputs)
         height, width = image.shape[:2]
-        return decode_grounding_dino(outputs.logits, outputs.pred_boxes, chunks, spans, (width, height),
-                                     self.config.dino_box_threshold)
+        return decode_grounding_dino(
+            outputs.logits, outputs.pred_boxes, chunks, spans, (width, height), self.config.dino_box_threshold
+        )
 
     def _detect_owlv2(self, models: _Models, image: np.ndarray, phrases: list[Phrase]) -> list[RawBox]:
         import torch
@@ -195,15 +205,21 @@ class HFBackend:
         max_tokens = int(models.detector.config.text_config.max_position_embeddings)
         # OWLv2 reads each phrase as its own query (16 tokens at most, longer ones are cut).
         inputs = models.detector_processor(
-            text=[[phrase.text for phrase in phrases]], images=image, return_tensors="pt",
-            padding="max_length", truncation=True, max_length=max_tokens,
+            text=[[phrase.text for phrase in phrases]],
+            images=image,
+            return_tensors="pt",
+            padding="max_length",
+            truncation=True,
+            max_length=max_tokens,
         )
         inputs = {key: value.to(models.device) for key, value in inputs.items()}
         inputs["pixel_values"] = inputs["pixel_values"].to(models.dtype)
         with torch.inference_mode():
             outputs = models.detector(**inputs)
         height, width = image.shape[:2]
-        return decode_owlv2(outputs.logits, outputs.pred_boxes, (width, height), self.config.owlv2_box_threshold)
+        return decode_owlv2(
+            outputs.logits, outputs.pred_boxes, (width, height), self.config.owlv2_box_threshold
+        )
 
     # -- verification and text -------------------------------------------------------------------
 
@@ -213,7 +229,10 @@ class HFBackend:
         if not texts:
             return np.zeros((0, int(models.clip.config.projection_dim)), dtype=np.float32)
         tokens = models.clip_processor.tokenizer(
-            texts, padding=True, truncation=True, max_length=int(models.clip.config.text_config.max_position_embeddings),
+            texts,
+            padding=True,
+            truncation=True,
+            max_length=int(models.clip.config.text_config.max_position_embeddings),
             return_tensors="pt",
         )
         with torch.inference_mode():
@@ -226,7 +245,9 @@ class HFBackend:
         models = self._loaded()
         return self.text_cache.get(list(texts), lambda batch: self._text_features(models, batch)).copy()
 
-    def verify(self, image: np.ndarray, boxes: list[tuple[float, float, float, float]], prompts: list[str]) -> np.ndarray:
+    def verify(
+        self, image: np.ndarray, boxes: list[tuple[float, float, float, float]], prompts: list[str]
+    ) -> np.ndarray:
         """Cosine similarity of each box crop to each prompt, (len(boxes), len(prompts)) in [-1, 1].
 
         All crops go through CLIP's image tower in one batch; the prompts' text features come from
@@ -237,8 +258,9 @@ class HFBackend:
         text = self.text_cache.get(list(prompts), lambda batch: self._text_features(models, batch))
         if not boxes or not prompts:
             return np.zeros((len(boxes), len(prompts)), dtype=np.float32)
-        image_features = self._image_features(models, crops(image, boxes, self.config.crop_margin,
-                                                            self.config.min_crop_px))
+        image_features = self._image_features(
+            models, crops(image, boxes, self.config.crop_margin, self.config.min_crop_px)
+        )
         return np.clip(image_features @ text.T, -1.0, 1.0).astype(np.float32)
 
     def _image_features(self, models: _Models, patches: list[np.ndarray]) -> np.ndarray:
@@ -246,7 +268,9 @@ class HFBackend:
 
         pixels = models.clip_processor.image_processor(images=patches, return_tensors="pt")["pixel_values"]
         with torch.inference_mode():
-            features = models.clip.get_image_features(pixel_values=pixels.to(models.device, models.dtype)).pooler_output
+            features = models.clip.get_image_features(
+                pixel_values=pixels.to(models.device, models.dtype)
+            ).pooler_output
         return _normalised(features)
 
 

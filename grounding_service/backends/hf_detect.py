@@ -131,7 +131,11 @@ def build_caption_batch(
     for i, row in enumerate(rows):
         input_ids[i, : len(row)] = torch.tensor(row, dtype=torch.long)
         attention[i, : len(row)] = 1
-    text = {"input_ids": input_ids, "attention_mask": attention, "token_type_ids": torch.zeros_like(input_ids)}
+    text = {
+        "input_ids": input_ids,
+        "attention_mask": attention,
+        "token_type_ids": torch.zeros_like(input_ids),
+    }
     return text, spans
 
 
@@ -146,8 +150,12 @@ def _to_pixels(cxcywh: np.ndarray, scale: tuple[float, float], size: tuple[int, 
 
 
 def decode_grounding_dino(
-    logits: Any, pred_boxes: Any, chunks: list[list[int]], spans: list[list[tuple[int, int]]],
-    image_size: tuple[int, int], threshold: float,
+    logits: Any,
+    pred_boxes: Any,
+    chunks: list[list[int]],
+    spans: list[list[tuple[int, int]]],
+    image_size: tuple[int, int],
+    threshold: float,
 ) -> list[RawBox]:
     """Boxes whose best phrase scores at least ``threshold``, each assigned to that phrase.
 
@@ -174,11 +182,19 @@ def decode_grounding_dino(
         keep = torch.nonzero(scores >= threshold).flatten()
         if keep.numel() == 0:
             continue
-        boxes = _to_pixels(pred_boxes[c, keep].float().cpu().numpy().astype(np.float64), (width, height),
-                           image_size)
+        boxes = _to_pixels(
+            pred_boxes[c, keep].float().cpu().numpy().astype(np.float64), (width, height), image_size
+        )
         for row, query in enumerate(keep.tolist()):
-            found.append(RawBox(tuple(float(v) for v in boxes[row]), float(scores[query]),
-                                chunk[int(best[query])], c, query))
+            found.append(
+                RawBox(
+                    tuple(float(v) for v in boxes[row]),
+                    float(scores[query]),
+                    chunk[int(best[query])],
+                    c,
+                    query,
+                )
+            )
     return found
 
 

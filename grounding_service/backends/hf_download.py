@@ -8,7 +8,17 @@ from pathlib import Path
 from services.errors import ConfigError, ServiceUnavailableError
 
 #: Weight formats transformers never reads for these PyTorch models; skipping them saves gigabytes.
-FOREIGN_WEIGHTS = ("*.h5", "*.msgpack", "*.onnx", "*.onnx_data", "*.tflite", "*.ot", "*.mlmodel", "openvino*", "*.gguf")
+FOREIGN_WEIGHTS = (
+    "*.h5",
+    "*.msgpack",
+    "*.onnx",
+    "*.onnx_data",
+    "*.tflite",
+    "*.ot",
+    "*.mlmodel",
+    "openvino*",
+    "*.gguf",
+)
 #: PyTorch pickles, redundant when the repository also ships safetensors.
 PICKLED_WEIGHTS = ("*.bin", "*.pt", "*.pth", "*.ckpt")
 
@@ -94,10 +104,15 @@ def download(request: DownloadRequest) -> list[DownloadResult]:
             except DryRunError as error:
                 # The listing hides why the Hub refused (no such repo, gated, offline): unwrap it.
                 raise error.__cause__ if error.__cause__ is not None else error from None
-            path = Path(snapshot_download(
-                repo_id, cache_dir=request.cache_dir, local_dir=target, endpoint=request.endpoint,
-                ignore_patterns=ignore,
-            ))
+            path = Path(
+                snapshot_download(
+                    repo_id,
+                    cache_dir=request.cache_dir,
+                    local_dir=target,
+                    endpoint=request.endpoint,
+                    ignore_patterns=ignore,
+                )
+            )
         except (GatedRepoError, RepositoryNotFoundError, RevisionNotFoundError) as error:
             raise ConfigError(
                 f"--{field} {repo_id!r}: not a model on the Hub, or it needs an access token "
@@ -134,10 +149,13 @@ def config_snippet(results: list[DownloadResult], request: DownloadRequest) -> s
 
 def validate_repo_id(field: str, repo_id: str) -> str:
     """A Hub id looks like 'owner/name' (or 'name'); raise ConfigError otherwise."""
-    from huggingface_hub.utils import HFValidationError, validate_repo_id as check
+    from huggingface_hub.utils import HFValidationError
+    from huggingface_hub.utils import validate_repo_id as check
 
     try:
         check(repo_id)
     except HFValidationError as error:
-        raise ConfigError(f"--{field} {repo_id!r}: not a Hub model id ({str(error).splitlines()[0]})") from None
+        raise ConfigError(
+            f"--{field} {repo_id!r}: not a Hub model id ({str(error).splitlines()[0]})"
+        ) from None
     return repo_id

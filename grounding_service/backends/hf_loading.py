@@ -73,7 +73,9 @@ def missing_weights_message(field: str, name: str, config: HFBackendConfig, reas
     )
 
 
-def load_pretrained(factory: Callable[..., T], name: str, field: str, config: HFBackendConfig, **kwargs: Any) -> T:
+def load_pretrained(
+    factory: Callable[..., T], name: str, field: str, config: HFBackendConfig, **kwargs: Any
+) -> T:
     """``factory.from_pretrained(name, ...)`` with the cache and offline settings of ``config``.
 
     Args:

@@ -40,7 +40,9 @@ def crop_window(
     return left, top, right, bottom
 
 
-def crops(image: np.ndarray, boxes: Sequence[Sequence[float]], margin: float, min_side: int) -> list[np.ndarray]:
+def crops(
+    image: np.ndarray, boxes: Sequence[Sequence[float]], margin: float, min_side: int
+) -> list[np.ndarray]:
     """HxWx3 crops of ``image`` (views) for each box, as ``crop_window`` sizes them."""
     size = (image.shape[1], image.shape[0])
     out = []
