@@ -36,6 +36,8 @@ from services.bus import BusConfig
 log = logging.getLogger("sgnav.control")
 #: Sleep between polls while waiting for the next simulator state in lockstep (s).
 LOCKSTEP_POLL_S = 0.0005
+#: Pause between the final zero-speed command and closing the session, so it is delivered (s).
+FINAL_LINGER_S = 0.1
 #: z_t slot index of chi (valid target) and the threshold for "valid".
 CHI = c.Z_FIELDS.index("chi")
 
@@ -101,6 +103,7 @@ class ControlClient:
         self._image: np.ndarray | None = None
         self._pending: Future | None = None
         self._pending_step = 0
+        self._pending_t = 0.0
         self._step = 0
         self._state: c.VehicleState | None = None
         self._state_t = 0.0
@@ -122,6 +125,7 @@ class ControlClient:
             "resumed": 0,
             "busy_refreshes": 0,
             "periods_s": [],
+            "grounding_s": [],
             "act_s": [],
         }
 
@@ -156,6 +160,8 @@ class ControlClient:
                     self._run_realtime()
             finally:
                 self._publish(0.0, 0.0, "shutdown")
+                # Closing right after a put can drop it: give the final command time to leave.
+                time.sleep(FINAL_LINGER_S)
                 log.info(
                     "control %s: stopped after %d commands; final zero-speed command sent",
                     self.config.vehicle,
@@ -356,6 +362,7 @@ class ControlClient:
             return
         self._pending = self.link.submit(self._resize(image), self.description, self.session)
         self._pending_step = self._step
+        self._pending_t = time.perf_counter()
 
     def _resize(self, image: np.ndarray) -> np.ndarray:
         size = self.config.ground_size
@@ -371,6 +378,7 @@ class ControlClient:
         if self._pending is None or not self._pending.done():
             return
         future, self._pending = self._pending, None
+        self.stats["grounding_s"].append(time.perf_counter() - self._pending_t)
         self._take(future, self._step - self._pending_step)
 
     def _take(self, future: Future, steps_old: int) -> None:

@@ -83,7 +83,7 @@ class TrainConfig(BaseModel):
 #: the pipeline end to end in seconds.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {"episodes": 9000, "timesteps": None},
-    "quick": {"timesteps": 150_000, "episodes": None, "checkpoint_every": 25_000},
+    "quick": {"timesteps": 100_000, "episodes": None, "checkpoint_every": 25_000},
     "ci": {
         "timesteps": 1024,
         "episodes": None,

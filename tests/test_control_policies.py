@@ -1,0 +1,191 @@
+"""Methods, target-state sources, safe checkpoint loading and fast inference (control_client)."""
+
+from __future__ import annotations
+
+import base64
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from control_client.methods import METHODS, PAPER_METHOD_IDS, check_method
+from services.errors import ConfigError, ModelNotFoundError
+
+
+@pytest.fixture(scope="module")
+def ci_models(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Tiny oracle and vision_only policies (a few hundred PPO steps each), saved like shipped ones."""
+    from control_client.training import build_config, run_training
+
+    out = tmp_path_factory.mktemp("ci_models")
+    for method in ("oracle", "vision_only"):
+        cfg = build_config(
+            "ci",
+            method=method,
+            seed=0,
+            timesteps=256,
+            out=out,
+            runs_dir=out / "runs",
+            eval_episodes_per_task=0,
+            progress_bar=False,
+            ppo={"n_steps": 128, "batch_size": 64, "n_epochs": 1},
+        )
+        run_training(cfg)
+    return out
+
+
+def test_methods_and_paper_ids() -> None:
+    assert set(PAPER_METHOD_IDS) == set(METHODS) == {"sgnav", "oracle", "no_target", "vision_only"}
+    with pytest.raises(ConfigError, match="'bogus'"):
+        check_method("bogus")
+
+
+def test_env_config_per_method() -> None:
+    from control_client.policies import env_config_for
+
+    assert env_config_for("vision_only").observation == "image"
+    assert env_config_for("vision_only").image_size == (84, 84)
+    for method in ("sgnav", "oracle", "no_target"):
+        assert env_config_for(method).observation == "vector"
+    assert env_config_for("oracle", layout="B", tasks=(3,)).tasks == (3,)
+    with pytest.raises(ConfigError, match="refresh_intervall"):
+        env_config_for("oracle", refresh_intervall=5)
+
+
+def test_sources_per_method() -> None:
+    from control_client.sources import GroundedSource, OracleSource, make_source
+
+    grounded = make_source("sgnav")
+    assert (
+        isinstance(grounded, GroundedSource) and not grounded.privileged and grounded.frame_size == (320, 240)
+    )
+    oracle = make_source("oracle")
+    assert isinstance(oracle, OracleSource) and oracle.privileged and oracle.frame_size is None
+    assert make_source("no_target") is None and make_source("vision_only") is None
+
+
+def test_oracle_z_is_the_truth_box_and_ages_like_the_cache() -> None:
+    from control_client.policies import make_env
+    from grounding_service.config import GroundingConfig
+    from grounding_service.state import build_target_state
+
+    env = make_env("oracle", 0, tasks=(1,))
+    obs, info = env.reset(seed=3)
+    truth = info["refresh_truth"]
+    target = truth.get(truth.target_id)
+    assert target.box is not None, "task 1's target should be in view at the start"
+    t = GroundingConfig().thresholds
+    expected = build_target_state(
+        target.box,
+        (truth.width, truth.height),
+        target.visible_fraction,
+        target.visible_fraction,
+        t.alpha,
+        t.beta,
+    )
+    np.testing.assert_allclose(obs[-8:], expected, atol=1e-6)
+    for k in range(1, 5):  # between refreshes z_t keeps the box and ages by 1/max_age per step
+        obs, *_ = env.step(np.zeros(2, np.float32))
+        np.testing.assert_allclose(obs[-8:-1], expected[:-1], atol=1e-6)
+        assert obs[-1] == pytest.approx(k / 10)
+
+
+def test_grounded_source_is_never_given_truth() -> None:
+    from control_client.policies import make_env
+    from control_client.sources import GroundedSource
+
+    seen: list[object] = []
+
+    class Recording(GroundedSource):
+        def refresh(self, frame, truth=None):  # type: ignore[no-untyped-def]
+            seen.append(truth)
+            assert frame is not None and frame.shape == (240, 320, 3)
+            return super().refresh(frame, truth)
+
+    env = make_env("sgnav", 0, tasks=(1,))
+    source = Recording(env.target_source.grounder)
+    env.target_source = source
+    obs, _ = env.reset(seed=3)
+    for _ in range(10):
+        obs, *_ = env.step(np.zeros(2, np.float32))
+    assert seen == [None, None, None]
+    np.testing.assert_allclose(obs[-8:], source.last_result.z_t, atol=1e-6)
+
+
+def test_safe_load_roundtrip_and_fast_runner(ci_models: Path) -> None:
+    from control_client.policies import load_policy, spaces_for
+    from control_client.runner import PolicyRunner
+
+    for method in ("oracle", "vision_only"):
+        model = load_policy(method, 0, ci_models)
+        runner = PolicyRunner(model)
+        space = spaces_for(method)[0]
+        space.seed(1)
+        for _ in range(5):
+            obs = space.sample()
+            np.testing.assert_allclose(runner.act(obs), model.predict(obs, deterministic=True)[0], atol=1e-6)
+        with zipfile.ZipFile(ci_models / f"{method}_seed0.zip") as archive:
+            assert "policy.optimizer.pth" not in archive.namelist()
+
+
+class _Trap:
+    """Unpickling this writes a marker file: proof that code in a checkpoint ran."""
+
+    marker = ""
+
+    def __reduce__(self):  # type: ignore[no-untyped-def]
+        return (Path(self.marker).write_text, ("pwned",))
+
+
+def test_safe_load_never_unpickles(ci_models: Path, tmp_path: Path) -> None:
+    import cloudpickle
+
+    from control_client.policies import load_policy
+
+    marker = tmp_path / "marker"
+    trap = _Trap()
+    trap.marker = str(marker)
+    blob = {":type:": "<class 'object'>", ":serialized:": base64.b64encode(cloudpickle.dumps(trap)).decode()}
+    source = ci_models / "oracle_seed0.zip"
+    bad_dir = tmp_path / "bad"
+    bad_dir.mkdir()
+    with zipfile.ZipFile(source) as archive, zipfile.ZipFile(bad_dir / "oracle_seed0.zip", "w") as out:
+        for item in archive.infolist():
+            data = archive.read(item.filename)
+            if item.filename == "data":
+                doc = json.loads(data)
+                doc["policy_kwargs"] = blob  # a known entry...
+                doc["some_extra_entry"] = blob  # ...and one SB3 would unpickle as is
+                data = json.dumps(doc).encode()
+            out.writestr(item, data)
+    model = load_policy("oracle", 0, bad_dir)
+    assert not marker.exists()
+    assert model.predict(np.zeros(28, np.float32), deterministic=True)[0].shape == (2,)
+
+
+def test_load_errors_are_clear(ci_models: Path, tmp_path: Path) -> None:
+    from control_client.policies import load_policy
+
+    with pytest.raises(ModelNotFoundError, match="sgnav train --method no_target --seed 7"):
+        load_policy("no_target", 7, tmp_path)
+    (tmp_path / "vision_only_seed0.zip").write_bytes((ci_models / "oracle_seed0.zip").read_bytes())
+    with pytest.raises(ConfigError, match="do not fit the 'vision_only' policy"):
+        load_policy("vision_only", 0, tmp_path)
+    (tmp_path / "oracle_seed1.zip").write_bytes(b"not a zip")
+    with pytest.raises(ModelNotFoundError, match="not a stable-baselines3 zip"):
+        load_policy("oracle", 1, tmp_path)
+
+
+def test_shipped_checkpoints_are_complete_small_and_load() -> None:
+    from control_client.policies import CHECKPOINT_DIR, load_policy
+
+    manifest = json.loads((CHECKPOINT_DIR / "manifest.json").read_text())
+    entries = {(e["method"], e["seed"]): e for e in manifest["checkpoints"]}
+    assert set(entries) == {(m, s) for m in METHODS for s in (0, 1, 2)}
+    total = sum((CHECKPOINT_DIR / e["file"]).stat().st_size for e in entries.values())
+    assert total < 30 * 2**20
+    for (method, seed), entry in entries.items():
+        assert entry["timesteps"] > 0 and entry["commit"] and entry["eval"]["task1"]["success_rate"] >= 0
+        load_policy(method, seed)

@@ -1,0 +1,124 @@
+"""PPO training end to end: every method, seeding, resume, budgets, configuration errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from services.errors import ConfigError
+
+TINY_PPO = {"n_steps": 128, "batch_size": 64, "n_epochs": 1}
+
+
+def _config(tmp_path: Path, method: str, **overrides):  # type: ignore[no-untyped-def]
+    from control_client.training import build_config
+
+    values = {
+        "method": method,
+        "seed": 0,
+        "out": tmp_path / "out",
+        "runs_dir": tmp_path / "runs",
+        "progress_bar": False,
+        "eval_episodes_per_task": 0,
+        **overrides,
+    }
+    return build_config("ci", **values)
+
+
+@pytest.mark.parametrize(
+    "method",
+    [
+        "oracle",
+        "no_target",
+        pytest.param("sgnav", marks=pytest.mark.slow),
+        pytest.param("vision_only", marks=pytest.mark.slow),
+    ],
+)
+def test_ci_preset_trains_every_method_end_to_end(tmp_path: Path, method: str) -> None:
+    from control_client.policies import load_policy
+    from control_client.training import run_training
+
+    record = run_training(_config(tmp_path, method, timesteps=2048, eval_episodes_per_task=1))
+    out = tmp_path / "out"
+    assert record["timesteps"] >= 2048 and record["episodes"] >= 0
+    assert set(record["eval"]) >= {"task1", "task2", "task3"}
+    saved = json.loads((out / f"{method}_seed0.json").read_text())
+    assert saved["method"] == method and saved["commit"]
+    assert list((tmp_path / "runs" / f"{method}_seed0" / "tensorboard").rglob("events.out.tfevents*"))
+    model = load_policy(method, 0, out)
+    assert model.num_timesteps == record["timesteps"]
+
+
+def _weights(path: Path) -> bytes:
+    with zipfile.ZipFile(path) as archive:
+        return archive.read("policy.pth")
+
+
+def test_same_seed_same_policy_other_seed_other_policy(tmp_path: Path) -> None:
+    from control_client.training import run_training
+
+    runs = {}
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        cfg = _config(tmp_path / name, "oracle", seed=seed, timesteps=256, ppo=TINY_PPO)
+        run_training(cfg)
+        runs[name] = _weights(tmp_path / name / "out" / f"oracle_seed{seed}.zip")
+    assert runs["a"] == runs["b"]
+    assert runs["a"] != runs["c"]
+
+
+def test_resume_continues_from_the_latest_checkpoint(tmp_path: Path) -> None:
+    from control_client.callbacks import latest_checkpoint
+    from control_client.training import run_training
+
+    first = run_training(_config(tmp_path, "no_target", timesteps=256, checkpoint_every=128, ppo=TINY_PPO))
+    assert first["timesteps"] == 256
+    found = latest_checkpoint(tmp_path / "runs" / "no_target_seed0" / "checkpoints")
+    assert found is not None and found[1]["timesteps"] == 256
+    second = run_training(
+        _config(tmp_path, "no_target", timesteps=512, checkpoint_every=128, ppo=TINY_PPO), resume=True
+    )
+    assert second["timesteps"] == 512  # 256 more, not 512 from scratch
+
+
+def test_episode_budget_stops_training(tmp_path: Path) -> None:
+    from control_client.training import run_training
+
+    # A very short step limit makes episodes end fast; the budget counts all envs together.
+    record = run_training(
+        _config(tmp_path, "no_target", episodes=6, n_envs=2, ppo=TINY_PPO, env={"max_episode_steps": 20})
+    )
+    assert 6 <= record["episodes"] <= 7
+    assert record["timesteps"] < 2 * 128 * 2
+
+
+def test_config_errors_name_the_field(tmp_path: Path) -> None:
+    from control_client.training import build_config
+
+    with pytest.raises(ConfigError, match="preset 'fast' is unknown"):
+        build_config("fast")
+    with pytest.raises(ConfigError, match="ppo.learning_rate"):
+        build_config("quick", ppo={"learning_rate": -1.0})
+    with pytest.raises(ConfigError, match="method 'bogus'"):
+        build_config("quick", method="bogus")
+    paper = build_config("paper")
+    assert paper.episodes == 9000 and paper.timesteps is None
+    assert build_config("paper", timesteps=10).episodes is None
+
+
+def test_cli_rejects_a_bad_method_in_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("ppo: [1, 2]\n")
+    for args in (["--method", "bogus"], ["--config", str(bad)], ["--config", str(tmp_path / "none.yaml")]):
+        done = subprocess.run(
+            [sys.executable, "-m", "sgnav.cli", "train", *args, "--out", str(tmp_path)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode == 2, done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1 and done.stderr.startswith("error:")
