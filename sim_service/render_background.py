@@ -22,11 +22,27 @@ HORIZON_RGB = np.array([196.0, 210.0, 224.0])
 LOW_SUN_HORIZON_RGB = np.array([222.0, 206.0, 186.0])
 SEA_NEAR_RGB = np.array([24.0, 62.0, 84.0])
 #: Wave trains: (wavelength m, direction offset rad, relative amplitude).
-WAVE_TRAINS = ((7.0, 0.0, 1.0), (4.1, 0.55, 0.6), (2.4, -0.7, 0.45))
+WAVE_TRAINS = ((5.0, 0.0, 1.0), (3.1, 0.6, 0.7), (1.9, -0.5, 0.5), (1.2, 1.2, 0.35))
 #: Sky elevation (rad) over which the gradient reaches the zenith colour.
 SKY_SCALE_RAD = 0.3
 #: Angular radii (rad) of the sun's core glow and halo.
 SUN_CORE_RAD, SUN_HALO_RAD = 0.035, 0.22
+
+
+_SPRITES: dict[float, np.ndarray] = {}
+
+
+def _sun_sprite(fx: float) -> np.ndarray:
+    """Additive RGB glow of the sun for focal length ``fx`` (pixels), cached."""
+    if fx not in _SPRITES:
+        radius = int(math.ceil(SUN_HALO_RAD * 2.2 * fx))
+        yy, xx = np.mgrid[-radius:radius + 1, -radius:radius + 1]
+        theta = np.hypot(xx, yy) / fx
+        glow = 150 * np.exp(-((theta / SUN_CORE_RAD) ** 2)) + 45 * np.exp(-((theta / SUN_HALO_RAD) ** 2))
+        glow[theta < 0.006] = 255
+        tint = np.array([1.0, 0.96, 0.86])
+        _SPRITES[fx] = np.clip(glow[:, :, None] * tint, 0, 255).astype(np.uint8)
+    return _SPRITES[fx]
 
 
 class SeaSky:
@@ -72,23 +88,14 @@ class SeaSky:
             fade = np.clip(1 - 2.5 * footprint / wavelength, 0, 1) * np.exp(-self.forward / 90)
             self.trains.append((k * math.cos(direction), k * math.sin(direction), math.sqrt(GRAVITY * k),
                                 rng.uniform(0, 2 * math.pi), (weight * fade).astype(np.float32)))
-        self.contrast = 10.0 + 120.0 * appearance.wave_amplitude_m
+        self.contrast = 5.0 + 60.0 * appearance.wave_amplitude_m
         sun_el = appearance.sun_elevation_rad
         grid_elev = camera.row_elevation(self.grid_rows - 0.5)
         self.glint_rows = np.exp(-(((grid_elev + sun_el) / (0.08 + 0.25 * sun_el)) ** 2)).astype(np.float32)
         self.glint_width = 0.1 + 0.12 * math.cos(sun_el)
-        self._sun_sprite = self._make_sun_sprite()
+        self._sun_sprite = _sun_sprite(camera.fx)
 
     # ------------------------------------------------------------------ sun
-    def _make_sun_sprite(self) -> np.ndarray:
-        radius = int(math.ceil(SUN_HALO_RAD * 2.2 * self.camera.fx))
-        yy, xx = np.mgrid[-radius:radius + 1, -radius:radius + 1]
-        theta = np.hypot(xx, yy) / self.camera.fx
-        glow = 150 * np.exp(-((theta / SUN_CORE_RAD) ** 2)) + 45 * np.exp(-((theta / SUN_HALO_RAD) ** 2))
-        glow[theta < 0.006] = 255
-        tint = np.array([1.0, 0.96, 0.86])
-        return np.clip(glow[:, :, None] * tint, 0, 255).astype(np.uint8)
-
     def sun_direction(self) -> np.ndarray:
         """Unit vector towards the sun (east, north, up)."""
         az, el = self.appearance.sun_azimuth_rad, self.appearance.sun_elevation_rad

@@ -60,8 +60,24 @@ def _flatten(faces: list[np.ndarray], normals: list[np.ndarray], colours: list[s
     )
 
 
+_MODEL_CACHE: dict[tuple, CompiledModel] = {}
+#: Compiled models kept for reuse across scenes (models depend on shape, colour and palette only).
+MODEL_CACHE_SIZE = 512
+
+
 def compile_model(obj: SceneObject, palette: dict[str, tuple[int, int, int]]) -> CompiledModel:
-    """Build and flatten the model of ``obj``; ``palette`` maps colour names to RGB."""
+    """Build and flatten the model of ``obj`` (cached); ``palette`` maps colour names to RGB."""
+    key = (obj.category, obj.colour, obj.size_m, obj.width_m, obj.height_m,
+           obj.id if obj.category == "container_ship" else "", tuple(sorted(palette.items())))
+    cached = _MODEL_CACHE.get(key)
+    if cached is None:
+        if len(_MODEL_CACHE) >= MODEL_CACHE_SIZE:
+            _MODEL_CACHE.clear()
+        cached = _MODEL_CACHE[key] = _compile(obj, palette)
+    return cached
+
+
+def _compile(obj: SceneObject, palette: dict[str, tuple[int, int, int]]) -> CompiledModel:
     model: Model = build_model(obj)
     faces, normals, colours, part_of = [], [], [], []
     spheres = []

@@ -155,13 +155,18 @@ def container_block(x0: float, x1: float, half_width: float, z0: float, z1: floa
 
 # --------------------------------------------------------------------------- navigation aids
 def _pillar_buoy(d: float, h: float, colour: str) -> list[Part]:
-    body = lathe([0.5 * d, 0.42 * d, 0.17 * d], [-0.1, 0.3 * h, 0.8 * h], colour)
+    """IALA pillar buoy: wide float, slim pillar, short mast and a topmark."""
+    parts = [
+        lathe([0.5 * d, 0.44 * d], [-0.1, 0.22 * h], colour),
+        lathe([0.2 * d, 0.14 * d], [0.22 * h, 0.72 * h], colour),
+        lathe([0.035 * d + 0.015, 0.035 * d + 0.015], [0.72 * h, 0.8 * h], "black"),
+    ]
     if colour == "green":  # IALA starboard-hand: cone topmark
-        return [body, lathe([0.24 * d, 0.0], [0.8 * h, h], colour)]
+        return [*parts, lathe([0.25 * d, 0.0], [0.8 * h, h], colour)]
     if colour == "yellow":  # special mark: X topmark
-        return [body, box(-0.03 * d, 0.03 * d, 0.24 * d, 0.8 * h, h, colour, on_deck=False),
-                box(-0.24 * d, 0.24 * d, 0.03 * d, 0.86 * h, 0.94 * h, colour, on_deck=False)]
-    return [body, lathe([0.2 * d, 0.2 * d], [0.8 * h, h], colour)]  # can topmark
+        return [*parts, box(-0.03 * d, 0.03 * d, 0.25 * d, 0.8 * h, h, colour, on_deck=False),
+                box(-0.25 * d, 0.25 * d, 0.03 * d, 0.86 * h, 0.94 * h, colour, on_deck=False)]
+    return [*parts, lathe([0.2 * d, 0.2 * d], [0.82 * h, h], colour)]  # can topmark
 
 
 def _safe_water_mark(d: float, h: float) -> list[Part]:

@@ -23,6 +23,8 @@ FLAT_SHADE_PIXELS = 14
 #: Sphere shading discs: (radius scale, offset towards the light, shade; < 0: highlight).
 SPHERE_DISCS = ((1.0, 0.0, 0.62), (0.78, 0.18, 0.95), (0.3, 0.42, -1.0))
 SPHERE_VERTICES = 20
+#: Reflections are this much shorter than the object.
+REFLECTION_SQUASH = 0.6
 
 RGB = tuple[int, int, int]
 
@@ -233,12 +235,13 @@ class ObjectBatch:
         if drawn.bbox[3] - drawn.bbox[1] < 3:
             return
         depth = max(float(rot[2] @ rel), 1e-6)
-        flip = 2 * int(round(self.camera.cy + self.camera.fy * float(rot[1] @ rel) / depth))
+        water = self.camera.cy + self.camera.fy * float(rot[1] @ rel) / depth
         mirrored = []
         for part in drawn.parts:  # every part is convex: its outline is its points' hull
             pts = part.polys[0] if len(part.polys) == 1 else np.concatenate(part.polys)
             hull = cv2.convexHull(pts).reshape(-1, 2)
-            hull[:, 1] = flip - hull[:, 1]
+            # ripples shorten a reflection: mirror about the waterline, squashed
+            hull[:, 1] = np.rint(water + REFLECTION_SQUASH * (water - hull[:, 1])).astype(np.int32)
             mirrored.append(hull)
         name = self.scene.objects[drawn.index].colour
         colour = np.asarray(self.haze(self.palette[name] * 0.8, drawn.distance_m), dtype=float)

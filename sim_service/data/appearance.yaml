@@ -19,8 +19,8 @@ categories:
   floating_marker: {size_m: 1.2, height_m: 1.0, standoff_m: 3.0}
   cylinder_marker: {size_m: 1.0, height_m: 1.6, standoff_m: 3.0}
   safe_water_mark: {size_m: 1.4, height_m: 3.2, standoff_m: 3.0}
-  patrol_boat: {size_m: 9.0, width_m: 2.6, height_m: 3.8, standoff_m: 4.0}
-  tugboat: {size_m: 11.0, width_m: 4.6, height_m: 5.6, standoff_m: 5.0}
+  patrol_boat: {size_m: 10.0, width_m: 2.6, height_m: 3.8, standoff_m: 4.0}
+  tugboat: {size_m: 10.0, width_m: 4.8, height_m: 6.2, standoff_m: 5.0}
   container_ship: {size_m: 42.0, width_m: 8.0, height_m: 13.0, standoff_m: 8.0}
   cargo_ship: {size_m: 40.0, width_m: 8.0, height_m: 12.0, standoff_m: 8.0}
   tanker: {size_m: 46.0, width_m: 8.5, height_m: 11.0, standoff_m: 8.0}

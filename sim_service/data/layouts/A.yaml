@@ -34,7 +34,7 @@ objects:
   - {id: small_green_buoy_1, category: buoy, colour: green, size_m: 0.9, height_m: 1.8, east: -9.5, north: 50.0}
   - {id: small_green_buoy_2, category: buoy, colour: green, size_m: 0.9, height_m: 1.8, east: 3.5, north: 52.0}
   # --- other vessel types around the patrol boat (Task 3 context)
-  - {id: red_tugboat, category: tugboat, colour: red, east: -27.6, north: 30.0, heading_deg: 90}
+  - {id: red_tugboat, category: tugboat, colour: red, east: -27.4, north: 30.0, heading_deg: 90}
   - {id: grey_cargo_ship, category: cargo_ship, colour: grey, east: -25.8, north: 104.0, heading_deg: 90}
   - {id: blue_container_ship, category: container_ship, colour: blue, east: 10.0, north: 123.8, heading_deg: 0}
   # --- channel clutter

@@ -32,7 +32,7 @@ objects:
   - {id: small_green_buoy_1, category: buoy, colour: green, size_m: 0.9, height_m: 1.8, east: -14.0, north: 52.0}
   - {id: small_green_buoy_2, category: buoy, colour: green, size_m: 0.9, height_m: 1.8, east: -4.5, north: 51.0}
   - {id: small_green_buoy_3, category: buoy, colour: green, size_m: 0.9, height_m: 1.8, east: -2.0, north: 33.0}
-  - {id: red_tugboat, category: tugboat, colour: red, east: -29.6, north: 62.0, heading_deg: 90}
+  - {id: red_tugboat, category: tugboat, colour: red, east: -29.4, north: 62.0, heading_deg: 90}
   - {id: white_patrol_boat, category: patrol_boat, colour: white, east: 30.0, north: 23.0, heading_deg: 180}
   - {id: grey_cargo_ship, category: cargo_ship, colour: grey, east: -27.8, north: 96.0, heading_deg: 90}
   - {id: blue_container_ship, category: container_ship, colour: blue, east: 20.0, north: 123.8, heading_deg: 180}

@@ -36,7 +36,7 @@ objects:
   - {id: small_green_buoy_3, category: buoy, colour: green, size_m: 0.9, height_m: 1.8, east: -8.0, north: 30.0}
   - {id: white_cylinder_marker, category: cylinder_marker, colour: white, east: -14.0, north: 22.0}
   - {id: safe_water_mark_1, category: safe_water_mark, colour: red, east: 6.0, north: 70.0}
-  - {id: black_tugboat, category: tugboat, colour: black, east: 43.6, north: 50.0, heading_deg: 90}
+  - {id: black_tugboat, category: tugboat, colour: black, east: 43.4, north: 50.0, heading_deg: 90}
   - {id: grey_cargo_ship, category: cargo_ship, colour: grey, east: -27.8, north: 98.0, heading_deg: 90}
   - {id: blue_container_ship, category: container_ship, colour: blue, east: 8.0, north: 123.8, heading_deg: 0}
   - {id: orange_tanker, category: tanker, colour: orange, east: 41.5, north: 90.0, heading_deg: -90}
