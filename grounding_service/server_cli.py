@@ -86,7 +86,7 @@ def register(app: typer.Typer) -> None:
             int | None, typer.Option(help="Server processes, each loading the models once")
         ] = None,
         config: Annotated[
-            Path | None, typer.Option("--config", help="ServerConfig YAML (flags override it)")
+            Path | None, typer.Option("--config", help="ServerConfig or GroundingConfig YAML; flags win")
         ] = None,
         max_concurrency: Annotated[int | None, typer.Option(help="Model calls at once per process")] = None,
         max_queue: Annotated[

@@ -96,7 +96,7 @@ def register(app: typer.Typer) -> None:
         ] = None,
         backend: Annotated[Backend | None, typer.Option(help="Grounding backend [default: lite]")] = None,
         config: Annotated[
-            Path | None, typer.Option("--config", help="ServerConfig YAML (grounding + stream)")
+            Path | None, typer.Option("--config", help="ServerConfig or GroundingConfig YAML")
         ] = None,
         instance: Annotated[
             str | None, typer.Option(help="Liveliness instance name [default: grounding0]")

@@ -11,7 +11,7 @@ import pytest
 
 from grounding_service.server.settings import ConcurrencyConfig, LimitsConfig, ServerConfig
 from services.contract import GroundingResult
-from tests.test_server_support import GatedBackend, encode, harbour_frame, synth_backend, png_bomb, serve
+from tests.test_server_support import GatedBackend, encode, harbour_frame, png_bomb, serve, synth_backend
 
 DESCRIPTION = "the yellow patrol boat"
 
@@ -300,7 +300,9 @@ def test_session_description_over_http_and_reset_on_change(client):
     changed = client.post("/sessions/veh7/description", json={"description": "the green buoy"})
     assert changed.status_code == 200
     after = ground_multipart(client, encode(harbour_frame(target=False)), session="veh7").json()
-    assert after["description"] == "the green buoy" and after["z_t"][0] == 0.0  # the old target's cache is gone
+    assert (
+        after["description"] == "the green buoy" and after["z_t"][0] == 0.0
+    )  # the old target's cache is gone
     assert client.delete("/sessions/veh7").status_code == 204
     assert client.get("/sessions/veh7").status_code == 404
     assert client.delete("/sessions/veh7").status_code == 404

@@ -26,7 +26,7 @@ from services.contract import (
     grounding_liveliness_key,
 )
 from tests.conftest import free_port
-from tests.test_server_support import GatedBackend, harbour_frame, synth_backend, serve
+from tests.test_server_support import GatedBackend, harbour_frame, serve, synth_backend
 
 zenoh = pytest.importorskip("zenoh")
 DESCRIPTION = "the yellow patrol boat"

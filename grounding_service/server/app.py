@@ -8,6 +8,7 @@ from collections.abc import AsyncIterator, Callable
 
 from fastapi import FastAPI
 
+from grounding_service.server.auth import PUBLIC_PATHS
 from grounding_service.server.errors import install_error_handlers
 from grounding_service.server.metrics import ServiceMiddleware
 from grounding_service.server.routes import ground, health, sessions
@@ -57,13 +58,40 @@ def create_app(
     )
     app.state.service = service
     install_error_handlers(app)
+    token = config.token.get_secret_value() if config.token is not None else None
     app.add_middleware(
-        ServiceMiddleware, metrics=service.metrics, max_body_bytes=config.limits.max_body_bytes
+        ServiceMiddleware, metrics=service.metrics, max_body_bytes=config.limits.max_body_bytes, token=token
     )
     app.include_router(ground.router)
     app.include_router(sessions.router)
     app.include_router(health.router)
+    _declare_bearer(app)
     return app
+
+
+def _declare_bearer(app: FastAPI) -> None:
+    """Describe the optional bearer token in OpenAPI (the middleware enforces it before reading bodies)."""
+    from fastapi.openapi.utils import get_openapi
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            schema = get_openapi(
+                title=app.title, version=app.version, description=app.description, routes=app.routes
+            )
+            schema.setdefault("components", {})["securitySchemes"] = {
+                "bearer": {"type": "http", "scheme": "bearer"}
+            }
+            for path, operations in schema.get("paths", {}).items():
+                if path not in PUBLIC_PATHS:
+                    for operation in operations.values():
+                        operation["security"] = [
+                            {"bearer": []},
+                            {},
+                        ]  # needed only when the server has a token
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def create_app_from_json(config_json: str, grounder_factory: GrounderFactory = default_grounder) -> FastAPI:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import base64
 import binascii
-import io
 import re
 import struct
 from typing import Literal
@@ -24,6 +23,8 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SIGNATURE = b"\xff\xd8\xff"
 #: JPEG start-of-frame markers that carry the image size (C4 DHT, C8 JPG and CC DAC are not frames).
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+#: Bytes at the end of a PNG searched for the IEND chunk (it is the last 12, writers may pad a little).
+_PNG_TAIL_BYTES = 64
 _DATA_URL = re.compile(r"^data:image/[a-z+.-]+;base64,", re.IGNORECASE)
 
 
@@ -76,7 +77,7 @@ def decode_b64(text: str, field: str = "image_b64") -> bytes:
 
 
 def decode_image(data: bytes, limits: LimitsConfig, field: str = "image") -> np.ndarray:
-    """An HxWx3 uint8 RGB array from PNG/JPEG bytes.
+    """The pixels of PNG/JPEG bytes: HxWx3 RGB (grayscale, RGBA and 16-bit kept, as ``sgnav ground`` reads).
 
     Raises:
         RequestInputError: empty, truncated or corrupt image (422).
@@ -107,18 +108,18 @@ def decode_image(data: bytes, limits: LimitsConfig, field: str = "image") -> np.
 
 
 def _decode_pixels(data: bytes, kind: ImageKind, field: str) -> np.ndarray:
-    from PIL import Image, UnidentifiedImageError
+    import cv2
 
-    try:
-        with Image.open(io.BytesIO(data), formats=["PNG" if kind == "png" else "JPEG"]) as image:
-            image.load()  # raises on truncated data (Pillow does not pad truncated files by default)
-            rgb = image if image.mode == "RGB" else image.convert("RGB")
-            array = np.asarray(rgb, dtype=np.uint8)
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, struct.error) as error:
-        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise RequestInputError(
-            f"{field}: the {kind.upper()} data is truncated or corrupt ({reason})", field
-        ) from None
-    if array.ndim != 3 or array.shape[2] != 3:
-        raise RequestInputError(f"{field}: decoded to shape {array.shape}, expected HxWx3", field)
-    return array
+    # A PNG ends with its IEND chunk; without it the file was cut short (libpng only warns on stderr).
+    if kind == "png" and b"IEND" not in data[-_PNG_TAIL_BYTES:]:
+        raise RequestInputError(f"{field}: the PNG data is truncated (no IEND chunk at the end)", field)
+    # OpenCV releases the GIL while decoding (Pillow's copy-out holds it); UNCHANGED keeps grayscale,
+    # alpha and 16-bit pixels for the Grounder to convert, exactly as `sgnav ground` reads files.
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise RequestInputError(f"{field}: the {kind.upper()} data is truncated or corrupt", field)
+    if image.ndim == 3 and image.shape[2] == 3:
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    if image.ndim == 3 and image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA)
+    return image

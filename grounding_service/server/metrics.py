@@ -1,4 +1,4 @@
-"""Prometheus metrics of one app, and the ASGI middleware that records them and bounds request bodies.
+"""Prometheus metrics of one app, and the ASGI middleware that records them, checks tokens, bounds bodies.
 
 Each app owns its ``CollectorRegistry`` (several apps in one test process do not collide). With
 ``--workers N`` every worker process reports its own counts.
@@ -13,6 +13,7 @@ from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
+from grounding_service.server.auth import PUBLIC_PATHS, bearer_problem
 from grounding_service.server.errors import PayloadTooLargeError, error_body
 
 Scope = MutableMapping[str, Any]
@@ -99,16 +100,19 @@ def _route_of(scope: Scope) -> str:
 
 
 class ServiceMiddleware:
-    """Pure ASGI middleware: request counts and latency by route template, and a body-size limit.
+    """Pure ASGI middleware: request counts and latency by route, the bearer token, a body-size limit.
 
-    A declared ``Content-Length`` over the limit is answered 413 before the body is read; a chunked
-    body is counted as it streams and stopped with :class:`PayloadTooLargeError` (also 413).
+    Both checks answer before the body is read. Without the token (when one is configured) every
+    path but the probes and the API description gets 401. A declared ``Content-Length`` over the
+    limit gets 413; a chunked body is counted as it streams and stopped with
+    :class:`PayloadTooLargeError` (also 413).
     """
 
-    def __init__(self, app: ASGIApp, metrics: Metrics, max_body_bytes: int) -> None:
+    def __init__(self, app: ASGIApp, metrics: Metrics, max_body_bytes: int, token: str | None = None) -> None:
         self.app = app
         self.metrics = metrics
         self.max_body_bytes = max_body_bytes
+        self.token = token
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -124,9 +128,17 @@ class ServiceMiddleware:
 
         self.metrics.inflight.inc()
         try:
+            if self.token is not None and scope["path"] not in PUBLIC_PATHS:
+                problem = bearer_problem(_header(scope, b"authorization"), self.token)
+                if problem is not None:
+                    await _reject(
+                        send_recording, 401, "unauthorized", problem, [(b"www-authenticate", b"Bearer")]
+                    )
+                    return
             declared = _content_length(scope)
             if declared is not None and declared > self.max_body_bytes:
-                await _reject_too_large(send_recording, declared, self.max_body_bytes)
+                message = f"request body is {declared} bytes; the limit is {self.max_body_bytes} bytes"
+                await _reject(send_recording, 413, "payload_too_large", message)
                 return
             await self.app(scope, self._bounded(receive), send_recording)
         finally:
@@ -151,25 +163,34 @@ class ServiceMiddleware:
         return receive_bounded
 
 
-def _content_length(scope: Scope) -> int | None:
-    for name, value in scope.get("headers", ()):
-        if name == b"content-length":
-            try:
-                return int(value)
-            except ValueError:
-                return None
+def _header(scope: Scope, name: bytes) -> str | None:
+    for key, value in scope.get("headers", ()):
+        if key == name:
+            return value.decode("latin-1")
     return None
 
 
-async def _reject_too_large(send: Send, declared: int, limit: int) -> None:
-    body = json.dumps(
-        error_body("payload_too_large", f"request body is {declared} bytes; the limit is {limit} bytes")
-    ).encode("utf-8")
+def _content_length(scope: Scope) -> int | None:
+    value = _header(scope, b"content-length")
+    try:
+        return int(value) if value is not None else None
+    except ValueError:
+        return None
+
+
+async def _reject(
+    send: Send, status: int, code: str, message: str, headers: list[tuple[bytes, bytes]] | None = None
+) -> None:
+    body = json.dumps(error_body(code, message)).encode("utf-8")
     await send(
         {
             "type": "http.response.start",
-            "status": 413,
-            "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())],
+            "status": status,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(body)).encode()),
+                *(headers or []),
+            ],
         }
     )
     await send({"type": "http.response.body", "body": body})

@@ -71,7 +71,10 @@ def run_server(config: ServerConfig, grounder_factory: GrounderFactory = default
 
     app = create_app(config, grounder_factory, on_failure)
     server = uvicorn.Server(uvicorn.Config(app, **common))
-    server.run()
+    try:
+        server.run()
+    except SystemExit:  # uvicorn exits this way when it cannot bind; its log line names the OS error
+        server.started = False
     if failures:
         raise ServiceUnavailableError(f"the grounding backend failed to load: {failures[0]}")
     if not server.started:

@@ -7,12 +7,13 @@ Nothing here reads the environment: ``sgnav serve`` reads the bearer token (``--
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
+from pydantic import BaseModel, ConfigDict, Field, RootModel, SecretStr, model_validator
 
 from grounding_service.config import GroundingConfig
 from services.bus import BusConfig
-from services.config import load_file
+from services.config import load_file, validate
 from services.errors import ConfigError
 
 DEFAULT_HOST = "127.0.0.1"
@@ -23,8 +24,6 @@ MAX_BODY_BYTES = 16 * 1024 * 1024
 MAX_IMAGE_PIXELS = 4096 * 4096
 #: Largest image side, in pixels (the wire contract's frame header allows the same).
 MAX_IMAGE_SIDE = 8192
-#: Pillow's own decompression-bomb warning starts above this pixel count; our limit stays below it.
-PIL_WARNING_PIXELS = 89_478_485
 #: Frames in one ``POST /ground/batch`` call.
 MAX_BATCH_ITEMS = 16
 #: Model calls running at once (threads); further admitted requests wait in a bounded queue.
@@ -48,7 +47,7 @@ class LimitsConfig(BaseModel):
 
     max_body_bytes: int = Field(default=MAX_BODY_BYTES, gt=0, description="Largest request body (bytes)")
     max_image_pixels: int = Field(
-        default=MAX_IMAGE_PIXELS, gt=0, le=PIL_WARNING_PIXELS, description="Largest decoded image (pixels)"
+        default=MAX_IMAGE_PIXELS, gt=0, le=MAX_IMAGE_SIDE**2, description="Largest decoded image (pixels)"
     )
     max_image_side: int = Field(default=MAX_IMAGE_SIDE, gt=0, description="Largest image side (pixels)")
     max_batch_items: int = Field(default=MAX_BATCH_ITEMS, gt=0, le=256)
@@ -107,10 +106,28 @@ class ServerConfig(BaseModel):
 
 
 def load_server_config(path: str | Path | None) -> ServerConfig:
-    """A :class:`ServerConfig` from a YAML/JSON file, or the defaults when ``path`` is None."""
+    """A :class:`ServerConfig` from a YAML/JSON file, or the defaults when ``path`` is None.
+
+    The file is either a ServerConfig (top-level keys such as ``grounding``, ``limits``, ``port``) or
+    a plain GroundingConfig, the same file ``sgnav ground --config`` takes; mixing the two is refused.
+    """
     if path is None:
         return ServerConfig()
-    return load_file(ServerConfig, path)
+    data = load_file(_AnyMapping, path).root
+    server_keys = set(data) & set(ServerConfig.model_fields)
+    grounding_keys = set(data) & set(GroundingConfig.model_fields)
+    if server_keys and grounding_keys:
+        raise ConfigError(
+            f"{path}: mixes server keys {sorted(server_keys)} with grounding keys {sorted(grounding_keys)}: "
+            "put the grounding ones under 'grounding:'"
+        )
+    if grounding_keys:
+        return validate(ServerConfig, {"grounding": data}, str(path))
+    return validate(ServerConfig, data, str(path))
+
+
+class _AnyMapping(RootModel[dict[str, Any]]):
+    """Any YAML mapping (validated properly once its kind is known)."""
 
 
 def read_token_file(path: str | Path) -> str:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Request, Response
 
-from grounding_service.server.deps import Authorized, ServiceDep
+from grounding_service.server.deps import ServiceDep
 from grounding_service.server.parsing import parse_batch, parse_ground
 from grounding_service.server.schemas import (
     BATCH_MULTIPART,
@@ -17,7 +17,7 @@ from grounding_service.server.schemas import (
 )
 from services.contract import GroundingResult
 
-router = APIRouter(tags=["grounding"], dependencies=[Authorized])
+router = APIRouter(tags=["grounding"])
 
 
 @router.post(
@@ -26,11 +26,12 @@ router = APIRouter(tags=["grounding"], dependencies=[Authorized])
     responses=GROUND_ERRORS,
     openapi_extra=ground_request_body(GROUND_MULTIPART, GroundJSONRequest),
 )
-async def ground(request: Request, service: ServiceDep) -> GroundingResult:
+async def ground(request: Request, service: ServiceDep) -> Response:
     """Ground a description in one frame: the verified target box (pixels and normalised) and z_t."""
     job = await parse_ground(request, service.config.limits, service.backend_name)
     (result,) = await service.ground([job])
-    return result
+    # Already a validated GroundingResult: serialise once instead of re-validating it.
+    return Response(result.model_dump_json(), media_type="application/json")
 
 
 @router.post(

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from grounding_service.server.deps import Authorized, ServiceDep
+from grounding_service.server.deps import ServiceDep
 from grounding_service.server.errors import error_body
 from grounding_service.server.schemas import ErrorResponse, Health, Readiness
 
@@ -32,7 +32,7 @@ async def readyz(service: ServiceDep) -> Readiness | JSONResponse:
     return JSONResponse(error_body("not_ready", message), 503, headers={"Retry-After": retry})
 
 
-@router.get("/metrics", dependencies=[Authorized], response_class=Response)
+@router.get("/metrics", response_class=Response)
 async def metrics(service: ServiceDep) -> Response:
     """Prometheus metrics: requests by route and status, latency per route and per grounding stage."""
     return Response(generate_latest(service.metrics.registry), media_type=CONTENT_TYPE_LATEST)

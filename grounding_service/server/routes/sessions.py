@@ -8,12 +8,12 @@ from typing import Annotated
 import anyio.to_thread
 from fastapi import APIRouter, Path, Response
 
-from grounding_service.server.deps import Authorized, ServiceDep
+from grounding_service.server.deps import ServiceDep
 from grounding_service.server.errors import NotFoundError
 from grounding_service.server.schemas import SESSION_ERRORS, DescriptionBody, SessionOut
 from services.contract import VEHICLE_ID_PATTERN
 
-router = APIRouter(prefix="/sessions", tags=["sessions"], dependencies=[Authorized], responses=SESSION_ERRORS)
+router = APIRouter(prefix="/sessions", tags=["sessions"], responses=SESSION_ERRORS)
 SessionId = Annotated[str, Path(pattern=VEHICLE_ID_PATTERN, description="Session (vehicle) id, e.g. asv0")]
 
 
