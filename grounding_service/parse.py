@@ -118,11 +118,12 @@ def _colour_of(word: str) -> str | None:
         return V.COLOUR_NAMES[word]
     if word in V.COLOUR_ISH:
         return V.COLOUR_ISH[word]
-    if word.endswith("ish") and len(word) > 5:
-        stem = word[:-3]
-        for cand in (stem, stem + "e", stem[:-1]):
-            if cand in V.COLOUR_NAMES:
-                return V.COLOUR_NAMES[cand]
+    for suffix in ("ish", "est", "er"):  # reddish, greenest, redder
+        if word.endswith(suffix) and len(word) > len(suffix) + 2:
+            stem = word[: -len(suffix)]
+            for cand in (stem, stem + "e", stem[:-1]):
+                if cand in V.COLOUR_NAMES:
+                    return V.COLOUR_NAMES[cand]
     return None
 
 

@@ -89,6 +89,11 @@ HELD_OUT = [
     ("the huge black oil tanker", "tanker", "black", "large"),
     ("TAKE ME TO THE MAGENTA MARKER BALL", "floating_marker", "magenta", None),
     ("the white craft", "vessel", "white", None),
+    ("navigate to the greenest buoy", "buoy", "green", None),
+    ("Drive up to the yellow coast guard boat.", "patrol_boat", "yellow", None),
+    ("Go to the buoy which is green and large", "buoy", "green", "large"),
+    ("reach the larger of the green buoys", "buoy", "green", "large"),
+    ("go to the magenta coloured point", "floating_marker", "magenta", None),
 ]
 
 
