@@ -413,3 +413,56 @@ def test_half_precision_path_runs(model_dirs, image, monkeypatch: pytest.MonkeyP
     assert plus or minus
     similarity = hf.verify(image, [d.box for d in (plus + minus)[:3]], POSITIVE)
     assert similarity.dtype == np.float32 and np.all(np.abs(similarity) <= 1.0)
+
+
+def test_detector_input_edges_follow_the_config(model_dirs, image) -> None:
+    config = HFBackendConfig(
+        detector=str(model_dirs["dino"]),
+        clip=str(model_dirs["clip"]),
+        device="cpu",
+        detector_shortest_edge=96,
+        detector_longest_edge=200,
+    )
+    hf = HFBackend(config)
+    assert tuple(hf._dino_pixels(hf._loaded(), image)["pixel_values"].shape) == (1, 3, 96, 170)
+    default = HFBackend(HFBackendConfig(detector=str(model_dirs["dino"]), clip=str(model_dirs["clip"])))
+    assert tuple(default._dino_pixels(default._loaded(), image)["pixel_values"].shape) == (1, 3, 72, 128)
+    plus, minus = hf.detect(image, POSITIVE, NEGATIVE)
+    assert all(0 <= d.box[2] <= image.shape[1] and 0 <= d.box[3] <= image.shape[0] for d in plus + minus)
+
+
+def test_concurrent_calls_give_the_sequential_results(backend: HFBackend, image) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    prompt_sets = [(["yellow boat"], ["pier"]), (["red buoy", "marker"], ["wave"]), (["green ship"], [])]
+    box = [(5.0, 5.0, 60.0, 50.0)]
+
+    def work(index: int):
+        positive, negative = prompt_sets[index % len(prompt_sets)]
+        plus, minus = backend.detect(image, positive, negative)
+        return plus, minus, backend.verify(image, box, positive), backend.embed_text(positive + negative)
+
+    sequential = [work(i) for i in range(len(prompt_sets))]
+    backend.text_cache.clear()
+    with ThreadPoolExecutor(max_workers=6) as pool:
+        concurrent = list(pool.map(work, range(12)))
+    for index, (plus, minus, similarity, embedding) in enumerate(concurrent):
+        expected = sequential[index % len(prompt_sets)]
+        assert [(d.phrase, d.extras["query"]) for d in plus] == [
+            (d.phrase, d.extras["query"]) for d in expected[0]
+        ]
+        np.testing.assert_allclose(
+            np.array([d.box for d in minus]).reshape(-1, 4),
+            np.array([d.box for d in expected[1]]).reshape(-1, 4),
+            atol=1e-4,
+        )
+        np.testing.assert_allclose(similarity, expected[2], atol=1e-5)
+        np.testing.assert_allclose(embedding, expected[3], atol=1e-5)
+
+
+def test_owlv2_runs_every_phrase_in_one_pass(model_dirs) -> None:
+    config = HFBackendConfig(
+        detector=str(model_dirs["owl"]), detector_kind="owlv2", clip=str(model_dirs["clip"]), device="cpu"
+    )
+    many = [f"marker {c}" for c in "abcdefghijklmnopqrst"]
+    assert HFBackend(config).caption_chunks(many, ["pier"]) == [[*many, "pier"]]

@@ -69,6 +69,9 @@ class HFBackend:
         self.config = config or HFBackendConfig()
         self._models: _Models | None = None
         self._load_lock = threading.Lock()
+        # Fast tokenizers set their padding/truncation state per call, and the Rust side can
+        # refuse a second thread mid-call ("Already borrowed"); the models run concurrently.
+        self._tokenizer_lock = threading.Lock()
         self.text_cache = TextFeatureCache(self.config.text_cache_size)
 
     # -- loading ---------------------------------------------------------------------------------
@@ -158,8 +161,13 @@ class HFBackend:
         return plus, minus
 
     def caption_chunks(self, positive: list[str], negative: list[str]) -> list[list[str]]:
-        """How ``detect`` would split the prompt sets into GroundingDINO captions (original phrases)."""
+        """How ``detect`` splits the prompt sets into passes' captions (original phrases).
+
+        OWLv2 takes every phrase as a separate query of one pass, so it is always one chunk.
+        """
         phrases = build_phrases(list(positive), list(negative))
+        if self.config.detector_kind == "owlv2":
+            return [[phrase.original for phrase in phrases]] if phrases else []
         chunks, _ = self._chunks(self._loaded(), phrases)
         return [[phrases[i].original for i in chunk] for chunk in chunks]
 
@@ -167,7 +175,8 @@ class HFBackend:
         tokenizer = models.detector_processor.tokenizer
         limit = min(self.config.max_text_tokens, int(models.detector.config.max_text_len))
         budget = limit - 2  # [CLS] and [SEP]
-        token_ids = phrase_token_ids(tokenizer, phrases, budget)
+        with self._tokenizer_lock:
+            token_ids = phrase_token_ids(tokenizer, phrases, budget)
         return chunk_phrases(token_ids, budget), token_ids
 
     def _detect_grounding_dino(
@@ -177,16 +186,7 @@ class HFBackend:
 
         chunks, token_ids = self._chunks(models, phrases)
         text, spans = build_caption_batch(chunks, token_ids, models.detector_processor.tokenizer)
-        size = {}
-        if self.config.detector_shortest_edge is not None:
-            size["shortest_edge"] = self.config.detector_shortest_edge
-        if self.config.detector_longest_edge is not None:
-            size["longest_edge"] = self.config.detector_longest_edge
-        if size:
-            size = {**dict(models.detector_processor.image_processor.size), **size}
-        pixels = models.detector_processor.image_processor(
-            images=image, return_tensors="pt", **({"size": size} if size else {})
-        )
+        pixels = self._dino_pixels(models, image)
         n = len(chunks)
         inputs = {key: value.to(models.device) for key, value in text.items()}
         # The same frame under every caption chunk: one batched forward pass.
@@ -199,19 +199,35 @@ class HFBackend:
             outputs.logits, outputs.pred_boxes, chunks, spans, (width, height), self.config.dino_box_threshold
         )
 
+    def _dino_pixels(self, models: _Models, image: np.ndarray) -> dict[str, Any]:
+        """GroundingDINO ``pixel_values``/``pixel_mask`` (1, 3, h, w), resized per the config's edges."""
+        size: dict[str, int] = {}
+        if self.config.detector_shortest_edge is not None:
+            size["shortest_edge"] = self.config.detector_shortest_edge
+        if self.config.detector_longest_edge is not None:
+            size["longest_edge"] = self.config.detector_longest_edge
+        processor = models.detector_processor.image_processor
+        if not size:
+            return processor(images=image, return_tensors="pt")
+        edges = ("shortest_edge", "longest_edge")
+        current = {key: getattr(processor.size, key, None) for key in edges}
+        merged = {key: value for key, value in current.items() if value is not None} | size
+        return processor(images=image, return_tensors="pt", size=merged)
+
     def _detect_owlv2(self, models: _Models, image: np.ndarray, phrases: list[Phrase]) -> list[RawBox]:
         import torch
 
         max_tokens = int(models.detector.config.text_config.max_position_embeddings)
         # OWLv2 reads each phrase as its own query (16 tokens at most, longer ones are cut).
-        inputs = models.detector_processor(
-            text=[[phrase.text for phrase in phrases]],
-            images=image,
-            return_tensors="pt",
-            padding="max_length",
-            truncation=True,
-            max_length=max_tokens,
-        )
+        with self._tokenizer_lock:
+            inputs = models.detector_processor(
+                text=[[phrase.text for phrase in phrases]],
+                images=image,
+                return_tensors="pt",
+                padding="max_length",
+                truncation=True,
+                max_length=max_tokens,
+            )
         inputs = {key: value.to(models.device) for key, value in inputs.items()}
         inputs["pixel_values"] = inputs["pixel_values"].to(models.dtype)
         with torch.inference_mode():
@@ -228,13 +244,14 @@ class HFBackend:
 
         if not texts:
             return np.zeros((0, int(models.clip.config.projection_dim)), dtype=np.float32)
-        tokens = models.clip_processor.tokenizer(
-            texts,
-            padding=True,
-            truncation=True,
-            max_length=int(models.clip.config.text_config.max_position_embeddings),
-            return_tensors="pt",
-        )
+        with self._tokenizer_lock:
+            tokens = models.clip_processor.tokenizer(
+                texts,
+                padding=True,
+                truncation=True,
+                max_length=int(models.clip.config.text_config.max_position_embeddings),
+                return_tensors="pt",
+            )
         with torch.inference_mode():
             # transformers 5 returns an output object; the projected embedding is pooler_output.
             features = models.clip.get_text_features(**tokens.to(models.device)).pooler_output
