@@ -24,7 +24,7 @@ from services.errors import InputError
 
 if TYPE_CHECKING:
     from grounding_service.config import GroundingConfig
-    from grounding_service.lite.model import LoadedModel
+    from grounding_service.lite.model import CropOutputs, LoadedModel
 
 Box = tuple[float, float, float, float]
 #: When assigning a box to one phrase, a phrase that leaves the category at parent level ("boat")
@@ -56,6 +56,13 @@ def _check_image(image: np.ndarray) -> np.ndarray:
     if image.shape[0] < 1 or image.shape[1] < 1:
         raise InputError(f"image has zero size: shape {image.shape}")
     return image
+
+
+def _clip(box: tuple[float, ...], width: int, height: int) -> Box:
+    """A box clipped to the image, at least one pixel wide and tall."""
+    x1, x2 = min(max(box[0], 0.0), width - 1.0), min(max(box[2], 1.0), float(width))
+    y1, y2 = min(max(box[1], 0.0), height - 1.0), min(max(box[3], 1.0), float(height))
+    return (x1, y1, max(x2, x1 + 1.0), max(y2, y1 + 1.0))
 
 
 def _nms(indices: list[int], boxes: list[Box], scores: np.ndarray, iou: float) -> list[int]:
@@ -113,36 +120,66 @@ class LiteBackend:
         frame[40:60, 60:70] = (230, 20, 200)
         self.detect(frame, ["magenta floating marker"], ["red floating marker"])
 
-    def classify(self, image: np.ndarray, boxes: list[Box]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Crop-model outputs for boxes: (p_category (N, C+1, background last), p_colour (N, K), iou (N,)).
+    def classify(self, image: np.ndarray, boxes: list[Box]) -> CropOutputs:
+        """Crop-model outputs for boxes (pixels).
 
         Outputs of the most recent frames are remembered per box, so ``verify`` after ``detect`` on
         the same frame does not run the model again for boxes ``detect`` already classified.
         """
-        from grounding_service.lite.model import extract_crops
+        from grounding_service.lite.model import CropOutputs, extract_crops
 
         image = _check_image(image)
         key = _frame_key(image)
+        wanted = [tuple(float(v) for v in b) for b in boxes]
         with self._lock:
             known = self._recent.get(key, {})
-        missing = [b for b in dict.fromkeys(tuple(map(float, b)) for b in boxes) if b not in known]
+        missing = [b for b in dict.fromkeys(wanted) if b not in known]
         if missing:
             outputs = self.model.predict(extract_crops(image, missing, self.settings.crop_context))
-            fresh = {b: tuple(o[i] for o in outputs) for i, b in enumerate(missing)}
+            fresh = {b: outputs.take([i]) for i, b in enumerate(missing)}
             with self._lock:
                 known = {**self._recent.pop(key, {}), **fresh}
                 self._recent[key] = known
                 while len(self._recent) > RECENT_FRAMES:
                     self._recent.pop(next(iter(self._recent)))
-        rows = [known[tuple(map(float, b))] for b in boxes]
-        if not rows:
-            n_categories, n_colours = len(self.model.categories), len(self.model.colours)
+        if not wanted:
+            return CropOutputs.empty(len(self.model.categories), len(self.model.colours))
+        return CropOutputs.stack([known[b] for b in wanted])
+
+    def candidates(self, image: np.ndarray) -> tuple[list[Box], list[str], CropOutputs, float]:
+        """Every scored box of a frame: proposals, then the model's refinements of the object-like ones.
+
+        Returns:
+            ``(boxes, sources, outputs, horizon_y)``: pixels, where each box came from, the crop
+            model's outputs for each box, and the proposal stage's horizon row.
+        """
+        from grounding_service.lite.model import CropOutputs, apply_deltas
+
+        image = _check_image(image)
+        result = propose(image, self.settings.proposals)
+        boxes = [p.box for p in result.proposals]
+        sources = [p.source for p in result.proposals]
+        if not boxes:
             return (
-                np.zeros((0, n_categories), np.float32),
-                np.zeros((0, n_colours), np.float32),
-                np.zeros(0, np.float32),
+                [],
+                [],
+                CropOutputs.empty(len(self.model.categories), len(self.model.colours)),
+                result.horizon_y,
             )
-        return tuple(np.stack([r[k] for r in rows]) for k in range(3))
+        first = self.classify(image, boxes)
+        height, width = image.shape[:2]
+        refine = np.flatnonzero(1.0 - first.p_category[:, -1] >= self.settings.refine_min_object)
+        refined = [
+            _clip(apply_deltas(boxes[i], first.deltas[i], self.settings.crop_context), width, height)
+            for i in refine
+        ]
+        second = self.classify(image, refined)
+        return (
+            boxes + refined,
+            sources + [f"{sources[i]}+refined" for i in refine],
+            CropOutputs.stack([first, second]),
+            result.horizon_y,
+        )
 
     # ------------------------------------------------------------------ protocol
     def detect(
@@ -164,13 +201,13 @@ class LiteBackend:
         phrases = list(positive) + list(negative)
         if not phrases:
             return [], []
-        result = propose(image, self.settings.proposals)
-        boxes = [p.box for p in result.proposals]
+        boxes, sources, outputs, horizon_y = self.candidates(image)
         if not boxes:
             return [], []
-        p_category, p_colour, iou = self.classify(image, boxes)
-        match = concept.match_scores(p_category, p_colour, phrases, self.settings.unknown_category_weight)
-        scores = match * iou[:, None]
+        match = concept.match_scores(
+            outputs.p_category, outputs.p_colour, phrases, self.settings.unknown_category_weight
+        )
+        scores = match * outputs.iou[:, None]
         best = (scores * self._specificity(tuple(phrases))[None, :]).argmax(axis=1)  # first max: P+ wins ties
         best_score = scores[np.arange(len(boxes)), best]
         by_phrase: dict[int, list[int]] = {}
@@ -188,12 +225,12 @@ class LiteBackend:
                     phrase=phrases[j],
                     negative=j >= len(positive),
                     extras={
-                        "category": categories[int(p_category[i].argmax())],
-                        "colour": colours[int(p_colour[i].argmax())],
+                        "category": categories[int(outputs.p_category[i].argmax())],
+                        "colour": colours[int(outputs.p_colour[i].argmax())],
                         "match": float(match[i, j]),
-                        "iou": float(iou[i]),
-                        "source": result.proposals[i].source,
-                        "horizon_y": result.horizon_y,
+                        "iou": float(outputs.iou[i]),
+                        "source": sources[i],
+                        "horizon_y": horizon_y,
                     },
                 )
                 (negatives if detection.negative else positives).append(detection)

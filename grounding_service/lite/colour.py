@@ -23,9 +23,6 @@ HUE_FAMILIES: tuple[tuple[str, int, int], ...] = (
 )
 #: Names of the chromatic families, in a fixed order (label 1..n in ``hue_family_map``; 0 = none).
 FAMILY_NAMES: tuple[str, ...] = ("red", "orange", "yellow", "green", "blue", "magenta")
-#: A pixel is chromatic when its HSV saturation and value both reach these (0-255).
-MIN_SATURATION = 90
-MIN_VALUE = 60
 
 
 def _build_lut() -> np.ndarray:
@@ -39,16 +36,18 @@ def _build_lut() -> np.ndarray:
 _HUE_LUT = _build_lut()
 
 
-def hue_family_map(hsv: np.ndarray) -> np.ndarray:
+def hue_family_map(hsv: np.ndarray, min_saturation: int, min_value: int) -> np.ndarray:
     """Label each pixel with its chromatic hue family.
 
     Args:
         hsv: HxWx3 uint8 image in OpenCV HSV (hue 0-179).
+        min_saturation: a pixel is chromatic when its saturation (0-255) reaches this ...
+        min_value: ... and its value (0-255) reaches this.
 
     Returns:
         HxW uint8 labels: 0 for achromatic pixels (grey, white, black, dim), else
         ``1 + FAMILY_NAMES.index(family)``.
     """
     labels = cv2.LUT(cv2.extractChannel(hsv, 0), _HUE_LUT)
-    chromatic = cv2.inRange(hsv, (0, MIN_SATURATION, MIN_VALUE), (255, 255, 255))
+    chromatic = cv2.inRange(hsv, (0, min_saturation, min_value), (255, 255, 255))
     return cv2.bitwise_and(labels, labels, mask=chromatic)

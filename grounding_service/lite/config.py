@@ -1,7 +1,7 @@
 """Every tunable number of the lite backend, in one validated place.
 
 Pixel quantities refer to the full-resolution input image unless a name says otherwise.
-Colour differences are weighted L1 distances in OpenCV's 8-bit YCrCb (each channel 0-255).
+Colour differences are weighted L1 distances in OpenCV's 8-bit YCrCb, hue and saturation in its 8-bit HSV.
 """
 
 from __future__ import annotations
@@ -15,33 +15,43 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "lite_crops.pt"
 
 
 class ProposalConfig(BaseModel):
-    """Class-agnostic proposal stage: row-background contrast and colour regions."""
+    """Class-agnostic proposal stage: colour seeds and local-contrast regions (see ``proposals``)."""
 
     model_config = ConfigDict(extra="forbid")
 
     downscale: int = Field(2, ge=1, le=8, description="Segment at 1/downscale resolution (speed)")
-    median_column_step: int = Field(
-        8, ge=1, le=32, description="Row background = median over every n-th column (reduced image)"
+    min_saturation: int = Field(90, ge=0, le=255, description="Colour seed: HSV saturation at least this")
+    min_value: int = Field(60, ge=0, le=255, description="Colour seed: HSV value at least this")
+    seed_families: tuple[str, ...] = Field(
+        ("red", "orange", "yellow", "green", "magenta"),
+        description="Hue families that seed proposals (blue is left out: it is the colour of water and sky)",
     )
-    luma_weight: float = Field(
-        0.5, ge=0.0, le=4.0, description="Weight of luma (Y) in the contrast; wave glints vary mostly luma"
+    contrast_window_px: int = Field(
+        7, ge=3, le=63, description="Local background = box blur of this side (reduced-image pixels)"
     )
-    chroma_weight: float = Field(1.5, ge=0.0, le=4.0, description="Weight of Cr and Cb in the contrast")
+    luma_weight: float = Field(1.0, ge=0.0, le=4.0, description="Weight of luma (Y) in the local contrast")
+    chroma_weight: float = Field(2.0, ge=0.0, le=4.0, description="Weight of Cr and Cb in the local contrast")
     contrast_threshold: int = Field(
-        16, ge=1, le=254, description="Salient: weighted YCrCb distance to the row background above this"
+        24, ge=1, le=254, description="Edge pixel: weighted YCrCb distance to the local background above this"
     )
-    min_area_px: int = Field(3, ge=1, description="Smallest component kept, pixels of the reduced image")
-    max_area_fraction: float = Field(0.5, gt=0.0, le=1.0, description="Largest proposal, fraction of image")
+    line_row_fraction: float = Field(
+        0.35,
+        gt=0.0,
+        le=1.0,
+        description="Rows with a larger share of edge pixels (horizon lines) are cleared",
+    )
+    min_area_px: int = Field(2, ge=1, description="Smallest region kept, pixels of the reduced image")
+    max_area_fraction: float = Field(0.3, gt=0.0, le=1.0, description="Largest proposal, fraction of image")
+    median_column_step: int = Field(
+        8, ge=1, le=32, description="Horizon: row-median colours over every n-th column (reduced image)"
+    )
     sky_margin_fraction: float = Field(
-        0.03, ge=0.0, le=1.0, description="Drop components ending this far (fraction of H) above the horizon"
-    )
-    split_min_fraction: float = Field(
-        0.1, gt=0.0, le=1.0, description="A hue family this share of a component's pixels becomes its own box"
+        0.03, ge=0.0, le=1.0, description="Drop regions ending this far (fraction of H) above the horizon"
     )
     dedupe_iou: float = Field(
-        0.85, gt=0.0, le=1.0, description="Colour boxes this close to their parent are dropped"
+        0.85, gt=0.0, le=1.0, description="A box this close to an earlier one is dropped"
     )
-    max_proposals: int = Field(30, ge=1, le=256, description="At most this many crops reach the model")
+    max_proposals: int = Field(36, ge=1, le=256, description="At most this many crops reach the model")
 
 
 class LiteConfig(BaseModel):
@@ -52,13 +62,16 @@ class LiteConfig(BaseModel):
     weights: Path = Field(DEFAULT_WEIGHTS, description="Crop-model weights file (.pt, tensors + metadata)")
     proposals: ProposalConfig = Field(default_factory=ProposalConfig)
     crop_context: float = Field(
-        1.3,
+        1.6,
         ge=1.0,
         le=3.0,
         description="Square crop side = context x the box's longer side (shape stays visible)",
     )
     min_score: float = Field(
         0.3, ge=0.0, le=1.0, description="Detections below this phrase score are dropped"
+    )
+    refine_min_object: float = Field(
+        0.2, ge=0.0, le=1.0, description="Proposals at least this likely an object get a regressed second box"
     )
     nms_iou: float = Field(
         0.5, gt=0.0, le=1.0, description="Same-phrase boxes overlapping more are suppressed"

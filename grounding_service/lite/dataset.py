@@ -7,9 +7,14 @@ them. Crops come from three sources per frame:
     it will see, including partial and merged ones;
   * jittered labelled boxes (more positives, robustness to loose boxes);
   * random boxes anywhere (water, sky, shoreline, structures: background).
-Each crop is labelled by its best IoU with a labelled object: >= POSITIVE_IOU takes the object's
-category and colour, < BACKGROUND_IOU is background, in between (and crops of mostly hidden
-objects) has no category target. The IoU itself is the localisation target.
+Each crop is labelled by the labelled object it overlaps best (IoU):
+  * IoU >= POSITIVE_IOU: that object's category and colour;
+  * a part of one object (IoU >= PART_IOU and most of the crop box inside the object): its
+    category (not its colour: a white cabin is part of a yellow boat);
+  * IoU < BACKGROUND_IOU and no part: background;
+  * otherwise (and crops of mostly hidden objects): no category target.
+The IoU itself is the localisation target; the box regression target is the object's edges,
+for every crop overlapping an object (IoU >= PART_IOU) whose window contains that object.
 
 Runtime modules never import this one.
 """
@@ -22,14 +27,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from grounding_service.lite.config import LiteConfig
-from grounding_service.lite.model import extract_crops
+from grounding_service.lite.model import crop_window, extract_crops, regression_targets
 from grounding_service.lite.proposals import box_iou, propose
 
 Box = tuple[float, float, float, float]
 #: A crop whose best IoU reaches this is a positive of that object.
 POSITIVE_IOU = 0.5
-#: A crop whose best IoU is below this is background.
+#: A crop whose best IoU is below this is background (unless it is a part).
 BACKGROUND_IOU = 0.3
+#: Parts: IoU at least this and at least PART_INSIDE of the crop box inside the object.
+PART_IOU = 0.1
+PART_INSIDE = 0.7
+#: Regression targets only for objects reaching at most this far (window sides) out of the window.
+REGRESSION_SLACK = 0.05
 #: Objects less visible than this (occlusion, image edge) give no category target.
 MIN_VISIBLE_FRACTION = 0.5
 #: Labelled boxes with a shorter side (pixels) are too small to learn from.
@@ -64,6 +74,8 @@ class CropSet:
     category: np.ndarray  # (N,) int64: index into categories (background last) or IGNORE
     colour: np.ndarray  # (N,) int64: index into colours, or IGNORE
     iou: np.ndarray  # (N,) float32 best IoU with any labelled object
+    deltas: np.ndarray  # (N, 4) float32 box-regression targets (NaN: none)
+    boxes: np.ndarray  # (N, 4) float32 the crops' boxes, pixels
 
     @staticmethod
     def concatenate(parts: list[CropSet]) -> CropSet:
@@ -76,10 +88,11 @@ class CropSet:
                 np.zeros(0, np.int64),
                 np.zeros(0, np.int64),
                 np.zeros(0, np.float32),
+                np.zeros((0, 4), np.float32),
+                np.zeros((0, 4), np.float32),
             )
-        return CropSet(
-            *(np.concatenate([getattr(p, f) for p in parts]) for f in ("crops", "category", "colour", "iou"))
-        )
+        fields = ("crops", "category", "colour", "iou", "deltas", "boxes")
+        return CropSet(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
 
     def __len__(self) -> int:
         return len(self.category)
@@ -137,24 +150,56 @@ def frame_crops(
         boxes += [_jittered(labels[i].box, rng) for _ in range(JITTER_PER_OBJECT)]
     boxes += [_random_box(width, height, rng) for _ in range(RANDOM_PER_FRAME)]
     background = len(categories) - 1
-    category, colour, iou = [], [], []
+    category, colour, iou, deltas = [], [], [], []
     for box in boxes:
         overlaps = [box_iou(box, label.box) for label in labels]
         best = int(np.argmax(overlaps)) if overlaps else -1
         best_iou = overlaps[best] if overlaps else 0.0
+        part = best >= 0 and best_iou >= PART_IOU and _inside_fraction(box, labels[best].box) >= PART_INSIDE
         if best in learnable and best_iou >= POSITIVE_IOU:
             category.append(categories.index(labels[best].category))
             colour.append(colours.index(labels[best].colour))
-        elif best_iou < BACKGROUND_IOU:
+        elif best in learnable and part:
+            category.append(categories.index(labels[best].category))
+            colour.append(IGNORE)
+        elif best_iou < BACKGROUND_IOU and not part:
             category.append(background)
             colour.append(IGNORE)
         else:
             category.append(IGNORE)
             colour.append(IGNORE)
         iou.append(best_iou)
+        target = np.full(4, np.nan, np.float32)
+        if best >= 0 and best_iou >= PART_IOU:
+            offsets = regression_targets(box, labels[best].box, settings.crop_context)
+            if _within_window(box, labels[best].box, settings.crop_context):
+                target = offsets
+        deltas.append(target)
     return CropSet(
         crops=extract_crops(image, boxes, settings.crop_context),
         category=np.asarray(category, np.int64),
         colour=np.asarray(colour, np.int64),
         iou=np.asarray(iou, np.float32),
+        deltas=np.asarray(deltas, np.float32).reshape(-1, 4),
+        boxes=np.asarray(boxes, np.float32).reshape(-1, 4),
+    )
+
+
+def _inside_fraction(box: Box, other: Box) -> float:
+    """Share of ``box``'s area that lies inside ``other``."""
+    ix = max(0.0, min(box[2], other[2]) - max(box[0], other[0]))
+    iy = max(0.0, min(box[3], other[3]) - max(box[1], other[1]))
+    area = (box[2] - box[0]) * (box[3] - box[1])
+    return ix * iy / area if area > 0 else 0.0
+
+
+def _within_window(box: Box, target: Box, context: float) -> bool:
+    """True when ``target`` lies inside ``box``'s crop window (up to REGRESSION_SLACK sides)."""
+    left, top, right, bottom = crop_window(box, context)
+    slack = REGRESSION_SLACK * (right - left)
+    return (
+        target[0] >= left - slack
+        and target[1] >= top - slack
+        and target[2] <= right + slack
+        and target[3] <= bottom + slack
     )

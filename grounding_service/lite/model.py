@@ -1,11 +1,14 @@
 """The lite backend's crop classifier: a small CNN over square context crops.
 
-One forward pass per crop gives three heads:
+One forward pass per crop gives four heads:
   * category logits over the scene categories plus ``background`` (water, sky, waves, clouds,
-    shoreline, structures, and boxes that cover no object well);
+    shoreline, structures, and boxes that cover no object);
   * colour logits over the colour classes (meaningful for objects only);
   * localisation quality: the predicted IoU of the box with the object it covers, so a box that
-    frames a whole vessel outranks one around its hull alone.
+    frames a whole vessel outranks one around its hull alone;
+  * box regression: where the covered object's edges are, as offsets from the box's edges in
+    units of the crop window's side (R-CNN style), so a seed on a hull grows to the whole boat
+    and a box that includes the reflection shrinks to the object.
 
 Weights are saved as a plain dict of tensors plus metadata (class names, crop size), loadable
 with ``torch.load(weights_only=True)``.
@@ -31,10 +34,12 @@ BACKGROUND = "background"
 CROP_SIZE = 32
 #: Smallest crop window, pixels of the input image (tiny distant objects keep some context).
 MIN_WINDOW_PX = 8
+#: Where the box bottom sits in its crop window, as a fraction of the window height from the top.
+WINDOW_BOTTOM_ANCHOR = 0.8
 #: Conv widths of the three stride-2 stages and the final stage.
 CHANNELS = (16, 32, 64)
 #: Format version written into the weights file; bump when the layout changes.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 class CropNet(nn.Module):
@@ -50,13 +55,17 @@ class CropNet(nn.Module):
         layers += [nn.Conv2d(previous, previous, 3, padding=1), nn.BatchNorm2d(previous), nn.ReLU()]
         self.features = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten())
         self.n_categories, self.n_colours = n_categories, n_colours
-        self.head = nn.Linear(previous, n_categories + n_colours + 1)
+        self.head = nn.Linear(previous, n_categories + n_colours + 1 + 4)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Args: x (N, 3, S, S) float in [-1, 1]. Returns (category logits, colour logits, IoU logit (N,))."""
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Args: x (N, 3, S, S) float in [-1, 1].
+
+        Returns:
+            (category logits (N, C), colour logits (N, K), IoU logit (N,), box deltas (N, 4)).
+        """
         out = self.head(self.features(x))
-        k = self.n_categories
-        return out[:, :k], out[:, k : k + self.n_colours], out[:, -1]
+        k, c = self.n_categories, self.n_colours
+        return out[:, :k], out[:, k : k + c], out[:, k + c], out[:, k + c + 1 :]
 
 
 def to_input(crops: np.ndarray) -> torch.Tensor:
@@ -66,13 +75,18 @@ def to_input(crops: np.ndarray) -> torch.Tensor:
 
 
 def crop_window(box: tuple[float, float, float, float], context: float) -> tuple[int, int, int, int]:
-    """Square window around a box: side = context x the longer box side (>= MIN_WINDOW_PX), pixels."""
+    """Square window around a box, pixels: side = context x the longer box side (>= MIN_WINDOW_PX).
+
+    Centred horizontally; vertically the box bottom sits at WINDOW_BOTTOM_ANCHOR of the window
+    height (but the box stays inside), because objects rise from the water: a seed on a hull
+    needs the room above it where the cabin and mast are.
+    """
     x1, y1, x2, y2 = box
     side = max(MIN_WINDOW_PX, context * max(x2 - x1, y2 - y1))
-    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
-    left, top = int(round(cx - side / 2)), int(round(cy - side / 2))
-    size = int(round(side))
-    return left, top, left + size, top + size
+    top = min(y2 - WINDOW_BOTTOM_ANCHOR * side, (y1 + y2) / 2 - side / 2)
+    left = (x1 + x2) / 2 - side / 2
+    left_px, top_px, size = int(round(left)), int(round(top)), int(round(side))
+    return left_px, top_px, left_px + size, top_px + size
 
 
 def extract_crops(
@@ -102,6 +116,65 @@ def extract_crops(
             patch = cv2.copyMakeBorder(patch, *pads, cv2.BORDER_REPLICATE)
         out[i] = cv2.resize(patch, (CROP_SIZE, CROP_SIZE), interpolation=cv2.INTER_AREA)
     return out
+
+
+@dataclass(frozen=True)
+class CropOutputs:
+    """Crop-model outputs for N crops (float32 arrays).
+
+    Attributes:
+        p_category: (N, C) probabilities; the last column is background.
+        p_colour: (N, K) probabilities.
+        iou: (N,) predicted IoU of each box with the object it covers.
+        deltas: (N, 4) predicted object-edge offsets (x1, y1, x2, y2) in crop-window sides.
+    """
+
+    p_category: np.ndarray
+    p_colour: np.ndarray
+    iou: np.ndarray
+    deltas: np.ndarray
+
+    @staticmethod
+    def empty(n_categories: int, n_colours: int) -> CropOutputs:
+        return CropOutputs(
+            np.zeros((0, n_categories), np.float32),
+            np.zeros((0, n_colours), np.float32),
+            np.zeros(0, np.float32),
+            np.zeros((0, 4), np.float32),
+        )
+
+    def take(self, index: list[int] | np.ndarray) -> CropOutputs:
+        """The rows ``index``."""
+        return CropOutputs(self.p_category[index], self.p_colour[index], self.iou[index], self.deltas[index])
+
+    @staticmethod
+    def stack(parts: list[CropOutputs]) -> CropOutputs:
+        return CropOutputs(
+            *(
+                np.concatenate([getattr(p, f) for p in parts])
+                for f in ("p_category", "p_colour", "iou", "deltas")
+            )
+        )
+
+
+def regression_targets(
+    box: tuple[float, float, float, float], target: tuple[float, float, float, float], context: float
+) -> np.ndarray:
+    """Offsets of ``target``'s edges from ``box``'s, in units of ``box``'s crop-window side, (4,)."""
+    left, _, right, _ = crop_window(box, context)
+    side = float(right - left)
+    return (np.asarray(target, np.float32) - np.asarray(box, np.float32)) / side
+
+
+def apply_deltas(
+    box: tuple[float, float, float, float], deltas: np.ndarray, context: float
+) -> tuple[float, ...]:
+    """The box that ``deltas`` (from :func:`regression_targets`' units) describe, pixels."""
+    left, _, right, _ = crop_window(box, context)
+    refined = np.asarray(box, np.float64) + np.asarray(deltas, np.float64) * float(right - left)
+    x1, x2 = sorted((refined[0], refined[2]))
+    y1, y2 = sorted((refined[1], refined[3]))
+    return (float(x1), float(y1), float(max(x2, x1 + 1.0)), float(max(y2, y1 + 1.0)))
 
 
 @dataclass

@@ -1,11 +1,15 @@
 """Class-agnostic object proposals from pixels alone.
 
-A harbour frame from a boat-mounted camera is layered horizontally: sky, perhaps a shoreline,
-then water whose colour changes slowly with range. So the per-row median colour is a good
-background model for that row, and anything that differs from it (buoys, vessels, structures,
-clouds) is salient. Salient pixels are grouped into connected components; a component holding
-several hue families (a red marker touching a magenta one) is also split per family. The
-horizon (strongest change of the row background) removes components floating in the sky.
+Two cues, both cheap at half resolution:
+  * colour seeds: connected regions of one vivid hue family (buoys, markers and hulls are
+    painted in saturated colours; reflections in the water are blended towards the water colour,
+    so they fall below the saturation floor). Blue is not a seed: it is the water and the sky.
+  * local contrast: pixels that differ from a small box-blurred neighbourhood. Smooth wave
+    shading and sky gradients vanish; the crisp outlines of objects and structures remain, and
+    their regions give boxes for grey, white, black and blue objects.
+Regions come from external contours (fast on sparse masks). A seed may cover only part of an
+object (a yellow hull without its cabin): the crop model's box regression completes it.
+The horizon (strongest change of the row-median colour) removes regions floating in the sky.
 """
 
 from __future__ import annotations
@@ -21,9 +25,13 @@ from grounding_service.lite.config import ProposalConfig
 Box = tuple[float, float, float, float]
 #: Rows (reduced image) either side used for the row-background gradient that finds the horizon.
 _HORIZON_HALF_WINDOW = 2
-#: 3x3 closing joins a buoy's topmark to its body and a mast to its hull.
-_CLOSE_KERNEL = np.ones((3, 3), np.uint8)
-_N_FAMILIES = len(FAMILY_NAMES) + 1
+#: A row-colour step at least this share of the strongest counts as a sky boundary.
+_HORIZON_SHARE = 0.5
+#: Closing that joins a buoy's topmark to its body across a thin dark band (3 wide, 5 tall).
+_SEED_CLOSE = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 5))
+#: Wide closing that joins pieces of one hull across a short gap (13 wide, 3 tall).
+_SEED_CLOSE_WIDE = cv2.getStructuringElement(cv2.MORPH_RECT, (13, 3))
+_EDGE_CLOSE = np.ones((3, 3), np.uint8)
 
 
 @dataclass(frozen=True)
@@ -32,12 +40,10 @@ class Proposal:
 
     Attributes:
         box: ``(x1, y1, x2, y2)`` in full-resolution pixels.
-        saliency: mean contrast of its pixels to their row background (weighted YCrCb units).
-        source: ``"contrast"`` or ``"colour:<family>"``.
+        source: ``"colour:<family>"`` or ``"contrast"``.
     """
 
     box: Box
-    saliency: float
     source: str
 
 
@@ -49,42 +55,27 @@ class ProposalResult:
     horizon_y: float
 
 
-def row_background_contrast(ycc: np.ndarray, config: ProposalConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Per-pixel weighted YCrCb L1 distance to the median colour of its row.
+def estimate_horizon(rgb: np.ndarray, column_step: int) -> int:
+    """The sky's lower edge: the highest row whose row-median colour step is near the strongest.
+
+    Taking the highest strong step (not the strongest) keeps the estimate conservative: with a
+    shoreline or a big vessel below the sky, the boundary used is the one with the sky.
 
     Args:
-        ycc: hxwx3 uint8 image in OpenCV YCrCb.
-        config: proposal settings (column subsampling, channel weights).
+        rgb: hxwx3 uint8 image (reduced resolution).
+        column_step: use every n-th column for the medians.
 
     Returns:
-        ``(contrast, background)``: hxw uint8 distances (saturating at 255) and hx3 uint8 row medians.
-    """
-    columns = ycc[:, :: config.median_column_step]
-    background = np.sort(columns, axis=1)[:, columns.shape[1] // 2]
-    # Nearest-neighbour resize of the hx1 column is the fastest way to broadcast it to hxw.
-    reference = cv2.resize(
-        background[:, None, :], (ycc.shape[1], ycc.shape[0]), interpolation=cv2.INTER_NEAREST
-    )
-    weights = np.array([[config.luma_weight, config.chroma_weight, config.chroma_weight]], np.float32)
-    contrast = cv2.transform(cv2.absdiff(ycc, reference), weights)
-    return contrast, background
-
-
-def estimate_horizon(background: np.ndarray) -> int:
-    """Row (reduced image) where the row-background colour changes most: the sky/water boundary.
-
-    Args:
-        background: hx3 row-median colours.
-
-    Returns:
-        Row index in the reduced image; 0 if the image is too short to tell.
+        Row index; 0 if the image is too short to tell.
     """
     k = _HORIZON_HALF_WINDOW
-    if background.shape[0] <= 2 * k + 1:
+    if rgb.shape[0] <= 2 * k + 1:
         return 0
-    rows = background.astype(np.float32)
+    columns = rgb[:, ::column_step]
+    rows = np.sort(columns, axis=1)[:, columns.shape[1] // 2].astype(np.float32)
     step = rows[2 * k :] - rows[: -2 * k]
-    return int(np.argmax(np.einsum("hc,hc->h", step, step))) + k
+    magnitude = np.sqrt(np.einsum("hc,hc->h", step, step))
+    return int(np.flatnonzero(magnitude >= _HORIZON_SHARE * magnitude.max())[0]) + k
 
 
 def box_iou(a: Box, b: Box) -> float:
@@ -96,21 +87,26 @@ def box_iou(a: Box, b: Box) -> float:
     return inter / union if union > 0 else 0.0
 
 
-def _split_by_family(
-    families: np.ndarray, labels: np.ndarray, index: int, stat: np.ndarray, config: ProposalConfig
-) -> list[tuple[int, tuple[int, int, int, int]]]:
-    """Boxes (reduced-image x, y, w, h) of each hue family's pieces inside component ``index``."""
-    x, y, w, h = (int(v) for v in stat[:4])
-    roi_labels = labels[y : y + h, x : x + w] == index
-    roi_families = np.where(roi_labels, families[y : y + h, x : x + w], 0)
-    pieces = []
-    for family in np.unique(roi_families[roi_families > 0]):
-        mask = cv2.morphologyEx((roi_families == family).astype(np.uint8), cv2.MORPH_CLOSE, _CLOSE_KERNEL)
-        count, _, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        for px, py, pw, ph, area in stats[1:count]:
-            if area >= config.min_area_px:
-                pieces.append((int(family), (x + int(px), y + int(py), int(pw), int(ph))))
-    return pieces
+def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Pairwise IoU of (N, 4) and (M, 4) box arrays, (N, M)."""
+    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = ix * iy
+    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
+    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def _regions(mask: np.ndarray, config: ProposalConfig, max_area: float) -> list[tuple[int, int, int, int]]:
+    """(x, y, w, h) of each outer region of a binary mask, reduced-image pixels."""
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    regions = []
+    for contour in contours:
+        x, y, w, h = cv2.boundingRect(contour)
+        if w * h >= config.min_area_px and w * h <= max_area:
+            regions.append((x, y, w, h))
+    return regions
 
 
 def propose(image: np.ndarray, config: ProposalConfig | None = None) -> ProposalResult:
@@ -121,7 +117,8 @@ def propose(image: np.ndarray, config: ProposalConfig | None = None) -> Proposal
         config: proposal settings; defaults if None.
 
     Returns:
-        At most ``config.max_proposals`` proposals, most salient first, and the horizon row.
+        At most ``config.max_proposals`` proposals (colour seeds first, then contrast regions,
+        larger first within each) and the horizon row.
     """
     config = config or ProposalConfig()
     height, width = image.shape[:2]
@@ -129,51 +126,61 @@ def propose(image: np.ndarray, config: ProposalConfig | None = None) -> Proposal
     small_size = (max(1, width // factor), max(1, height // factor))
     small = cv2.resize(image, small_size, interpolation=cv2.INTER_AREA) if factor > 1 else image
     scale_x, scale_y = width / small.shape[1], height / small.shape[0]
-    contrast, background = row_background_contrast(cv2.cvtColor(small, cv2.COLOR_RGB2YCrCb), config)
-    horizon_y = estimate_horizon(background) * scale_y
-    salient = cv2.threshold(contrast, config.contrast_threshold, 1, cv2.THRESH_BINARY)[1]
-    salient = cv2.morphologyEx(salient, cv2.MORPH_CLOSE, _CLOSE_KERNEL)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(salient, connectivity=8)
-    if count <= 1:
-        return ProposalResult(proposals=[], horizon_y=horizon_y)
-
-    # Per-component contrast sums and hue-family histograms, over salient pixels only.
-    families = hue_family_map(cv2.cvtColor(small, cv2.COLOR_RGB2HSV))
-    where = np.flatnonzero(salient)
-    pixel_labels = labels.ravel()[where]
-    sums = np.bincount(pixel_labels, weights=contrast.ravel()[where], minlength=count)
-    histogram = np.bincount(
-        pixel_labels * _N_FAMILIES + families.ravel()[where], minlength=count * _N_FAMILIES
-    ).reshape(count, _N_FAMILIES)
-
     max_area = config.max_area_fraction * small.shape[0] * small.shape[1]
+    horizon_y = estimate_horizon(small, config.median_column_step) * scale_y
+
+    families = hue_family_map(cv2.cvtColor(small, cv2.COLOR_RGB2HSV), config.min_saturation, config.min_value)
+    seeds: list[tuple[tuple[int, int, int, int], str]] = []
+    seed_mask = np.zeros(families.shape, np.uint8)
+    for name in config.seed_families:
+        mask = cv2.inRange(families, FAMILY_NAMES.index(name) + 1, FAMILY_NAMES.index(name) + 1)
+        if cv2.countNonZero(mask) < config.min_area_px:
+            continue
+        seed_mask |= mask
+        closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _SEED_CLOSE)
+        seeds += [(r, f"colour:{name}") for r in _regions(closed, config, max_area)]
+        # Unclosed too: neighbours of one colour that the closing joined come apart again.
+        seeds += [(r, f"colour:{name}") for r in _regions(mask, config, max_area)]
+        # And closed wide: a hull interrupted by a differently painted section is one piece again.
+        wide = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _SEED_CLOSE_WIDE)
+        seeds += [(r, f"colour:{name}") for r in _regions(wide, config, max_area)]
+
+    ycc = cv2.cvtColor(small, cv2.COLOR_RGB2YCrCb)
+    blurred = cv2.blur(ycc, (config.contrast_window_px, config.contrast_window_px))
+    weights = np.array([[config.luma_weight, config.chroma_weight, config.chroma_weight]], np.float32)
+    contrast = cv2.transform(cv2.absdiff(ycc, blurred), weights)
+    edges = cv2.threshold(contrast, config.contrast_threshold, 255, cv2.THRESH_BINARY)[1]
+    # Rows that are mostly edge are the horizon or a shoreline: they would chain every object on them.
+    line_rows = cv2.reduce(edges, 1, cv2.REDUCE_AVG).ravel() > config.line_row_fraction * 255
+    edges[line_rows] = 0
+    edges |= seed_mask
+    edges = cv2.morphologyEx(edges, cv2.MORPH_CLOSE, _EDGE_CLOSE)
+    # The blur spreads an outline by about half its window: take that back off contrast boxes.
+    spill = config.contrast_window_px // 2 - 1
+    regions = [
+        ((x + spill, y + spill, w - 2 * spill, h - 2 * spill), "contrast")
+        for x, y, w, h in _regions(edges, config, max_area)
+        if w > 2 * spill and h > 2 * spill
+    ]
+
     sky_limit = horizon_y - config.sky_margin_fraction * height
-
-    def to_box(x: int, y: int, w: int, h: int) -> Box:
-        return (x * scale_x, y * scale_y, (x + w) * scale_x, (y + h) * scale_y)
-
-    found: list[Proposal] = []
-    for index in range(1, count):
-        x, y, w, h, area = (int(v) for v in stats[index])
-        if area < config.min_area_px or w * h > max_area or (y + h) * scale_y < sky_limit:
-            continue
-        saliency = float(sums[index] / area)
-        parent = Proposal(box=to_box(x, y, w, h), saliency=saliency, source="contrast")
-        found.append(parent)
-        shares = histogram[index, 1:] / area
-        if np.count_nonzero(shares >= config.split_min_fraction) == 0 or shares.max() > 0.98:
-            continue
-        for family, piece in _split_by_family(families, labels, index, stats[index], config):
-            if shares[family - 1] < config.split_min_fraction:
-                continue
-            box = to_box(*piece)
-            if box_iou(box, parent.box) < config.dedupe_iou:
-                found.append(
-                    Proposal(box=box, saliency=saliency, source=f"colour:{FAMILY_NAMES[family - 1]}")
-                )
-
-    # Salient and large first: tiny faint specks (spray, glints) go when the budget is full.
-    found.sort(
-        key=lambda p: p.saliency * np.sqrt((p.box[2] - p.box[0]) * (p.box[3] - p.box[1])), reverse=True
+    ordered = sorted(seeds, key=lambda s: -s[0][2] * s[0][3]) + sorted(
+        regions, key=lambda s: -s[0][2] * s[0][3]
     )
-    return ProposalResult(proposals=found[: config.max_proposals], horizon_y=horizon_y)
+    candidates = [
+        ((x * scale_x, y * scale_y, (x + w) * scale_x, (y + h) * scale_y), source)
+        for (x, y, w, h), source in ordered
+        if (y + h) * scale_y >= sky_limit
+    ]
+    if not candidates:
+        return ProposalResult(proposals=[], horizon_y=horizon_y)
+    overlaps = iou_matrix(np.array([c[0] for c in candidates]), np.array([c[0] for c in candidates]))
+    kept: list[int] = []
+    for i in range(len(candidates)):
+        if not kept or overlaps[i, kept].max() < config.dedupe_iou:
+            kept.append(i)
+        if len(kept) == config.max_proposals:
+            break
+    return ProposalResult(
+        proposals=[Proposal(box=candidates[i][0], source=candidates[i][1]) for i in kept], horizon_y=horizon_y
+    )

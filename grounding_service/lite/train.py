@@ -30,6 +30,8 @@ MAX_TIME_S = 120.0
 #: Attempts to find a free camera position before falling back to the scene's start pose.
 POSE_ATTEMPTS = 40
 DISTRACTOR_SETS = ("none", "colour", "shape", "semantic", "all")
+#: Weight of the box-regression loss (offsets are small numbers: window sides).
+REGRESSION_WEIGHT = 5.0
 
 
 class TrainLiteConfig(BaseModel):
@@ -151,6 +153,8 @@ def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=No
 def _augment(x, generator):
     """Photometric and geometric jitter of a (N, 3, S, S) batch in [0, 1], so real cameras are less foreign.
 
+    Returns the batch and the (N,) bool mask of horizontally flipped crops.
+
     Brightness, contrast, saturation, a mild white-balance cast, blur by down-up sampling (distant
     objects), sensor noise and horizontal flips. Hue is not rotated: it is the colour label.
     """
@@ -176,7 +180,7 @@ def _augment(x, generator):
     x = x + torch.randn(x.shape, generator=generator) * uniform(0.0, 0.04, 1, 1, 1)
     flip = torch.rand(n, generator=generator) < 0.5
     x[flip] = x[flip].flip(-1)
-    return x.clamp(0.0, 1.0)
+    return x.clamp(0.0, 1.0), flip
 
 
 def fit(train_set, config: TrainLiteConfig, progress=None):
@@ -199,6 +203,7 @@ def fit(train_set, config: TrainLiteConfig, progress=None):
     category = torch.from_numpy(train_set.category)
     colour = torch.from_numpy(train_set.colour)
     iou = torch.from_numpy(train_set.iou)
+    deltas = torch.from_numpy(train_set.deltas)
     counts = torch.bincount(category[category != IGNORE], minlength=len(categories)).float()
     weights = (counts.sum() / counts.clamp(min=1.0)).sqrt()
     weights = weights / weights[counts > 0].mean()
@@ -212,12 +217,24 @@ def fit(train_set, config: TrainLiteConfig, progress=None):
         order = torch.randperm(len(crops), generator=generator)
         for start in range(0, len(crops), config.batch_size):
             index = order[start : start + config.batch_size]
-            x = _augment(crops[index].float() / 255.0, generator) * 2.0 - 1.0
-            category_logits, colour_logits, iou_logit = net(x)
+            x, flipped = _augment(crops[index].float() / 255.0, generator)
+            x = x * 2.0 - 1.0
+            target_deltas = deltas[index]
+            # A mirrored crop mirrors its x offsets: x1' = -x2, x2' = -x1.
+            mirrored = torch.stack(
+                [-target_deltas[:, 2], target_deltas[:, 1], -target_deltas[:, 0], target_deltas[:, 3]], 1
+            )
+            target_deltas = torch.where(flipped[:, None], mirrored, target_deltas)
+            category_logits, colour_logits, iou_logit, delta_out = net(x)
             loss = F.cross_entropy(category_logits, category[index], weight=weights, ignore_index=IGNORE)
             if (colour[index] != IGNORE).any():
                 loss = loss + F.cross_entropy(colour_logits, colour[index], ignore_index=IGNORE)
             loss = loss + F.binary_cross_entropy_with_logits(iou_logit, iou[index])
+            has_target = ~torch.isnan(target_deltas[:, 0])
+            if has_target.any():
+                loss = loss + REGRESSION_WEIGHT * F.smooth_l1_loss(
+                    delta_out[has_target], target_deltas[has_target], beta=0.02
+                )
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             optimiser.step()
@@ -237,7 +254,8 @@ def evaluate(net, val_set) -> dict:
     import torch
 
     from grounding_service.lite.dataset import IGNORE
-    from grounding_service.lite.model import to_input
+    from grounding_service.lite.model import crop_window, to_input
+    from grounding_service.lite.proposals import box_iou
 
     categories, _ = model_classes()
     with torch.inference_mode():
@@ -245,6 +263,24 @@ def evaluate(net, val_set) -> dict:
     predicted = torch.cat([o[0] for o in outputs]).argmax(1).numpy()
     colour_predicted = torch.cat([o[1] for o in outputs]).argmax(1).numpy()
     iou_predicted = torch.sigmoid(torch.cat([o[2] for o in outputs])).numpy()
+    delta_predicted = torch.cat([o[3] for o in outputs]).numpy()
+    with_target = ~np.isnan(val_set.deltas[:, 0])
+    sides = np.array([crop_window(tuple(b), LiteConfig().crop_context) for b in val_set.boxes], np.float32)
+    sides = (sides[:, 2] - sides[:, 0])[:, None]
+    truth_boxes = val_set.boxes + val_set.deltas * sides
+    refined = val_set.boxes + delta_predicted * sides
+    before = np.array(
+        [
+            box_iou(tuple(a), tuple(b))
+            for a, b in zip(val_set.boxes[with_target], truth_boxes[with_target], strict=True)
+        ]
+    )
+    after = np.array(
+        [
+            box_iou(tuple(a), tuple(b))
+            for a, b in zip(refined[with_target], truth_boxes[with_target], strict=True)
+        ]
+    )
     per_category = {}
     for k, name in enumerate(categories):
         members = val_set.category == k
@@ -257,6 +293,13 @@ def evaluate(net, val_set) -> dict:
         "colour": (int((colour_predicted[objects] == val_set.colour[objects]).sum()), int(objects.sum())),
         "colour_accuracy": float((colour_predicted[objects] == val_set.colour[objects]).mean()),
         "iou_mae": float(np.abs(iou_predicted - val_set.iou).mean()),
+        "regression": {
+            "boxes": int(with_target.sum()),
+            "iou50_before": float((before >= 0.5).mean()) if len(before) else 0.0,
+            "iou50_after": float((after >= 0.5).mean()) if len(after) else 0.0,
+            "mean_iou_before": float(before.mean()) if len(before) else 0.0,
+            "mean_iou_after": float(after.mean()) if len(after) else 0.0,
+        },
     }
 
 
@@ -274,6 +317,17 @@ def report_table(metrics: dict):
     table.add_row("[b]all categories[/b]", "", f"{metrics['category_accuracy']:.1%}")
     table.add_row("[b]colour (objects)[/b]", str(total), f"{metrics['colour_accuracy']:.1%}")
     table.add_row("[b]IoU head, mean abs error[/b]", "", f"{metrics['iou_mae']:.3f}")
+    r = metrics["regression"]
+    table.add_row(
+        "[b]box regression: IoU >= 0.5 before -> after[/b]",
+        str(r["boxes"]),
+        f"{r['iou50_before']:.1%} -> {r['iou50_after']:.1%}",
+    )
+    table.add_row(
+        "[b]box regression: mean IoU before -> after[/b]",
+        "",
+        f"{r['mean_iou_before']:.2f} -> {r['mean_iou_after']:.2f}",
+    )
     return table
 
 
