@@ -74,6 +74,11 @@ def synth_backend() -> SynthBackend:
     return SynthBackend()
 
 
+def synth_grounder(config: GroundingConfig) -> Grounder:
+    """A Grounder on :func:`synth_backend`: an importable factory, as ``--workers`` processes need."""
+    return Grounder(config, synth_backend())
+
+
 @dataclass
 class RunningServer:
     """A uvicorn server on a free loopback port, serving one app."""
