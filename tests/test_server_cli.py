@@ -127,3 +127,13 @@ def test_help_does_not_import_heavy_libraries():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.stdout.strip() == "[]", done.stdout + done.stderr
+
+
+def test_a_bus_endpoint_in_use_stops_the_server_with_the_reason():
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        endpoint = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
+        config = build_server_config(port=0, listen=endpoint, log_level="critical")
+        with pytest.raises(ServiceUnavailableError, match="failed to load"):
+            run_server(config, grounder_factory=lambda cfg: Grounder(cfg, SynthBackend()))

@@ -58,7 +58,7 @@ class GroundingService:
         self.settled = threading.Event()
         self.failure: str | None = None
         self._closed = False
-        self.started_at = time.monotonic()
+        self._lifecycle = threading.Lock()  # orders a late-finishing load against close()
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -82,16 +82,18 @@ class GroundingService:
         grounder = self._factory(self.config.grounding)
         grounder.warmup()
         sessions = GroundingSessions(grounder, self.config.grounding.session_ttl_s, self.config.max_sessions)
-        if self._closed:
-            return
-        self.grounder, self.sessions = grounder, sessions
-        if self.config.zenoh:
-            from grounding_service.stream import GroundingStream
+        with self._lifecycle:
+            if self._closed:  # the server stopped while the models loaded
+                return
+            self.grounder, self.sessions = grounder, sessions
+            if self.config.zenoh:
+                from grounding_service.stream import GroundingStream
 
-            stream = GroundingStream(self.config.stream, grounder, sessions=sessions, metrics=self.metrics)
-            stream.start()
-            self.stream = stream
-        self.ready = True
+                self.stream = GroundingStream(
+                    self.config.stream, grounder, sessions=sessions, metrics=self.metrics
+                )
+                self.stream.start()
+            self.ready = True
         self.metrics.ready.set(1)
         log.info("grounding backend %r ready in %.1f s", grounder.backend_name, time.perf_counter() - started)
 
@@ -107,12 +109,16 @@ class GroundingService:
 
     async def close(self) -> None:
         """Stop the stream (closing its Zenoh session); idempotent."""
-        self._closed = True
-        self.ready = False
-        self.metrics.ready.set(0)
-        if self.stream is not None:
+        await anyio.to_thread.run_sync(self._close)
+
+    def _close(self) -> None:
+        with self._lifecycle:
+            self._closed = True
+            self.ready = False
             stream, self.stream = self.stream, None
-            await anyio.to_thread.run_sync(stream.stop)
+        self.metrics.ready.set(0)
+        if stream is not None:
+            stream.stop()
 
     # ------------------------------------------------------------------ requests
     def require_ready(self) -> GroundingSessions:
