@@ -21,7 +21,7 @@ from shapely.geometry import Point
 from services.errors import ConfigError
 from sim_service.camera import CameraConfig, PinholeCamera
 from sim_service.render_background import SeaSky
-from sim_service.render_geometry import StructureMesh, clip_polygon, compile_model, compile_structures
+from sim_service.render_geometry import GUARD, StructureMesh, clip_polygon, compile_model, compile_structures
 from sim_service.render_objects import AMBIENT, DIFFUSE, DrawnObject, ObjectBatch
 from sim_service.truth import FrameTruth, ObjectTruth
 from sim_service.world import Pose, Scene
@@ -98,9 +98,13 @@ class Renderer:
         palette = {k: np.asarray(v, dtype=float) for k, v in scene.palette.items()}
         sun = sky.sun_direction()
         models = [compile_model(o, scene.palette) for o in scene.objects]
+        structures = compile_structures(scene.structures)
+        shade = AMBIENT + DIFFUSE * np.maximum(structures.wall_normals @ sun[:2], 0.0)
+        wall_colours = [palette[scene.structures[i].colour] for i in structures.wall_structure]
+        structures.wall_rgb = np.array(wall_colours, dtype=float).reshape(-1, 3) * shade[:, None]
         self._cache = _SceneCache(
             scene=scene, sky=sky, objects=ObjectBatch(scene, models, self.camera, palette, sun, sky.haze_rgb),
-            structures=compile_structures(scene.structures), palette=palette, sun=sun,
+            structures=structures, palette=palette, sun=sun,
             footprints=[None if o.moving else o.footprint() for o in scene.objects],
         )
         return self._cache
@@ -112,27 +116,38 @@ class Renderer:
 
     def _structures(self, cache: _SceneCache, rot: np.ndarray, origin: np.ndarray,
                     colour: bool) -> list[_Wall]:
-        mesh, batch = cache.structures, cache.objects
+        mesh, batch, cam = cache.structures, cache.objects, self.camera
         out: list[_Wall] = []
+        near, half = self.config.near_m, cam.cx / cam.fx
         if len(mesh.walls):
             walls = mesh.walls - origin
             a, ab = walls[:, 0, :2], walls[:, 1, :2] - walls[:, 0, :2]
             s = np.clip(-(a * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-9), 0, 1)
             dist = np.hypot(*(a + s[:, None] * ab).T)
-            front = (mesh.wall_normals * (a + 0.5 * ab)).sum(axis=1) < 0
-            cam = (walls.reshape(-1, 3) @ rot.T).reshape(-1, 4, 3)
-            keep = front & (cam[:, :, 2].max(axis=1) > self.config.near_m) & (dist < self.config.max_range_m)
-            for w in np.flatnonzero(keep).tolist():
-                poly = self._project(cam[w])
-                if poly is None:
-                    continue
-                structure = mesh.structures[mesh.wall_structure[w]]
-                rgb = None
+            pc = (walls.reshape(-1, 3) @ rot.T).reshape(-1, 4, 3)
+            x, z = pc[:, :, 0], pc[:, :, 2]
+            keep = ((mesh.wall_normals * (a + 0.5 * ab)).sum(axis=1) < 0) & (z.max(axis=1) > near) \
+                & (dist < self.config.max_range_m) \
+                & ~(x > half * z + 1e-6).all(axis=1) & ~(x < -half * z - 1e-6).all(axis=1)
+            index = np.flatnonzero(keep)
+            if len(index):
+                clip = ((z[index] < near) | (np.abs(x[index]) > GUARD * z[index])
+                        | (np.abs(pc[index, :, 1]) > GUARD * z[index])).any(axis=1)
+                zc = np.maximum(z[index], 1e-6)
+                uv = np.stack([cam.cx + cam.fx * x[index] / zc, cam.cy + cam.fy * pc[index, :, 1] / zc], -1)
+                uvi = np.rint(np.clip(uv, -1e6, 1e6)).astype(np.int32)
+                rgbs = None
                 if colour:
-                    shade = AMBIENT + DIFFUSE * max(0.0, float(mesh.wall_normals[w] @ cache.sun[:2]))
-                    rgb = batch.haze(cache.palette[structure.colour] * shade, float(dist[w]))
-                out.append(_Wall(poly, rgb, float(np.hypot(*(a[w] + 0.5 * ab[w]))),
-                                 int(mesh.wall_structure[w]), mesh.walls[w, 0, :2], mesh.wall_normals[w]))
+                    trans = np.exp(-cache.scene.appearance.haze_density_per_m * dist[index])[:, None]
+                    rgbs = np.clip(mesh.wall_rgb[index] * trans + cache.sky.haze_rgb * (1 - trans), 0, 255)
+                    rgbs = rgbs.astype(np.int64).tolist()
+                for k, w in enumerate(index.tolist()):
+                    poly = self._project(pc[w]) if clip[k] else uvi[k]
+                    if poly is None:
+                        continue
+                    rgb = tuple(rgbs[k]) if rgbs is not None else None
+                    out.append(_Wall(poly, rgb, float(np.hypot(*(a[w] + 0.5 * ab[w]))),
+                                     int(mesh.wall_structure[w]), mesh.walls[w, 0, :2], mesh.wall_normals[w]))
         for index, top in enumerate(mesh.tops):
             structure = mesh.structures[index]
             if structure.height_m >= self.config.mount_height_m:
@@ -140,12 +155,12 @@ class Renderer:
             poly = self._project((top - origin) @ rot.T)
             if poly is None:
                 continue
-            near = float(np.hypot(*(top[:, :2] - origin[:2]).T).min())
+            near_m = float(np.hypot(*(top[:, :2] - origin[:2]).T).min())
             rgb = None
             if colour:
                 shade = AMBIENT + DIFFUSE * max(0.0, float(cache.sun[2]))
-                rgb = batch.haze(cache.palette[structure.colour] * shade * 1.08, near)
-            out.append(_Wall(poly, rgb, near, index))
+                rgb = batch.haze(cache.palette[structure.colour] * shade * 1.08, near_m)
+            out.append(_Wall(poly, rgb, near_m, index))
         return out
 
     def _order(self, cache: _SceneCache, drawn: list[DrawnObject], walls: list[_Wall]
@@ -174,37 +189,40 @@ class Renderer:
     # ------------------------------------------------------------------ frame
     def _draw(self, scene: Scene, pose: Pose, t: float, colour: bool
               ) -> tuple[np.ndarray | None, np.ndarray, list[DrawnObject]]:
+        """Draw a frame. With ``colour``, into RGBA whose alpha channel is the id mask (one fill
+        paints colour and id together); without, into the id mask alone, with the same fills."""
         cache = self._prepare(scene)
         rot, origin = self.camera.rotation(pose[2]), self.camera.origin(pose)
         drawn = cache.objects.project(pose, t, colour)
         layers = self._order(cache, drawn, self._structures(cache, rot, origin, colour))
-        mask = np.zeros((self.config.height, self.config.width), np.uint8)
-        frame = None
+        h, w = self.config.height, self.config.width
         if colour:
-            frame = np.empty((self.config.height, self.config.width, 3), np.uint8)
-            cache.sky.draw_base(frame, pose)
+            canvas = np.empty((h, w, 4), np.uint8)
+            cache.sky.draw_base(canvas, pose)
             for d in drawn:
                 if d.reflection is not None:
                     polys, rgb = d.reflection
                     water = cache.sky.water_rgb(2 * cache.sky.sea_top - d.bbox[1])
                     mixed = REFLECTION_MIX * rgb + (1 - REFLECTION_MIX) * water
-                    cv2.fillPoly(frame, polys, (int(mixed[0]), int(mixed[1]), int(mixed[2])))
-            cache.sky.add_waves(frame, pose, t)
+                    cv2.fillPoly(canvas, polys, (int(mixed[0]), int(mixed[1]), int(mixed[2]), 0))
+            cache.sky.add_waves(canvas, pose, t)
+            mask = canvas[:, :, 3]
+        else:
+            canvas = mask = np.zeros((h, w), np.uint8)
         for rank in range(len(drawn) + 1):
             for wall in layers.get(rank, ()):
-                if frame is not None:
-                    cv2.fillPoly(frame, [wall.poly], wall.rgb)
-                cv2.fillPoly(mask, [wall.poly], STRUCTURE_ID)
+                cv2.fillPoly(canvas, [wall.poly], (*wall.rgb, STRUCTURE_ID) if colour else STRUCTURE_ID)
             if rank == len(drawn):
                 break
             d = drawn[rank]
+            value = d.index + 1
             for part in d.parts:
-                if frame is not None:
-                    for rgb, polys in part.fills:
-                        cv2.fillPoly(frame, polys, rgb)
-                cv2.fillPoly(mask, part.polys, d.index + 1)
+                for rgb, polys in part.fills:
+                    cv2.fillPoly(canvas, polys, (*rgb, value) if colour else value)
             d.unoccluded_px = self._unoccluded(mask, d)
-        return frame, mask, drawn
+        if colour:
+            return cv2.cvtColor(canvas, cv2.COLOR_RGBA2RGB), cv2.extractChannel(canvas, 3), drawn
+        return None, mask, drawn
 
     def _unoccluded(self, mask: np.ndarray, d: DrawnObject) -> float:
         """Pixels of ``d`` with nothing in front and no image edge (counted as it is drawn)."""
@@ -261,9 +279,10 @@ def _silhouette_pixels(drawn: DrawnObject) -> float:
     canvas = np.zeros((int(height * scale) + 2, int(width * scale) + 2), np.uint8)
     offset = np.array([x0, y0], dtype=np.int32)
     for part in drawn.parts:
-        if scale == 1.0:
-            shifted = [p - offset for p in part.polys]
-        else:
-            shifted = [np.rint((p - offset) * scale).astype(np.int32) for p in part.polys]
-        cv2.fillPoly(canvas, shifted, 1)
+        for _, polys in part.fills:
+            if scale == 1.0:
+                shifted = [p - offset for p in polys]
+            else:
+                shifted = [np.rint((p - offset) * scale).astype(np.int32) for p in polys]
+            cv2.fillPoly(canvas, shifted, 1)
     return float(np.count_nonzero(canvas)) / (scale * scale)

@@ -33,7 +33,7 @@ _SPRITES: dict[float, np.ndarray] = {}
 
 
 def _sun_sprite(fx: float) -> np.ndarray:
-    """Additive RGB glow of the sun for focal length ``fx`` (pixels), cached."""
+    """Additive RGBA glow (A = 0) of the sun for focal length ``fx`` (pixels), cached."""
     if fx not in _SPRITES:
         radius = int(math.ceil(SUN_HALO_RAD * 2.2 * fx))
         yy, xx = np.mgrid[-radius:radius + 1, -radius:radius + 1]
@@ -41,7 +41,8 @@ def _sun_sprite(fx: float) -> np.ndarray:
         glow = 150 * np.exp(-((theta / SUN_CORE_RAD) ** 2)) + 45 * np.exp(-((theta / SUN_HALO_RAD) ** 2))
         glow[theta < 0.006] = 255
         tint = np.array([1.0, 0.96, 0.86])
-        _SPRITES[fx] = np.clip(glow[:, :, None] * tint, 0, 255).astype(np.uint8)
+        rgb = np.clip(glow[:, :, None] * tint, 0, 255)
+        _SPRITES[fx] = np.concatenate([rgb, np.zeros_like(rgb[:, :, :1])], axis=2).astype(np.uint8)
     return _SPRITES[fx]
 
 
@@ -70,9 +71,10 @@ class SeaSky:
         sea *= 1 + 0.05 * rng.standard_normal((len(sea_rows), 1)) * (1 - transmission)
         self.sea_rgb = sea  # (rows, 3), also the reflections' water colour
         base = np.concatenate([sky, sea], axis=0)
-        self.base = np.ascontiguousarray(
-            np.broadcast_to(np.clip(base, 0, 255).astype(np.uint8)[:, None, :], (h, w, 3))
-        )
+        # RGBA: the renderer keeps the id mask in the fourth channel (0: sky and water)
+        rgba = np.concatenate([np.clip(base, 0, 255), np.zeros((h, 1))], axis=1).astype(np.uint8)
+        self.base = np.ascontiguousarray(np.broadcast_to(rgba[:, None, :], (h, w, 4)))
+        self._no_id = np.zeros((h - self.sea_top, w), np.float32)
 
         # waves on a half-resolution grid of the sea region
         self.grid_rows = np.arange(self.sea_top, h, 2, dtype=float) + 0.5
@@ -118,7 +120,7 @@ class SeaSky:
 
     # ------------------------------------------------------------------ per frame
     def draw_base(self, frame: np.ndarray, pose: Pose) -> None:
-        """Write sky (with the sun) and the still sea into ``frame`` (H, W, 3 uint8 RGB)."""
+        """Write sky (with the sun) and the still sea into ``frame`` (H, W, 4 uint8 RGBA, A = 0)."""
         np.copyto(frame, self.base)
         self._add_sun(frame, pose)
 
@@ -141,7 +143,7 @@ class SeaSky:
         delta = self.contrast * wave + glint * (55.0 + 260.0 * np.maximum(wave - 0.45, 0.0))
         sea = frame[self.sea_top:]
         full = cv2.resize(delta, (sea.shape[1], sea.shape[0]), interpolation=cv2.INTER_LINEAR)
-        cv2.add(sea, cv2.cvtColor(full, cv2.COLOR_GRAY2RGB), dst=sea, dtype=cv2.CV_8U)
+        cv2.add(sea, cv2.merge([full, full, full, self._no_id]), dst=sea, dtype=cv2.CV_8U)
 
     def water_rgb(self, row: float) -> np.ndarray:
         """Still-sea colour at image row ``row`` (float RGB), for reflections."""

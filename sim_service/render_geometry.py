@@ -34,6 +34,7 @@ class FlatMesh:
     centroids: np.ndarray
     colours: list[str]
     part: np.ndarray
+    piece: np.ndarray  # (F,) index of the convex single-colour run each face belongs to
 
 
 @dataclass
@@ -48,9 +49,10 @@ class CompiledModel:
 
 
 def _flatten(faces: list[np.ndarray], normals: list[np.ndarray], colours: list[str],
-             part: list[int]) -> FlatMesh:
+             part: list[int], piece: list[int]) -> FlatMesh:
     sizes = [len(f) for f in faces]
     return FlatMesh(
+        piece=np.asarray(piece, dtype=np.int64),
         vertices=np.concatenate(faces).astype(float),
         starts=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
         normals=np.asarray(normals, dtype=float),
@@ -79,17 +81,22 @@ def compile_model(obj: SceneObject, palette: dict[str, tuple[int, int, int]]) ->
 
 def _compile(obj: SceneObject, palette: dict[str, tuple[int, int, int]]) -> CompiledModel:
     model: Model = build_model(obj)
-    faces, normals, colours, part_of = [], [], [], []
+    faces, normals, colours, part_of, piece = [], [], [], [], []
     spheres = []
     for index, part in enumerate(model.parts):
         if part.sphere is not None:
             spheres.append((index, part.sphere[0], part.sphere[1], part.colours[0]))
             continue
+        for k, colour in enumerate(part.colours):
+            if not piece or k == 0 or not part.solid or colour != part.colours[k - 1]:
+                piece.append(piece[-1] + 1 if piece else 0)
+            else:
+                piece.append(piece[-1])
         faces += part.faces
         normals += part.normals
-        colours += [obj.colour if c == "body" else c for c in part.colours]
+        colours += list(part.colours)
         part_of += [index] * len(part.faces)
-    mesh = _flatten(faces, normals, colours, part_of) if faces else None
+    mesh = _flatten(faces, normals, colours, part_of, piece) if faces else None
     return CompiledModel(
         mesh=mesh, spheres=spheres,
         parts_on_deck=np.array([p.on_deck for p in model.parts], dtype=bool),
@@ -109,6 +116,7 @@ class StructureMesh:
     wall_structure: np.ndarray  # (N,) index into ``structures``
     tops: list[np.ndarray]  # per structure: (k, 3) top polygon at its height
     structures: list[Structure]
+    wall_rgb: np.ndarray | None = None  # (N, 3) lit wall colours, set by the renderer
 
 
 def compile_structures(structures: list[Structure]) -> StructureMesh:
@@ -147,25 +155,24 @@ def clip_polygon(points_cam: np.ndarray, near: float) -> np.ndarray:
     Returns:
         The clipped polygon (m, 3); m < 3 when nothing is left.
     """
-    planes = (
-        np.array([0.0, 0.0, 1.0, -near]),
-        np.array([-1.0, 0.0, GUARD, 0.0]), np.array([1.0, 0.0, GUARD, 0.0]),
-        np.array([0.0, -1.0, GUARD, 0.0]), np.array([0.0, 1.0, GUARD, 0.0]),
-    )
-    poly = points_cam
-    for plane in planes:
-        if len(poly) == 0:
+    poly = points_cam.tolist()
+    # planes as (a, b, c, d): a x + b y + c z + d >= 0 is kept
+    for a, b, c, d in ((0.0, 0.0, 1.0, -near), (-1.0, 0.0, GUARD, 0.0), (1.0, 0.0, GUARD, 0.0),
+                       (0.0, -1.0, GUARD, 0.0), (0.0, 1.0, GUARD, 0.0)):
+        if not poly:
             break
-        d = poly @ plane[:3] + plane[3]
-        if (d >= 0).all():
+        dist = [a * p[0] + b * p[1] + c * p[2] + d for p in poly]
+        if min(dist) >= 0:
             continue
         out = []
-        for i in range(len(poly)):
+        for i, p in enumerate(poly):
             j = (i + 1) % len(poly)
-            if d[i] >= 0:
-                out.append(poly[i])
-            if (d[i] >= 0) != (d[j] >= 0):
-                s = d[i] / (d[i] - d[j])
-                out.append(poly[i] + s * (poly[j] - poly[i]))
-        poly = np.asarray(out).reshape(-1, 3)
-    return poly
+            di, dj = dist[i], dist[j]
+            if di >= 0:
+                out.append(p)
+            if (di >= 0) != (dj >= 0):
+                s = di / (di - dj)
+                q = poly[j]
+                out.append([p[0] + s * (q[0] - p[0]), p[1] + s * (q[1] - p[1]), p[2] + s * (q[2] - p[2])])
+        poly = out
+    return np.asarray(poly, dtype=float).reshape(-1, 3)

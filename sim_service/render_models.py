@@ -37,6 +37,9 @@ class Part:
     #: Sphere part: (centre (3,), radius) in the body frame, coloured ``colours[0]``.
     sphere: tuple[np.ndarray, float] | None = None
     on_deck: bool = False
+    #: Runs of same-coloured consecutive faces are convex solids (bands, whole bodies), so a
+    #: small on-screen run may be drawn as its vertices' hull; False: every face stands alone.
+    solid: bool = True
 
 
 @dataclass
@@ -126,7 +129,7 @@ def lathe(radii: list[float], heights: list[float], colour: str | list[str]) -> 
 def container_block(x0: float, x1: float, half_width: float, z0: float, z1: float, bays: int,
                     tiers: int, colour_of: list[list[str]]) -> Part:
     """Container stacks as one convex box whose faces are split into bay x tier cells."""
-    part = Part(on_deck=True)
+    part = Part(on_deck=True, solid=False)
     xs = np.linspace(x0, x1, bays + 1)
     zs = np.linspace(z0, z1, tiers + 1)
     for side in (-1.0, 1.0):

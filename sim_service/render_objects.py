@@ -19,7 +19,7 @@ AMBIENT, DIFFUSE = 0.52, 0.55
 #: Shades are rounded to this step so that faces of one part share few fill calls.
 SHADE_STEP = 0.12
 #: Objects less tall than this on screen (pixels) get one shade per colour (fewer fill calls).
-FLAT_SHADE_PIXELS = 14
+FLAT_SHADE_PIXELS = 24
 #: Sphere shading discs: (radius scale, offset towards the light, shade; < 0: highlight).
 SPHERE_DISCS = ((1.0, 0.0, 0.62), (0.78, 0.18, 0.95), (0.3, 0.42, -1.0))
 SPHERE_VERTICES = 20
@@ -31,8 +31,8 @@ RGB = tuple[int, int, int]
 
 @dataclass
 class DrawnPart:
-    """One part's pixel polygons: ``polys`` (its silhouette, for the id mask) and ``fills``
-    ((colour, polygons) fill calls in order)."""
+    """One part's pixel polygons: ``fills``, its (colour, polygons) fill calls in order (they
+    also draw the id mask, so pixels and truth agree), and ``polys``, covering its outline."""
 
     polys: list[np.ndarray]
     fills: list[tuple[RGB, list[np.ndarray]]]
@@ -76,6 +76,7 @@ class ObjectBatch:
         self.radii = np.array([m.radius_m for m in models])
         eye = camera.config.mount_height_m
         verts, starts, normals, cents, owner, rank, lit, flat = [], [0], [], [], [], [], [], []
+        pieces: list[np.ndarray] = []
         self.vert_range, self.face_range = [], []
         for i, model in enumerate(models):
             mesh = model.mesh
@@ -90,6 +91,7 @@ class ObjectBatch:
                 # deck parts after the hull when the eye is above the deck, before it otherwise
                 rank += ((on_deck != (eye > model.deck_m)) * 1000 + mesh.part).tolist()
                 lit.append(model.face_rgb)
+                pieces.append(mesh.piece + (int(pieces[-1].max()) + 1 if pieces else 0))
                 flat.append(model.face_rgb * (AMBIENT + 0.5 * DIFFUSE))
             self.vert_range.append((v0, v0 + (len(mesh.vertices) if mesh else 0)))
             self.face_range.append((f0, len(owner)))
@@ -107,8 +109,17 @@ class ObjectBatch:
         for i in range(len(objects)):
             self._place(i, self.poses[i])
         self.base_lit = _lit(self.base_lit_body, self.normals, sun)
-        self.spheres = [(i, part, centre, radius, name) for i, m in enumerate(models)
-                        for part, centre, radius, name in m.spheres]
+        self.spheres = {i: m.spheres for i, m in enumerate(models) if m.spheres}
+        # convex single-colour runs of faces ("pieces"), drawn as hulls when small on screen
+        face_piece = np.concatenate(pieces) if pieces else np.zeros(0, np.int64)
+        self.piece_f0 = np.flatnonzero(np.diff(face_piece, prepend=-1)) if len(face_piece) else face_piece
+        piece_f1 = np.append(self.piece_f0[1:], len(face_piece)).astype(np.int64)
+        self.piece_v = np.column_stack([self.starts[self.piece_f0], self.starts[piece_f1]]).tolist() \
+            if len(face_piece) else []
+        self.piece_rank = self.rank[self.piece_f0].tolist() if len(face_piece) else []
+        piece_owner = self.owner[self.piece_f0] if len(face_piece) else face_piece
+        self.piece_range = [(int(np.searchsorted(piece_owner, i)),
+                             int(np.searchsorted(piece_owner, i, "right"))) for i in range(len(objects))]
 
     def _place(self, i: int, pose: np.ndarray) -> None:
         """Move object ``i``'s slice of the world arrays to ``pose`` (east, north, heading)."""
@@ -149,8 +160,10 @@ class ObjectBatch:
         uvi = np.rint(np.clip(uv, -1e6, 1e6)).astype(np.int32)
         face_bad = np.logical_or.reduceat(bad, self.starts[:-1]) if len(self.starts) > 1 else bad[:0]
         keys = None
-        if colour and len(self.owner):
-            on_screen = cam.fy * self.heights / np.maximum(centre[:, 2], 1e-3)
+        on_screen = cam.fy * self.heights / np.maximum(centre[:, 2], 1e-3)
+        flat_obj = (on_screen < FLAT_SHADE_PIXELS).tolist()
+        piece_visible = np.logical_or.reduceat(front, self.piece_f0).tolist() if len(self.piece_f0) else []
+        if len(self.owner):  # colours also group the fills of truth-only frames, identically
             flat = (on_screen < FLAT_SHADE_PIXELS)[self.owner][:, None]
             trans = np.exp(-self.scene.appearance.haze_density_per_m * distance)[self.owner][:, None]
             rgb = np.where(flat, self.base_flat, self.base_lit) * trans + self.haze_rgb * (1 - trans)
@@ -171,6 +184,15 @@ class ObjectBatch:
             drawn = DrawnObject(index=i, distance_m=float(distance[i]))
             if not any_bad[i]:  # every vertex projects: their bounds enclose the silhouette
                 drawn.bbox = np.concatenate([lo[i], hi[i]]).astype(float)
+            if flat_obj[i] and not any_bad[i]:
+                self._hull_parts(drawn, i, piece_visible, uvi, keys)
+                self._spheres(drawn, i, rot, rel[i], colour, float(distance[i]))
+                if drawn.parts:
+                    if colour:
+                        v0, v1 = self.vert_range[i]
+                        self._reflect(drawn, rot, rel[i], uvi[v0:v1] if v1 > v0 else None)
+                    out.append(drawn)
+                continue
             f0, f1 = self.face_range[i]
             faces = f0 + np.flatnonzero(front[f0:f1])
             parts: dict[int, tuple[list, dict]] = {}
@@ -186,8 +208,7 @@ class ObjectBatch:
                     poly = uvi[a:b]
                 entry = parts.setdefault(rank, ([], {}))
                 entry[0].append(poly)
-                if keys is not None:
-                    entry[1].setdefault(int(keys[f]), []).append(poly)
+                entry[1].setdefault(int(keys[f]), []).append(poly)
             for rank in sorted(parts):
                 polys, groups = parts[rank]
                 fills = [(((k >> 16) & 255, (k >> 8) & 255, k & 255), g) for k, g in groups.items()]
@@ -197,16 +218,33 @@ class ObjectBatch:
             self._spheres(drawn, i, rot, rel[i], colour, float(distance[i]))
             if drawn.parts:
                 if colour:
-                    self._reflect(drawn, rot, rel[i])
+                    v0, v1 = self.vert_range[i]
+                    self._reflect(drawn, rot, rel[i], None if any_bad[i] or v1 == v0 else uvi[v0:v1])
                 out.append(drawn)
         return out
+
+    def _hull_parts(self, drawn: DrawnObject, i: int, piece_visible: list[bool], uvi: np.ndarray,
+                    keys: np.ndarray) -> None:
+        """Small on screen: every visible piece is one convex fill, every part one mask hull."""
+        p0, p1 = self.piece_range[i]
+        parts: dict[int, list] = {}
+        for p in range(p0, p1):
+            if not piece_visible[p]:
+                continue
+            v0, v1 = self.piece_v[p]
+            entry = parts.setdefault(self.piece_rank[p], [v0, v1, []])
+            entry[1] = v1
+            k = int(keys[self.piece_f0[p]])
+            hull = cv2.convexHull(uvi[v0:v1]).reshape(-1, 2)
+            entry[2].append((((k >> 16) & 255, (k >> 8) & 255, k & 255), [hull]))
+        for rank in sorted(parts):
+            v0, v1, fills = parts[rank]
+            drawn.parts.append(DrawnPart([cv2.convexHull(uvi[v0:v1]).reshape(-1, 2)], fills))
 
     def _spheres(self, drawn: DrawnObject, i: int, rot: np.ndarray, rel: np.ndarray, colour: bool,
                  distance: float) -> None:
         cam = self.camera
-        for obj, part, centre_b, radius, name in self.spheres:
-            if obj != i:
-                continue
+        for part, centre_b, radius, name in self.spheres.get(i, ()):
             c, s = math.cos(self.poses[i][2]), math.sin(self.poses[i][2])
             point = np.array([c * centre_b[0] - s * centre_b[1], s * centre_b[0] + c * centre_b[1],
                               centre_b[2]]) + rel
@@ -220,7 +258,7 @@ class ObjectBatch:
             sun_cam = rot @ self.sun
             light = sun_cam[:2] / (np.linalg.norm(sun_cam[:2]) + 1e-9)
             fills = []
-            for scale, offset, shade in SPHERE_DISCS if colour else SPHERE_DISCS[:1]:
+            for scale, offset, shade in SPHERE_DISCS:
                 pts = np.array([u, v]) + r_px * (scale * self.unit_circle + offset * light)
                 pts[:, 1] = np.minimum(pts[:, 1], v_water)  # the water hides the lower cap
                 poly = np.rint(pts).astype(np.int32)
@@ -230,22 +268,23 @@ class ObjectBatch:
             drawn.parts.insert(min(part, len(drawn.parts)), DrawnPart([fills[0][1][0]], fills))
             drawn.extend([fills[0][1][0]])
 
-    def _reflect(self, drawn: DrawnObject, rot: np.ndarray, rel: np.ndarray) -> None:
-        """Mirror the drawn polygons about the object's waterline row (calm-water reflection)."""
+    def _reflect(self, drawn: DrawnObject, rot: np.ndarray, rel: np.ndarray,
+                 points: np.ndarray | None) -> None:
+        """Mirror the object's outline about its waterline row (calm-water reflection).
+
+        ``points``: its projected vertices when all project, else None (the drawn polygons).
+        """
         if drawn.bbox[3] - drawn.bbox[1] < 3:
             return
+        if points is None or len(points) < 3:
+            points = np.concatenate([p for part in drawn.parts for p in part.polys])
+        hull = cv2.convexHull(points).reshape(-1, 2)
         depth = max(float(rot[2] @ rel), 1e-6)
         water = self.camera.cy + self.camera.fy * float(rot[1] @ rel) / depth
-        mirrored = []
-        for part in drawn.parts:  # every part is convex: its outline is its points' hull
-            pts = part.polys[0] if len(part.polys) == 1 else np.concatenate(part.polys)
-            hull = cv2.convexHull(pts).reshape(-1, 2)
-            # ripples shorten a reflection: mirror about the waterline, squashed
-            hull[:, 1] = np.rint(water + REFLECTION_SQUASH * (water - hull[:, 1])).astype(np.int32)
-            mirrored.append(hull)
+        # ripples shorten a reflection: mirror about the waterline, squashed
+        hull[:, 1] = np.rint(water + REFLECTION_SQUASH * (water - hull[:, 1])).astype(np.int32)
         name = self.scene.objects[drawn.index].colour
-        colour = np.asarray(self.haze(self.palette[name] * 0.8, drawn.distance_m), dtype=float)
-        drawn.reflection = (mirrored, colour)
+        drawn.reflection = ([hull], np.asarray(self.haze(self.palette[name] * 0.8, drawn.distance_m), float))
 
     def haze(self, rgb: np.ndarray, distance: float) -> RGB:
         """``rgb`` seen through ``distance`` metres of haze."""
