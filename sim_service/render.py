@@ -29,7 +29,7 @@ from sim_service.world import Pose, Scene
 STRUCTURE_ID = 255
 MAX_OBJECTS = 254
 #: Share of an object's colour in its reflection (the rest is the water's).
-REFLECTION_MIX = 0.3
+REFLECTION_MIX = 0.24
 #: Larger silhouettes are rasterised at reduced scale to count their unoccluded pixels.
 SILHOUETTE_MAX_PIXELS = 250_000
 

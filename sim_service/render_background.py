@@ -22,7 +22,7 @@ HORIZON_RGB = np.array([196.0, 210.0, 224.0])
 LOW_SUN_HORIZON_RGB = np.array([222.0, 206.0, 186.0])
 SEA_NEAR_RGB = np.array([24.0, 62.0, 84.0])
 #: Wave trains: (wavelength m, direction offset rad, relative amplitude).
-WAVE_TRAINS = ((5.0, 0.0, 1.0), (3.1, 0.6, 0.7), (1.9, -0.5, 0.5), (1.2, 1.2, 0.35))
+WAVE_TRAINS = ((3.2, 0.0, 0.55), (1.8, 0.7, 0.6), (1.05, -0.6, 0.55), (0.62, 1.4, 0.45), (0.38, -1.2, 0.35))
 #: Sky elevation (rad) over which the gradient reaches the zenith colour.
 SKY_SCALE_RAD = 0.3
 #: Angular radii (rad) of the sun's core glow and halo.

@@ -24,7 +24,7 @@ FLAT_SHADE_PIXELS = 24
 SPHERE_DISCS = ((1.0, 0.0, 0.62), (0.78, 0.18, 0.95), (0.3, 0.42, -1.0))
 SPHERE_VERTICES = 20
 #: Reflections are this much shorter than the object.
-REFLECTION_SQUASH = 0.6
+REFLECTION_SQUASH = 0.5
 
 RGB = tuple[int, int, int]
 

@@ -34,6 +34,7 @@ RANGE_HEADING_JITTER_RAD = math.radians(3.0)
 RANGE_TRIES = 48
 #: Offsets (m, metres right of the start heading) tried when the start pose hides the target.
 START_SHIFTS_M = (0.0, 2.0, -2.0, 4.0, -4.0, 6.0, -6.0, 8.0, -8.0)
+FILE_MODE = 0o644
 
 
 class SnapshotConfig(BaseModel):
@@ -140,6 +141,7 @@ def write_atomically(path: Path, data: bytes) -> None:
     try:
         with os.fdopen(handle, "wb") as stream:
             stream.write(data)
+        os.chmod(temp, FILE_MODE)  # mkstemp makes it private; outputs are ordinary files
         os.replace(temp, path)
     except BaseException:
         Path(temp).unlink(missing_ok=True)
