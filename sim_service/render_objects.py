@@ -68,11 +68,13 @@ class ObjectBatch:
                  palette: dict[str, np.ndarray], sun: np.ndarray, haze_rgb: np.ndarray) -> None:
         self.scene, self.models, self.camera = scene, models, camera
         self.palette, self.sun, self.haze_rgb = palette, sun, haze_rgb
+        self._haze_list = [float(c) for c in haze_rgb]
         self.unit_circle = sphere_outline(SPHERE_VERTICES)
         objects = scene.objects
         self.poses = np.array([o.pose(0.0) for o in objects], dtype=float).reshape(-1, 3)
         self.movers = [i for i, o in enumerate(objects) if o.moving]
         self.heights = np.array([o.height_m for o in objects])
+        self.body_rgb = np.array([palette[o.colour] for o in objects], dtype=float).reshape(-1, 3)
         self.radii = np.array([m.radius_m for m in models])
         eye = camera.config.mount_height_m
         verts, starts, normals, cents, owner, rank, lit, flat = [], [0], [], [], [], [], [], []
@@ -117,6 +119,8 @@ class ObjectBatch:
         self.piece_v = np.column_stack([self.starts[self.piece_f0], self.starts[piece_f1]]).tolist() \
             if len(face_piece) else []
         self.piece_rank = self.rank[self.piece_f0].tolist() if len(face_piece) else []
+        self.piece_single = ((piece_f1 - self.piece_f0) == 1).tolist() if len(face_piece) else []
+        self.bounds = self.starts.tolist()
         piece_owner = self.owner[self.piece_f0] if len(face_piece) else face_piece
         self.piece_range = [(int(np.searchsorted(piece_owner, i)),
                              int(np.searchsorted(piece_owner, i, "right"))) for i in range(len(objects))]
@@ -159,7 +163,8 @@ class ObjectBatch:
         uv = np.column_stack([cam.cx + cam.fx * vc[:, 0] / zc, cam.cy + cam.fy * vc[:, 1] / zc])
         uvi = np.rint(np.clip(uv, -1e6, 1e6)).astype(np.int32)
         face_bad = np.logical_or.reduceat(bad, self.starts[:-1]) if len(self.starts) > 1 else bad[:0]
-        keys = None
+        keys = np.zeros(0, np.int64)
+        piece_rgb: list[list[int]] = []
         on_screen = cam.fy * self.heights / np.maximum(centre[:, 2], 1e-3)
         flat_obj = (on_screen < FLAT_SHADE_PIXELS).tolist()
         piece_visible = np.logical_or.reduceat(front, self.piece_f0).tolist() if len(self.piece_f0) else []
@@ -169,7 +174,12 @@ class ObjectBatch:
             rgb = np.where(flat, self.base_flat, self.base_lit) * trans + self.haze_rgb * (1 - trans)
             rgb = np.clip(rgb, 0, 255).astype(np.int64)
             keys = (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
-        bounds = self.starts.tolist()
+            piece_rgb = rgb[self.piece_f0].tolist()
+        if colour:  # reflections: waterline row and hazed body colour of every object
+            water_rows = (cam.cy + cam.fy * (rel @ rot[1]) / np.maximum(rel @ rot[2], 1e-6)).tolist()
+            trans = np.exp(-self.scene.appearance.haze_density_per_m * distance)[:, None]
+            reflect_rgb = self.body_rgb * 0.8 * trans + self.haze_rgb * (1 - trans)
+        bounds = self.bounds
         has_verts = np.array([v1 > v0 for v0, v1 in self.vert_range])
         vstarts = np.array([v0 for v0, _ in self.vert_range])[has_verts]
         lo = np.full((len(self.poses), 2), np.inf)
@@ -185,19 +195,19 @@ class ObjectBatch:
             if not any_bad[i]:  # every vertex projects: their bounds enclose the silhouette
                 drawn.bbox = np.concatenate([lo[i], hi[i]]).astype(float)
             if flat_obj[i] and not any_bad[i]:
-                self._hull_parts(drawn, i, piece_visible, uvi, keys)
+                self._hull_parts(drawn, i, piece_visible, uvi, piece_rgb)
                 self._spheres(drawn, i, rot, rel[i], colour, float(distance[i]))
                 if drawn.parts:
                     if colour:
                         v0, v1 = self.vert_range[i]
-                        self._reflect(drawn, rot, rel[i], uvi[v0:v1] if v1 > v0 else None)
+                        self._reflect(drawn, water_rows[i], reflect_rgb[i], uvi[v0:v1] if v1 > v0 else None)
                     out.append(drawn)
                 continue
             f0, f1 = self.face_range[i]
             faces = f0 + np.flatnonzero(front[f0:f1])
             parts: dict[int, tuple[list, dict]] = {}
-            for f, rank, clip in zip(faces.tolist(), self.rank[faces].tolist(),
-                                     face_bad[faces].tolist(), strict=True):
+            for f, rank, clip, key in zip(faces.tolist(), self.rank[faces].tolist(),
+                                          face_bad[faces].tolist(), keys[faces].tolist(), strict=True):
                 a, b = bounds[f], bounds[f + 1]
                 if clip:
                     pts = clip_polygon(vc[a:b], cfg.near_m)
@@ -208,7 +218,7 @@ class ObjectBatch:
                     poly = uvi[a:b]
                 entry = parts.setdefault(rank, ([], {}))
                 entry[0].append(poly)
-                entry[1].setdefault(int(keys[f]), []).append(poly)
+                entry[1].setdefault(key, []).append(poly)
             for rank in sorted(parts):
                 polys, groups = parts[rank]
                 fills = [(((k >> 16) & 255, (k >> 8) & 255, k & 255), g) for k, g in groups.items()]
@@ -219,27 +229,27 @@ class ObjectBatch:
             if drawn.parts:
                 if colour:
                     v0, v1 = self.vert_range[i]
-                    self._reflect(drawn, rot, rel[i], None if any_bad[i] or v1 == v0 else uvi[v0:v1])
+                    self._reflect(drawn, water_rows[i], reflect_rgb[i],
+                                  None if any_bad[i] or v1 == v0 else uvi[v0:v1])
                 out.append(drawn)
         return out
 
     def _hull_parts(self, drawn: DrawnObject, i: int, piece_visible: list[bool], uvi: np.ndarray,
-                    keys: np.ndarray) -> None:
-        """Small on screen: every visible piece is one convex fill, every part one mask hull."""
+                    rgb: list[list[int]]) -> None:
+        """Small on screen: every visible piece is one convex fill (a single face as it is);
+        ``rgb`` holds every piece's colour."""
         p0, p1 = self.piece_range[i]
         parts: dict[int, list] = {}
         for p in range(p0, p1):
             if not piece_visible[p]:
                 continue
             v0, v1 = self.piece_v[p]
-            entry = parts.setdefault(self.piece_rank[p], [v0, v1, []])
-            entry[1] = v1
-            k = int(keys[self.piece_f0[p]])
-            hull = cv2.convexHull(uvi[v0:v1]).reshape(-1, 2)
-            entry[2].append((((k >> 16) & 255, (k >> 8) & 255, k & 255), [hull]))
+            pts = uvi[v0:v1]
+            hull = pts if self.piece_single[p] else cv2.convexHull(pts).reshape(-1, 2)
+            parts.setdefault(self.piece_rank[p], []).append((tuple(rgb[p]), [hull]))
         for rank in sorted(parts):
-            v0, v1, fills = parts[rank]
-            drawn.parts.append(DrawnPart([cv2.convexHull(uvi[v0:v1]).reshape(-1, 2)], fills))
+            fills = parts[rank]
+            drawn.parts.append(DrawnPart([f[1][0] for f in fills], fills))
 
     def _spheres(self, drawn: DrawnObject, i: int, rot: np.ndarray, rel: np.ndarray, colour: bool,
                  distance: float) -> None:
@@ -268,7 +278,7 @@ class ObjectBatch:
             drawn.parts.insert(min(part, len(drawn.parts)), DrawnPart([fills[0][1][0]], fills))
             drawn.extend([fills[0][1][0]])
 
-    def _reflect(self, drawn: DrawnObject, rot: np.ndarray, rel: np.ndarray,
+    def _reflect(self, drawn: DrawnObject, water: float, colour: np.ndarray,
                  points: np.ndarray | None) -> None:
         """Mirror the object's outline about its waterline row (calm-water reflection).
 
@@ -279,15 +289,13 @@ class ObjectBatch:
         if points is None or len(points) < 3:
             points = np.concatenate([p for part in drawn.parts for p in part.polys])
         hull = cv2.convexHull(points).reshape(-1, 2)
-        depth = max(float(rot[2] @ rel), 1e-6)
-        water = self.camera.cy + self.camera.fy * float(rot[1] @ rel) / depth
         # ripples shorten a reflection: mirror about the waterline, squashed
         hull[:, 1] = np.rint(water + REFLECTION_SQUASH * (water - hull[:, 1])).astype(np.int32)
-        name = self.scene.objects[drawn.index].colour
-        drawn.reflection = ([hull], np.asarray(self.haze(self.palette[name] * 0.8, drawn.distance_m), float))
+        drawn.reflection = ([hull], colour)
 
     def haze(self, rgb: np.ndarray, distance: float) -> RGB:
         """``rgb`` seen through ``distance`` metres of haze."""
         trans = math.exp(-self.scene.appearance.haze_density_per_m * distance)
-        out = np.clip(np.asarray(rgb) * trans + self.haze_rgb * (1 - trans), 0, 255)
-        return (int(out[0]), int(out[1]), int(out[2]))
+        haze = self._haze_list
+        return tuple(int(min(max(float(c) * trans + h * (1 - trans), 0.0), 255.0))  # type: ignore[return-value]
+                     for c, h in zip(rgb, haze, strict=True))
