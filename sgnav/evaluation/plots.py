@@ -16,7 +16,7 @@ from sgnav.evaluation.paper import PaperKey, PaperValue
 
 if TYPE_CHECKING:
     from sgnav.evaluation.episodes import EpisodeRecord
-    from sgnav.evaluation.runner import Row
+    from sgnav.evaluation.results import Row
 
 #: Figure resolution (dots per inch).
 DPI = 110

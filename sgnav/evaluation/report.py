@@ -21,7 +21,8 @@ from sgnav.evaluation.metrics import VISIBLE_MIN_FRACTION, VISIBLE_MIN_SIDE_PX
 
 if TYPE_CHECKING:
     from sgnav.evaluation.episodes import EpisodeRecord, EpisodeStore
-    from sgnav.evaluation.runner import EvalConfig, Job, Row, RunResult
+    from sgnav.evaluation.results import Row
+    from sgnav.evaluation.runner import EvalConfig, Job, RunResult
 
 PLOTS_DIR = "plots"
 GALLERY_DIR = "gallery"
@@ -200,7 +201,7 @@ def _write_json(path: Path, data: Any) -> None:
 
 def read_rows(out: Path) -> dict[str, list[Row]]:
     """The rows of every results CSV in ``out``."""
-    from sgnav.evaluation.runner import read_csv
+    from sgnav.evaluation.results import read_csv
 
     return {
         name: read_csv(out / f"{name}.csv")

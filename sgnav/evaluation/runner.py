@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -23,11 +23,10 @@ from sgnav.evaluation import metrics as M
 from sgnav.evaluation.episode_loop import DEFAULT_POLICY_FACTORY, EpisodeRunner
 from sgnav.evaluation.episodes import EpisodeRecord, EpisodeStore, cell_key
 from sgnav.evaluation.experiments import EXPERIMENTS, Cell, Experiment
+from sgnav.evaluation.results import CSV_COLUMNS, Row, read_csv, write_csv  # noqa: F401  (re-exported)
 
 #: Sub-folder of ``out`` holding the per-episode records.
 EPISODES_DIR = "episodes"
-#: Columns of every results CSV (paper_results.csv plus ``n``).
-CSV_COLUMNS: tuple[str, ...] = ("experiment", "task", "setting", "method", "metric", "mean", "std", "n")
 
 
 class EvalConfig(BaseModel):
@@ -63,33 +62,6 @@ class Job:
     seed: int
     index: int
     folder: str
-
-
-@dataclass(frozen=True)
-class Row:
-    """One line of a results CSV."""
-
-    experiment: str
-    task: str
-    setting: str
-    method: str
-    metric: str
-    mean: float
-    std: float | None
-    n: int
-
-    def as_csv(self) -> list[str]:
-        std = "" if self.std is None else f"{self.std:.4f}"
-        return [
-            self.experiment,
-            self.task,
-            self.setting,
-            self.method,
-            self.metric,
-            f"{self.mean:.4f}",
-            std,
-            str(self.n),
-        ]
 
 
 @dataclass
@@ -258,43 +230,6 @@ def _rows_for(
             if agg.mean is not None:
                 rows.append(Row(experiment.id, task, setting, method_id, metric, agg.mean, agg.std, agg.n))
     return rows
-
-
-def write_csv(path: Path, rows: Iterable[Row]) -> None:
-    """Write rows in the long format of paper_results.csv (plus ``n``), atomically."""
-    import csv
-    import io
-    import os
-
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(CSV_COLUMNS)
-    for row in rows:
-        writer.writerow(row.as_csv())
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(buffer.getvalue(), encoding="utf-8")
-    os.replace(tmp, path)
-
-
-def read_csv(path: Path) -> list[Row]:
-    """Rows of a results CSV written by :func:`write_csv`."""
-    import csv
-
-    with open(path, encoding="utf-8", newline="") as handle:
-        return [
-            Row(
-                r["experiment"],
-                r["task"],
-                r["setting"],
-                r["method"],
-                r["metric"],
-                float(r["mean"]),
-                float(r["std"]) if r["std"] else None,
-                int(r["n"]),
-            )
-            for r in csv.DictReader(handle)
-        ]
 
 
 def run(config: EvalConfig, runner: EpisodeRunner | None = None, command: str | None = None) -> RunResult:

@@ -17,10 +17,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from sgnav.evaluation.experiments import Cell
+from sgnav.evaluation.results import Row
 
 if TYPE_CHECKING:
     from sgnav.evaluation.episode_loop import EpisodeRunner
-    from sgnav.evaluation.runner import EvalConfig, Row
+    from sgnav.evaluation.runner import EvalConfig
 
 #: Tasks whose frames are timed (paper: 1,000 frames each of Tasks 1 and 3).
 RUNTIME_TASKS: tuple[int, ...] = (1, 3)
@@ -52,6 +53,7 @@ def collect(config: EvalConfig, runner: EpisodeRunner) -> tuple[list[dict[str, f
     refreshes: list[dict[str, float]] = []
     windows: list[list[float]] = []
     seed = config.seeds[0]
+    runner.grounder("full").warmup()  # model loading is not a refresh cost
     for task in RUNTIME_TASKS:
         cell = Cell("runtime", "sgnav", task, "layoutA")
         taken = 0
@@ -80,8 +82,6 @@ def collect(config: EvalConfig, runner: EpisodeRunner) -> tuple[list[dict[str, f
 
 def measure(config: EvalConfig, runner: EpisodeRunner) -> list[Row]:
     """Run the runtime experiment and return its rows (``experiment = runtime``)."""
-    from sgnav.evaluation.runner import Row
-
     refreshes, windows = collect(config, runner)
     if not refreshes:
         return []

@@ -14,7 +14,7 @@ from sgnav.evaluation.experiments import EXPERIMENTS, INSTRUCTION_TYPES, METHOD_
 from sgnav.evaluation.paper import PaperKey, PaperValue
 
 if TYPE_CHECKING:
-    from sgnav.evaluation.runner import Row
+    from sgnav.evaluation.results import Row
 
 NA = "N/A"
 #: Decimals per metric (as the paper prints them); others get one.
