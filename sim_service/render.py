@@ -55,7 +55,7 @@ class _SceneCache:
     structures: StructureMesh
     palette: dict[str, np.ndarray]
     sun: np.ndarray
-    footprints: list
+    footprints: dict  # every object's footprint edges, see _footprint_edges
 
 
 class Renderer:
@@ -105,7 +105,7 @@ class Renderer:
         self._cache = _SceneCache(
             scene=scene, sky=sky, objects=ObjectBatch(scene, models, self.camera, palette, sun, sky.haze_rgb),
             structures=structures, palette=palette, sun=sun,
-            footprints=[None if o.moving else o.footprint() for o in scene.objects],
+            footprints=_footprint_edges(scene),
         )
         return self._cache
 
@@ -252,16 +252,45 @@ class Renderer:
             box = (x0 + int(cols[0]), y0 + int(rows[0]), x0 + int(cols[-1]) + 1, y0 + int(rows[-1]) + 1)
             found[d.index] = (box, min(1.0, count / max(d.unoccluded_px, 1.0)))
         cache = self._prepare(scene)
-        camera = Point(pose[0], pose[1])
+        distances = _footprint_distances(cache, scene, pose, t)
         objects = []
         for i, obj in enumerate(scene.objects):
             box, fraction = found.get(i, (None, 0.0))
-            footprint = cache.footprints[i] or obj.footprint(t)
             objects.append(ObjectTruth(
                 id=obj.id, category=obj.category, colour=obj.colour, size_m=obj.size_m, box=box,
-                visible_fraction=fraction, distance_m=float(footprint.distance(camera)),
+                visible_fraction=fraction, distance_m=distances[i],
             ))
         return FrameTruth(width=w, height=h, target_id=scene.target_id, objects=objects)
+
+
+def _footprint_distances(cache: _SceneCache, scene: Scene, pose: Pose, t: float) -> list[float]:
+    """Horizontal distance (m) from the camera to every object's footprint (0 inside it)."""
+    edges = cache.footprints
+    a, b = edges["a"], edges["b"]
+    if edges["movers"]:
+        a, b = a.copy(), b.copy()
+        for i, lo, hi in edges["movers"]:
+            outline = scene.objects[i].outline_world(t)
+            a[lo:hi], b[lo:hi] = outline, np.roll(outline, -1, axis=0)
+    p = np.array([pose[0], pose[1]])
+    ab = b - a
+    s = np.clip(((p - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
+    nearest = np.minimum.reduceat(np.hypot(*(a + s[:, None] * ab - p).T), edges["starts"])
+    out = nearest.tolist()
+    for i, d in enumerate(out):
+        if d < scene.objects[i].size_m and scene.objects[i].footprint(t).contains(Point(*p)):
+            out[i] = 0.0  # inside: only on a collision
+    return out
+
+
+def _footprint_edges(scene: Scene) -> dict:
+    """Every object's footprint edges (a -> b, east-north) as flat arrays, for distances."""
+    outlines = [o.outline_world(0.0) for o in scene.objects]
+    sizes = [len(o) for o in outlines]
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    movers = [(i, int(starts[i]), int(starts[i]) + sizes[i]) for i, o in enumerate(scene.objects) if o.moving]
+    return {"a": np.concatenate(outlines), "b": np.concatenate([np.roll(o, -1, axis=0) for o in outlines]),
+            "starts": starts, "movers": movers}
 
 
 def _roi(bbox: np.ndarray, width: int, height: int) -> tuple[int, int, int, int]:

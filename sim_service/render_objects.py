@@ -19,7 +19,7 @@ AMBIENT, DIFFUSE = 0.52, 0.55
 #: Shades are rounded to this step so that faces of one part share few fill calls.
 SHADE_STEP = 0.12
 #: Objects less tall than this on screen (pixels) get one shade per colour (fewer fill calls).
-FLAT_SHADE_PIXELS = 24
+FLAT_SHADE_PIXELS = 32
 #: Sphere shading discs: (radius scale, offset towards the light, shade; < 0: highlight).
 SPHERE_DISCS = ((1.0, 0.0, 0.62), (0.78, 0.18, 0.95), (0.3, 0.42, -1.0))
 SPHERE_VERTICES = 20
