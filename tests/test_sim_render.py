@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 from pydantic import ValidationError
+from shapely.geometry import Point
 
 from sim_service.camera import CameraConfig, PinholeCamera
 from sim_service.render import STRUCTURE_ID, Renderer
@@ -214,3 +215,28 @@ def test_camera_projection_and_config_validation() -> None:
         CameraConfig(width=4)
     with pytest.raises(ValidationError, match="hfov_deg"):
         CameraConfig(hfov_deg=200)
+
+
+@pytest.mark.parametrize("layout", ("A", "B", "C", "D"))
+def test_truth_holds_from_any_pose_in_the_water(layout: str) -> None:
+    """Near hulls, inside the near plane, facing quays: boxes stay the drawn pixels' bounds."""
+    scene = build_scene(3, layout, "all", seed=1)
+    renderer = Renderer(CameraConfig(width=160, height=120))
+    rng = np.random.default_rng(7)
+    east = [p[0] for p in scene.water_bounds]
+    north = [p[1] for p in scene.water_bounds]
+    for k in range(12):
+        pose = (rng.uniform(min(east), max(east)), rng.uniform(min(north), max(north)),
+                rng.uniform(-math.pi, math.pi))
+        _, truth = renderer.render(scene, pose, 0.7 * k)
+        mask = renderer.id_mask(scene, pose, 0.7 * k)
+        assert truth == renderer.truth_only(scene, pose, 0.7 * k)
+        for i, entry in enumerate(truth.objects):
+            ys, xs = np.nonzero(mask == i + 1)
+            if entry.box is None:
+                assert len(xs) == 0
+            else:
+                assert entry.box == (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
+                assert 0.0 < entry.visible_fraction <= 1.0
+            assert entry.distance_m == pytest.approx(
+                scene.objects[i].footprint(0.7 * k).distance(Point(pose[:2])), abs=1e-6)
