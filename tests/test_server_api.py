@@ -53,6 +53,18 @@ def test_multipart_and_json_give_the_same_contract_result(client):
     assert again.z_t == result.z_t and again.target == result.target
 
 
+def test_http_result_equals_the_cli_result_for_the_same_file(client, tmp_path):
+    from grounding_service import cli
+    from grounding_service.config import GroundingConfig
+
+    path = tmp_path / "frame.png"
+    path.write_bytes(encode(harbour_frame(seed=5)))
+    (expected,) = cli.run(path, [DESCRIPTION], GroundingConfig(), backend=synth_backend())
+    response = ground_multipart(client, path.read_bytes(), description=DESCRIPTION)
+    got = GroundingResult.model_validate(response.json())
+    assert got.model_dump(exclude={"timings_ms"}) == expected.model_dump(exclude={"timings_ms"})
+
+
 def test_jpeg_and_data_url_accepted(client):
     jpeg = encode(harbour_frame(seed=3), ".jpg")
     response = client.post(
