@@ -167,7 +167,8 @@ def main() -> None:
     console.print(table)
     console.print(
         f"grounded frames {stats['grounded']}, grounding errors {stats['grounding_errors']}, "
-        f"refreshes skipped while a request was in flight {stats['busy_refreshes']}, safe stops {stats['safe_stops']}"
+        f"refreshes skipped while a request was in flight {stats['busy_refreshes']}, "
+        f"safe stops {stats['safe_stops']}"
     )
 
 

@@ -31,10 +31,14 @@ def _read_yaml(path: Path | None) -> dict[str, Any]:
 
 
 def _setup_logging() -> None:
+    from rich.console import Console
     from rich.logging import RichHandler
 
     logging.basicConfig(
-        level=logging.INFO, format="%(message)s", handlers=[RichHandler(show_path=False)], force=True
+        level=logging.INFO,
+        format="%(message)s",
+        handlers=[RichHandler(console=Console(stderr=True), show_path=False)],
+        force=True,
     )
 
 
@@ -69,24 +73,24 @@ def train(
     """Train PPO policies (one method and seed, or --all) with perception in the loop."""
     from control_client.training import build_config, run_training
 
+    base = _read_yaml(config)
+    overrides = {
+        "timesteps": timesteps,
+        "episodes": episodes,
+        "n_envs": n_envs,
+        "vec_env": vec_env,
+        "out": out,
+        "runs_dir": runs_dir,
+        "eval_episodes_per_task": eval_episodes,
+    }
     cfg = build_config(
-        preset,
-        _read_yaml(config),
-        method=None if all_ else method,
-        seed=None if all_ else seed,
-        timesteps=timesteps,
-        episodes=episodes,
-        n_envs=n_envs,
-        vec_env=vec_env,
-        out=out,
-        runs_dir=runs_dir,
-        eval_episodes_per_task=eval_episodes,
+        preset, base, **overrides, method=None if all_ else method, seed=None if all_ else seed
     )
     _setup_logging()
     if all_:
         from control_client.train_all import run_all
 
-        manifest = run_all(cfg, parallel=parallel, resume=resume)
+        manifest = run_all(preset, base, overrides, parallel=parallel, resume=resume)
         typer.echo(f"trained {len(manifest['checkpoints'])} checkpoints into {cfg.out}")
     else:
         record = run_training(cfg, resume=resume)

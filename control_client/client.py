@@ -36,6 +36,10 @@ from services.bus import BusConfig
 log = logging.getLogger("sgnav.control")
 #: Sleep between polls while waiting for the next simulator state in lockstep (s).
 LOCKSTEP_POLL_S = 0.0005
+#: Lockstep: re-send the last command after this long without a new state, and ask the simulator
+#: to restart its episode after this long (s) -- its state may have gone out before we subscribed.
+LOCKSTEP_RESEND_S = 0.5
+LOCKSTEP_RESET_S = 2.0
 #: Pause between the final zero-speed command and closing the session, so it is delivered (s).
 FINAL_LINGER_S = 0.1
 #: z_t slot index of chi (valid target) and the threshold for "valid".
@@ -116,6 +120,8 @@ class ControlClient:
         self._state_stale = False
         self._last_error = ""
         self._publisher: Any = None
+        self._session: Any = None
+        self._last_command: c.Command | None = None
         #: Counters and the actual control periods (s), for tests and the benchmark.
         self.stats: dict[str, Any] = {
             "commands": 0,
@@ -143,6 +149,7 @@ class ControlClient:
             session = self._open_bus(zenoh)
             if session is None:
                 return self.stats
+            self._session = session
             try:
                 self._declare(session, zenoh)
                 log.info(
@@ -304,12 +311,30 @@ class ControlClient:
             self._command(state, now)
 
     def _run_lockstep(self) -> None:
+        progress = time.monotonic()
+        resent = False
         while not self._stop.is_set():
             self._drain()
             state = self._state
             if state is None or state.seq == self._answered_seq or state.done:
+                stalled = time.monotonic() - progress
+                if stalled > LOCKSTEP_RESEND_S and not resent and self._last_command is not None:
+                    # The command may have been lost (peer reconnecting): the simulator ignores duplicates.
+                    self._publisher.put(c.encode_message(self._last_command))
+                    resent = True
+                if stalled > LOCKSTEP_RESET_S:
+                    # Its state was published before we could hear it (start-up, restarted simulator):
+                    # ask it to restart the current episode (same seed: the same episode).
+                    log.info(
+                        "control %s: no simulator state for %.0f s; requesting an episode restart",
+                        self.config.vehicle,
+                        stalled,
+                    )
+                    self._session.get(c.reset_key(self.config.vehicle), payload=b"{}")
+                    progress, resent = time.monotonic(), False
                 self._stop.wait(LOCKSTEP_POLL_S)
                 continue
+            progress, resent = time.monotonic(), False
             now = float(state.stamp_s)
             if not self._check_episode(state, now):
                 self._age(1)
@@ -497,6 +522,7 @@ class ControlClient:
             seq = self._state.seq if self._state is not None else 0
         command = c.Command(vehicle=self.config.vehicle, seq=seq, delta=delta, v_cmd=v_cmd, source=source)
         self._publisher.put(c.encode_message(command))
+        self._last_command = command
         self.stats["commands"] += 1
 
     # ------------------------------------------------------------------ misc

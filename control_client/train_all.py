@@ -11,7 +11,7 @@ from typing import Any
 
 from control_client.callbacks import write_json_atomic
 from control_client.methods import METHODS
-from control_client.training import TrainConfig, git_commit, run_training
+from control_client.training import TrainConfig, build_config, git_commit, run_training
 
 #: Seeds of the paper's protocol.
 SEEDS: tuple[int, ...] = (0, 1, 2)
@@ -24,17 +24,21 @@ def _train_quietly(config: TrainConfig, resume: bool) -> dict[str, Any]:
 
 
 def run_all(
-    base: TrainConfig,
+    preset: str,
+    base: dict[str, Any] | None = None,
+    overrides: dict[str, Any] | None = None,
     methods: tuple[str, ...] = METHODS,
     seeds: tuple[int, ...] = SEEDS,
     parallel: int = 1,
     resume: bool = False,
 ) -> dict[str, Any]:
-    """Train every (method, seed) with ``base``'s settings into ``base.out``; then write the manifest.
+    """Train every (method, seed) into one output directory; then write the manifest there.
 
     Args:
-        base: Settings shared by all runs (its method and seed are replaced per run).
-        methods: Methods to train; the slowest (SGNav, grounding in the loop) go first.
+        preset: Budget preset (with its per-method changes, ``training.METHOD_PRESETS``).
+        base: A config file's settings, shared by all runs.
+        overrides: CLI settings, shared by all runs (method and seed are set per run).
+        methods: Methods to train, in this order (SGNav first: grounding in the loop is the slowest).
         seeds: Seeds per method.
         parallel: 1 trains one run at a time; 2 runs two processes side by side.
         resume: Continue each run from its newest periodic checkpoint.
@@ -43,7 +47,8 @@ def run_all(
     from rich.progress import Progress
 
     console = Console(stderr=True)
-    configs = [base.model_copy(update={"method": m, "seed": s}) for m in methods for s in seeds]
+    shared = {k: v for k, v in (overrides or {}).items() if k not in ("method", "seed")}
+    configs = [build_config(preset, base, **shared, method=m, seed=s) for m in methods for s in seeds]
     if parallel <= 1:
         for config in configs:
             record = run_training(config, resume=resume)
@@ -58,7 +63,7 @@ def run_all(
             for future in as_completed(futures):
                 progress.console.log(_summary(future.result()))
                 progress.advance(bar)
-    return write_manifest(base.out)
+    return write_manifest(configs[0].out)
 
 
 def _summary(record: dict[str, Any]) -> str:

@@ -95,6 +95,14 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+#: Per-method changes to a preset. Vision-Only's CNN update costs ~4x an MLP's on 2 CPU cores, so the
+#: shipped (quick) set gives it half the steps and the authors' 4 epochs per rollout; it cannot succeed
+#: beyond chance anyway, having no instruction (see the README).
+METHOD_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "quick": {"vision_only": {"timesteps": 50_000, "ppo": {"n_epochs": 4}}},
+}
+
+
 def build_config(preset: str = "paper", base: dict[str, Any] | None = None, **overrides: Any) -> TrainConfig:
     """A validated :class:`TrainConfig`: preset, then a config file's data, then CLI overrides.
 
@@ -103,19 +111,23 @@ def build_config(preset: str = "paper", base: dict[str, Any] | None = None, **ov
     """
     if preset not in PRESETS:
         raise ConfigError(f"preset {preset!r} is unknown: use one of {', '.join(PRESETS)}")
+    cli = {k: v for k, v in overrides.items() if v is not None}
+    method = str(
+        cli.get("method") or (base or {}).get("method") or TrainConfig.model_fields["method"].default
+    )
+    check_method(method)
     data: dict[str, Any] = {"preset": preset, **_deep_copy(PRESETS[preset])}
-    for layer in (base or {}, {k: v for k, v in overrides.items() if v is not None}):
+    for layer in (METHOD_PRESETS.get(preset, {}).get(method, {}), base or {}, cli):
         for key, value in layer.items():
             if key == "ppo" and isinstance(value, dict):
                 data["ppo"] = {**data.get("ppo", {}), **value}
             else:
                 data[key] = value
-    if "timesteps" in overrides and overrides["timesteps"] is not None:
-        data["episodes"] = None
-    elif "episodes" in overrides and overrides["episodes"] is not None:
-        data["timesteps"] = None
-    if "method" in data:
-        check_method(str(data["method"]))
+        # A layer that sets one budget replaces the other.
+        if layer.get("timesteps") is not None:
+            data["episodes"] = None
+        elif layer.get("episodes") is not None:
+            data["timesteps"] = None
     return validate(TrainConfig, data, f"training config (preset {preset!r})")
 
 

@@ -229,9 +229,7 @@ def test_grounding_server_killed_ages_out_safe_stops_and_resumes(policy: Any, gr
 def test_reconnects_when_the_simulator_peer_restarts(policy: Any) -> None:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     sim = Sim(endpoint, "lockstep")
-    client = _client(
-        endpoint, policy, method="sgnav", grounding="http://127.0.0.1:9", grounding_timeout_s=0.2
-    )
+    client = _client(endpoint, policy, lockstep=True, grounding="http://127.0.0.1:9", grounding_timeout_s=0.2)
     thread = _start(client)
     try:
         _wait(lambda: sim.service.stats.steps >= 5, 20, "the first simulator to be driven")

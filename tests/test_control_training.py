@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import zipfile
 from pathlib import Path
 
@@ -105,20 +103,28 @@ def test_config_errors_name_the_field(tmp_path: Path) -> None:
         build_config("quick", ppo={"learning_rate": -1.0})
     with pytest.raises(ConfigError, match="method 'bogus'"):
         build_config("quick", method="bogus")
+    assert build_config("quick", method="oracle").timesteps == 100_000
+    vision = build_config("quick", method="vision_only")
+    assert (vision.timesteps, vision.ppo.n_epochs) == (50_000, 4)
     paper = build_config("paper")
     assert paper.episodes == 9000 and paper.timesteps is None
     assert build_config("paper", timesteps=10).episodes is None
 
 
-def test_cli_rejects_a_bad_method_in_one_line(tmp_path: Path) -> None:
+def test_cli_rejects_bad_input_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sgnav.cli import main
+
     bad = tmp_path / "bad.yaml"
     bad.write_text("ppo: [1, 2]\n")
-    for args in (["--method", "bogus"], ["--config", str(bad)], ["--config", str(tmp_path / "none.yaml")]):
-        done = subprocess.run(
-            [sys.executable, "-m", "sgnav.cli", "train", *args, "--out", str(tmp_path)],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        assert done.returncode == 2, done.stderr
-        assert len(done.stderr.strip().splitlines()) == 1 and done.stderr.startswith("error:")
+    for args, words in (
+        (["--method", "bogus"], "method 'bogus' is unknown"),
+        (["--config", str(bad)], "field 'ppo'"),
+        (["--config", str(tmp_path / "none.yaml")], "no such file"),
+        (["--preset", "fast"], "preset 'fast' is unknown"),
+    ):
+        with pytest.raises(SystemExit) as exit_:
+            main(["train", *args, "--out", str(tmp_path)])
+        assert exit_.value.code == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and err.startswith("error:") and words in err, err
+    assert not list(tmp_path.glob("*.zip"))
