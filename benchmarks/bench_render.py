@@ -2,11 +2,12 @@
 
 Each row renders frames along approach paths (the ASV driving from the start pose towards each
 task's target, so objects grow, get cropped and occlude one another) in every layout with all
-distractors, and reports the median and 90th percentile of the wall time of ``Renderer.render``
-(frame and ground truth), and of ``truth_only``. OpenCV runs on one thread. Wall time counts
-whatever else the machine runs; the CPU-time columns (this process only) show the cost itself.
+distractors, and reports the median and 90th percentile over frames of the wall time of
+``Renderer.render`` (frame and ground truth), and of ``truth_only``. OpenCV runs on one thread.
+Every frame is rendered ``--repeats`` times: "all" columns count every call (including waits for
+a core when the machine is busy), "best" columns take each frame's fastest call (its own cost).
 
-    .venv/bin/python benchmarks/bench_render.py [--frames 200]
+    .venv/bin/python benchmarks/bench_render.py [--frames 240] [--repeats 5]
 """
 
 from __future__ import annotations
@@ -37,8 +38,10 @@ def approach(scene: Scene, frames: int) -> list[Pose]:
             for s in np.linspace(0.0, length, frames)]
 
 
-def measure(width: int, height: int, frames: int, truth_only: bool) -> tuple[list[float], list[float]]:
-    wall, cpu = [], []
+def measure(width: int, height: int, frames: int, repeats: int, truth_only: bool
+            ) -> tuple[list[float], list[float]]:
+    """Wall times (s) of every call, and each frame's fastest call."""
+    every, best = [], []
     per_scene = max(frames // 12, 1)
     for layout in "ABCD":
         for task in (1, 2, 3):
@@ -46,30 +49,34 @@ def measure(width: int, height: int, frames: int, truth_only: bool) -> tuple[lis
             renderer = Renderer(CameraConfig(width=width, height=height))
             renderer.render(scene, scene.start_pose)  # per-episode precompute, not timed
             for k, pose in enumerate(approach(scene, per_scene)):
-                t0, c0 = time.perf_counter(), time.process_time()
-                if truth_only:
-                    renderer.truth_only(scene, pose, 0.1 * k)
-                else:
-                    renderer.render(scene, pose, 0.1 * k)
-                wall.append(time.perf_counter() - t0)
-                cpu.append(time.process_time() - c0)
-    return wall, cpu
+                times = []
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    if truth_only:
+                        renderer.truth_only(scene, pose, 0.1 * k)
+                    else:
+                        renderer.render(scene, pose, 0.1 * k)
+                    times.append(time.perf_counter() - t0)
+                every += times
+                best.append(min(times))
+    return every, best
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=240, help="frames per resolution")
+    parser.add_argument("--repeats", type=int, default=5, help="renders of each frame")
     args = parser.parse_args()
     cv2.setNumThreads(1)
-    table = Table(title="Renderer.render (frame + ground truth) and truth_only, ms per frame")
-    for column in ("resolution", "call", "median", "p90", "median CPU", "p90 CPU", "goal"):
+    table = Table(title="Renderer.render (frame + ground truth) and truth_only, ms per frame, one core")
+    for column in ("resolution", "call", "median (all)", "p90 (all)", "median (best)", "p90 (best)", "goal"):
         table.add_column(column, justify="right")
     goals = {(640, 480): "<= 10", (320, 240): "<= 3"}
     for width, height in RESOLUTIONS:
         for truth_only in (False, True):
-            wall, cpu = measure(width, height, args.frames, truth_only)
-            ms = [1000 * np.median(wall), 1000 * np.percentile(wall, 90),
-                  1000 * np.median(cpu), 1000 * np.percentile(cpu, 90)]
+            every, best = measure(width, height, args.frames, args.repeats, truth_only)
+            ms = [1000 * np.median(every), 1000 * np.percentile(every, 90),
+                  1000 * np.median(best), 1000 * np.percentile(best, 90)]
             table.add_row(f"{width}x{height}", "truth_only" if truth_only else "render",
                           *(f"{v:.2f}" for v in ms), "" if truth_only else goals.get((width, height), ""))
     Console().print(table)

@@ -74,7 +74,7 @@ class SeaSky:
         # RGBA: the renderer keeps the id mask in the fourth channel (0: sky and water)
         rgba = np.concatenate([np.clip(base, 0, 255), np.zeros((h, 1))], axis=1).astype(np.uint8)
         self.base = np.ascontiguousarray(np.broadcast_to(rgba[:, None, :], (h, w, 4)))
-        self._no_id = np.zeros((h - self.sea_top, w), np.float32)
+        self._no_id = np.zeros((h - self.sea_top, w), np.uint8)
 
         # waves on a half-resolution grid of the sea region
         self.grid_rows = np.arange(self.sea_top, h, 2, dtype=float) + 0.5
@@ -90,6 +90,9 @@ class SeaSky:
             fade = np.clip(1 - 2.5 * footprint / wavelength, 0, 1) * np.exp(-self.forward / 90)
             self.trains.append((k * math.cos(direction), k * math.sin(direction), math.sqrt(GRAVITY * k),
                                 rng.uniform(0, 2 * math.pi), (weight * fade).astype(np.float32)))
+        self._forward32 = self.forward.astype(np.float32)
+        self._lateral32 = self.lateral.astype(np.float32)
+        self._x32 = self.grid_x.astype(np.float32)
         self.contrast = 5.0 + 60.0 * appearance.wave_amplitude_m
         sun_el = appearance.sun_elevation_rad
         grid_elev = camera.row_elevation(self.grid_rows - 0.5)
@@ -130,20 +133,27 @@ class SeaSky:
             return
         c, s = math.cos(pose[2]), math.sin(pose[2])
         wave = np.zeros((len(self.grid_rows), self.grid_w), np.float32)
+        phase_grid = np.empty_like(wave)
         for kx, ky, omega, phase, weight in self.trains:
             k_forward, k_right = kx * c + ky * s, kx * s - ky * c
             a = kx * pose[0] + ky * pose[1] - omega * t + phase
-            rows = (a + self.forward * k_forward).astype(np.float32)[:, None]
-            wave += weight[:, None] * np.sin(rows + (self.lateral * k_right).astype(np.float32)[:, None]
-                                             * self.grid_x.astype(np.float32)[None, :])
+            # phase of each grid point: a + forward * k_forward + lateral * x * k_right
+            np.multiply(self._lateral32[:, None] * np.float32(k_right), self._x32[None, :], out=phase_grid)
+            phase_grid += (np.float32(a) + self._forward32 * np.float32(k_forward))[:, None]
+            np.sin(phase_grid, out=phase_grid)
+            phase_grid *= weight[:, None]
+            wave += phase_grid
         azimuth = pose[2] - np.arctan(self.grid_x)
         rel = (azimuth - self.appearance.sun_azimuth_rad + math.pi) % (2 * math.pi) - math.pi
         glint = (np.exp(-((rel / self.glint_width) ** 2)).astype(np.float32)[None, :]
                  * self.glint_rows[:, None])
         delta = self.contrast * wave + glint * (55.0 + 260.0 * np.maximum(wave - 0.45, 0.0))
         sea = frame[self.sea_top:]
-        full = cv2.resize(delta, (sea.shape[1], sea.shape[0]), interpolation=cv2.INTER_LINEAR)
-        cv2.add(sea, cv2.merge([full, full, full, self._no_id]), dst=sea, dtype=cv2.CV_8U)
+        size = (sea.shape[1], sea.shape[0])
+        # brighten and darken in 8 bits (saturating); the alpha (id) channel gets nothing
+        for part, op in ((np.clip(delta, 0, 255), cv2.add), (np.clip(-delta, 0, 255), cv2.subtract)):
+            full = cv2.resize(part.astype(np.uint8), size, interpolation=cv2.INTER_LINEAR)
+            op(sea, cv2.merge([full, full, full, self._no_id]), dst=sea)
 
     def water_rgb(self, row: float) -> np.ndarray:
         """Still-sea colour at image row ``row`` (float RGB), for reflections."""
