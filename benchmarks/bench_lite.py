@@ -57,37 +57,51 @@ def main() -> None:
     frames = _frames(args.frames)
     times: dict[str, list[float]] = {}
 
-    def timed(name: str, call):
+    def timed(name: str, call, *args):
         start = time.perf_counter()
-        out = call()
+        out = call(*args)
         times.setdefault(name, []).append((time.perf_counter() - start) * 1e3)
         return out
 
-    proposal_counts = []
+    proposal_counts, scored_counts = [], []
     for image, description in frames:
         prompts = grounder.prompts.build(parse_description(description))
         positive, negative = list(prompts.positive), list(prompts.negative)
         for _ in range(args.repeats):
-            result = timed("proposals (propose)", lambda: propose(image, backend.settings.proposals))
-            boxes = [p.box for p in result.proposals]
-            proposal_counts.append(len(boxes))
-            timed("crop model (classify)", lambda: backend.classify(image, boxes))
-            b_pos, _ = timed("backend.detect", lambda: backend.detect(image, positive, negative))
+            result = timed("proposals (propose)", propose, image, backend.settings.proposals)
+            proposal_counts.append(len(result.proposals))
+            backend._recent.clear()  # time the crop model itself, not the per-frame memo
+            scored = timed("proposals + crop model, two stages", backend.candidates, image)
+            scored_counts.append(len(scored[0]))
+            backend._recent.clear()
+            b_pos, _ = timed("backend.detect", backend.detect, image, positive, negative)
             kept = [d.box for d in b_pos][:5]
-            timed("backend.verify (<= 5 boxes)", lambda: backend.verify(image, kept, positive))
-            timed("backend.embed_text (P+ and P-)", lambda: backend.embed_text(positive + negative))
-            out = timed("Grounder.ground: full refresh", lambda: grounder.ground(image, description, "bench"))
+            timed("backend.verify (<= 5 boxes, after detect)", backend.verify, image, kept, positive)
+            timed("backend.embed_text (P+ and P-)", backend.embed_text, positive + negative)
+            backend._recent.clear()
+            out = timed("Grounder.ground: full refresh", grounder.ground, image, description, "bench")
             for stage, ms in out.timings_ms.items():
                 times.setdefault(f"  stage {stage} (reported)", []).append(ms)
 
-    table = Table(title=f"lite backend, {len(frames)} frames x {args.repeats}, 640x480, one core ({args.core})")
+    table = Table(
+        title=f"lite backend, {len(frames)} frames x {args.repeats}, 640x480, one core ({args.core})"
+    )
     for column in ("call", "median ms", "p90 ms", "mean ms"):
         table.add_column(column, justify="left" if column == "call" else "right")
     for name, values in times.items():
-        table.add_row(name, f"{statistics.median(values):.2f}", f"{np.percentile(values, 90):.2f}",
-                      f"{statistics.fmean(values):.2f}")
+        table.add_row(
+            name,
+            f"{statistics.median(values):.2f}",
+            f"{np.percentile(values, 90):.2f}",
+            f"{statistics.fmean(values):.2f}",
+        )
     Console().print(table)
-    print(f"proposals per frame: median {statistics.median(proposal_counts):.0f}, max {max(proposal_counts)}")
+    print(
+        f"proposals per frame: median {statistics.median(proposal_counts):.0f}, max {max(proposal_counts)}; "
+        f"scored boxes (with refinements): median {statistics.median(scored_counts):.0f}, "
+        f"max {max(scored_counts)}"
+    )
+    print(f"load average during the run: {os.getloadavg()[0]:.2f} (machine cores: {os.cpu_count()})")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import numpy as np
 from grounding_service.backends.base import Detection
 from grounding_service.lite import concept
 from grounding_service.lite.config import LiteConfig
-from grounding_service.lite.proposals import box_iou, propose
+from grounding_service.lite.proposals import iou_matrix, propose
 from grounding_service.vocabulary import PARENT_CATEGORIES
 from services.errors import InputError
 
@@ -67,11 +67,15 @@ def _clip(box: tuple[float, ...], width: int, height: int) -> Box:
 
 def _nms(indices: list[int], boxes: list[Box], scores: np.ndarray, iou: float) -> list[int]:
     """Greedy non-maximum suppression over ``indices`` (best score first)."""
+    if not indices:
+        return []
+    order = sorted(indices, key=lambda k: -scores[k])
+    overlaps = iou_matrix(np.asarray([boxes[k] for k in order]), np.asarray([boxes[k] for k in order]))
     kept: list[int] = []
-    for i in sorted(indices, key=lambda k: -scores[k]):
-        if all(box_iou(boxes[i], boxes[k]) <= iou for k in kept):
-            kept.append(i)
-    return kept
+    for rank in range(len(order)):
+        if not kept or overlaps[rank, kept].max() <= iou:
+            kept.append(rank)
+    return [order[rank] for rank in kept]
 
 
 class LiteBackend:
@@ -195,7 +199,7 @@ class LiteBackend:
         Returns:
             ``(B+, B-)``: boxes in pixels, each assigned to its single best phrase (ties go to P+),
             score = p(phrase matches crop) x predicted localisation IoU, at least ``min_score``,
-            same-phrase duplicates suppressed.
+            overlapping duplicates suppressed across all phrases (greedy NMS, best score kept).
         """
         image = _check_image(image)
         phrases = list(positive) + list(negative)
@@ -210,30 +214,29 @@ class LiteBackend:
         scores = match * outputs.iou[:, None]
         best = (scores * self._specificity(tuple(phrases))[None, :]).argmax(axis=1)  # first max: P+ wins ties
         best_score = scores[np.arange(len(boxes)), best]
-        by_phrase: dict[int, list[int]] = {}
-        for i, j in enumerate(best):
-            if best_score[i] >= self.settings.min_score:
-                by_phrase.setdefault(int(j), []).append(i)
+        # One box per object: duplicates (a seed and its refinement) are suppressed whatever
+        # phrase they went to, so B- never holds a second copy of a B+ object.
+        confident = [i for i in range(len(boxes)) if best_score[i] >= self.settings.min_score]
         positives: list[Detection] = []
         negatives: list[Detection] = []
         categories, colours = self.model.categories, self.model.colours
-        for j, members in by_phrase.items():
-            for i in _nms(members, boxes, best_score, self.settings.nms_iou):
-                detection = Detection(
-                    box=tuple(float(v) for v in boxes[i]),
-                    score=float(best_score[i]),
-                    phrase=phrases[j],
-                    negative=j >= len(positive),
-                    extras={
-                        "category": categories[int(outputs.p_category[i].argmax())],
-                        "colour": colours[int(outputs.p_colour[i].argmax())],
-                        "match": float(match[i, j]),
-                        "iou": float(outputs.iou[i]),
-                        "source": sources[i],
-                        "horizon_y": horizon_y,
-                    },
-                )
-                (negatives if detection.negative else positives).append(detection)
+        for i in _nms(confident, boxes, best_score, self.settings.nms_iou):
+            j = int(best[i])
+            detection = Detection(
+                box=tuple(float(v) for v in boxes[i]),
+                score=float(best_score[i]),
+                phrase=phrases[j],
+                negative=j >= len(positive),
+                extras={
+                    "category": categories[int(outputs.p_category[i].argmax())],
+                    "colour": colours[int(outputs.p_colour[i].argmax())],
+                    "match": float(match[i, j]),
+                    "iou": float(outputs.iou[i]),
+                    "source": sources[i],
+                    "horizon_y": horizon_y,
+                },
+            )
+            (negatives if detection.negative else positives).append(detection)
         positives.sort(key=lambda d: -d.score)
         negatives.sort(key=lambda d: -d.score)
         return positives, negatives
@@ -242,16 +245,19 @@ class LiteBackend:
         """Agreement of each box crop with each prompt, (len(boxes), len(prompts)) in [-1, 1].
 
         The value is ``2 p - 1`` where ``p`` is the crop model's probability that the crop shows
-        what the prompt names (category or parent, and colour): a calibrated stand-in for CLIP's
-        cosine, so 0 means "as likely as not".
+        what the prompt names (category or parent, and colour), times SPECIFICITY_FACTOR per
+        attribute the prompt leaves open (a generic "magenta object" describes a magenta ball less
+        well than "magenta floating marker" does): a calibrated stand-in for CLIP's cosine, so 0
+        means "as likely as not".
         """
         image = _check_image(image)
         if not boxes or not prompts:
             return np.zeros((len(boxes), len(prompts)), np.float32)
-        p_category, p_colour, _ = self.classify(image, list(boxes))
+        outputs = self.classify(image, list(boxes))
         match = concept.match_scores(
-            p_category, p_colour, list(prompts), self.settings.unknown_category_weight
+            outputs.p_category, outputs.p_colour, list(prompts), self.settings.unknown_category_weight
         )
+        match = match * self._specificity(tuple(prompts))[None, :]
         return (2.0 * match - 1.0).astype(np.float32)
 
     def embed_text(self, texts: list[str]) -> np.ndarray:

@@ -74,7 +74,7 @@ class LiteConfig(BaseModel):
         0.2, ge=0.0, le=1.0, description="Proposals at least this likely an object get a regressed second box"
     )
     nms_iou: float = Field(
-        0.5, gt=0.0, le=1.0, description="Same-phrase boxes overlapping more are suppressed"
+        0.5, gt=0.0, le=1.0, description="Boxes overlapping a better one more are suppressed"
     )
     unknown_category_weight: float = Field(
         0.25,

@@ -140,15 +140,52 @@ def frame_crops(
     settings = settings or LiteConfig()
     height, width = image.shape[:2]
     boxes = [p.box for p in propose(image, settings.proposals).proposals]
-    learnable = {
+    for i, label in enumerate(labels):
+        if i in _learnable(labels):
+            boxes += [_jittered(label.box, rng) for _ in range(JITTER_PER_OBJECT)]
+    boxes += [_random_box(width, height, rng) for _ in range(RANDOM_PER_FRAME)]
+    category, colour, iou, deltas = label_boxes(boxes, labels, categories, colours, settings.crop_context)
+    return CropSet(
+        crops=extract_crops(image, boxes, settings.crop_context),
+        category=category,
+        colour=colour,
+        iou=iou,
+        deltas=deltas,
+        boxes=np.asarray(boxes, np.float32).reshape(-1, 4),
+    )
+
+
+def _learnable(labels: list[ObjectLabel]) -> set[int]:
+    """Indices of labels visible and large enough to give category targets."""
+    return {
         i
         for i, label in enumerate(labels)
         if min(label.box[2] - label.box[0], label.box[3] - label.box[1]) >= MIN_LABEL_SIDE_PX
         and label.visible_fraction >= MIN_VISIBLE_FRACTION
     }
-    for i in sorted(learnable):
-        boxes += [_jittered(labels[i].box, rng) for _ in range(JITTER_PER_OBJECT)]
-    boxes += [_random_box(width, height, rng) for _ in range(RANDOM_PER_FRAME)]
+
+
+def label_boxes(
+    boxes: list[Box],
+    labels: list[ObjectLabel],
+    categories: tuple[str, ...],
+    colours: tuple[str, ...],
+    context: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Training targets of crop boxes (rules in the module docstring).
+
+    Args:
+        boxes: crop boxes, pixels.
+        labels: the frame's labelled objects.
+        categories: model category names, background last.
+        colours: model colour names.
+        context: crop-window context (regression targets are in window sides).
+
+    Returns:
+        ``(category (N,) int64, colour (N,) int64, iou (N,) float32, deltas (N, 4) float32)``;
+        IGNORE / NaN where a box has no such target.
+    """
+    learnable = _learnable(labels)
     background = len(categories) - 1
     category, colour, iou, deltas = [], [], [], []
     for box in boxes:
@@ -170,18 +207,14 @@ def frame_crops(
             colour.append(IGNORE)
         iou.append(best_iou)
         target = np.full(4, np.nan, np.float32)
-        if best >= 0 and best_iou >= PART_IOU:
-            offsets = regression_targets(box, labels[best].box, settings.crop_context)
-            if _within_window(box, labels[best].box, settings.crop_context):
-                target = offsets
+        if best >= 0 and best_iou >= PART_IOU and _within_window(box, labels[best].box, context):
+            target = regression_targets(box, labels[best].box, context)
         deltas.append(target)
-    return CropSet(
-        crops=extract_crops(image, boxes, settings.crop_context),
-        category=np.asarray(category, np.int64),
-        colour=np.asarray(colour, np.int64),
-        iou=np.asarray(iou, np.float32),
-        deltas=np.asarray(deltas, np.float32).reshape(-1, 4),
-        boxes=np.asarray(boxes, np.float32).reshape(-1, 4),
+    return (
+        np.asarray(category, np.int64),
+        np.asarray(colour, np.int64),
+        np.asarray(iou, np.float32),
+        np.asarray(deltas, np.float32).reshape(-1, 4),
     )
 
 

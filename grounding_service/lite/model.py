@@ -187,23 +187,16 @@ class LoadedModel:
     metadata: dict
 
     @torch.inference_mode()
-    def predict(self, crops: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Class probabilities of (N, S, S, 3) uint8 crops.
-
-        Returns:
-            ``(p_category (N, len(categories)), p_colour (N, len(colours)), iou (N,))``, float32.
-        """
+    def predict(self, crops: np.ndarray) -> CropOutputs:
+        """Model outputs for (N, S, S, 3) uint8 crops."""
         if len(crops) == 0:
-            return (
-                np.zeros((0, len(self.categories)), np.float32),
-                np.zeros((0, len(self.colours)), np.float32),
-                np.zeros(0, np.float32),
-            )
-        category, colour, iou = self.net(to_input(crops))
-        return (
-            torch.softmax(category, 1).numpy(),
-            torch.softmax(colour, 1).numpy(),
-            torch.sigmoid(iou).numpy(),
+            return CropOutputs.empty(len(self.categories), len(self.colours))
+        category, colour, iou, deltas = self.net(to_input(crops))
+        return CropOutputs(
+            p_category=torch.softmax(category, 1).numpy(),
+            p_colour=torch.softmax(colour, 1).numpy(),
+            iou=torch.sigmoid(iou).numpy(),
+            deltas=deltas.numpy(),
         )
 
 

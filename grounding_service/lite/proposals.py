@@ -32,6 +32,8 @@ _SEED_CLOSE = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 5))
 #: Wide closing that joins pieces of one hull across a short gap (13 wide, 3 tall).
 _SEED_CLOSE_WIDE = cv2.getStructuringElement(cv2.MORPH_RECT, (13, 3))
 _EDGE_CLOSE = np.ones((3, 3), np.uint8)
+#: Margin (reduced-image pixels) around a colour's pixels when closing within its rectangle.
+_ROI_PAD = 16
 
 
 @dataclass(frozen=True)
@@ -98,14 +100,16 @@ def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
-def _regions(mask: np.ndarray, config: ProposalConfig, max_area: float) -> list[tuple[int, int, int, int]]:
-    """(x, y, w, h) of each outer region of a binary mask, reduced-image pixels."""
+def _regions(
+    mask: np.ndarray, config: ProposalConfig, max_area: float, x0: int = 0, y0: int = 0
+) -> list[tuple[int, int, int, int]]:
+    """(x, y, w, h) of each outer region of a binary mask with its origin at (x0, y0), reduced-image px."""
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     regions = []
     for contour in contours:
         x, y, w, h = cv2.boundingRect(contour)
         if w * h >= config.min_area_px and w * h <= max_area:
-            regions.append((x, y, w, h))
+            regions.append((x + x0, y + y0, w, h))
     return regions
 
 
@@ -137,13 +141,18 @@ def propose(image: np.ndarray, config: ProposalConfig | None = None) -> Proposal
         if cv2.countNonZero(mask) < config.min_area_px:
             continue
         seed_mask |= mask
-        closed = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _SEED_CLOSE)
-        seeds += [(r, f"colour:{name}") for r in _regions(closed, config, max_area)]
+        # Work inside the colour's bounding rectangle (plus room for the closings): masks are sparse.
+        x, y, w, h = cv2.boundingRect(mask)
+        x0, y0 = max(0, x - _ROI_PAD), max(0, y - _ROI_PAD)
+        roi = mask[y0 : y + h + _ROI_PAD, x0 : x + w + _ROI_PAD]
+        source = f"colour:{name}"
+        closed = cv2.morphologyEx(roi, cv2.MORPH_CLOSE, _SEED_CLOSE)
+        seeds += [(r, source) for r in _regions(closed, config, max_area, x0, y0)]
         # Unclosed too: neighbours of one colour that the closing joined come apart again.
-        seeds += [(r, f"colour:{name}") for r in _regions(mask, config, max_area)]
+        seeds += [(r, source) for r in _regions(roi, config, max_area, x0, y0)]
         # And closed wide: a hull interrupted by a differently painted section is one piece again.
-        wide = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _SEED_CLOSE_WIDE)
-        seeds += [(r, f"colour:{name}") for r in _regions(wide, config, max_area)]
+        wide = cv2.morphologyEx(roi, cv2.MORPH_CLOSE, _SEED_CLOSE_WIDE)
+        seeds += [(r, source) for r in _regions(wide, config, max_area, x0, y0)]
 
     ycc = cv2.cvtColor(small, cv2.COLOR_RGB2YCrCb)
     blurred = cv2.blur(ycc, (config.contrast_window_px, config.contrast_window_px))
@@ -174,13 +183,17 @@ def propose(image: np.ndarray, config: ProposalConfig | None = None) -> Proposal
     ]
     if not candidates:
         return ProposalResult(proposals=[], horizon_y=horizon_y)
-    overlaps = iou_matrix(np.array([c[0] for c in candidates]), np.array([c[0] for c in candidates]))
+    boxes = np.array([c[0] for c in candidates])
+    duplicate = iou_matrix(boxes, boxes) >= config.dedupe_iou
+    suppressed = np.zeros(len(candidates), bool)
     kept: list[int] = []
     for i in range(len(candidates)):
-        if not kept or overlaps[i, kept].max() < config.dedupe_iou:
-            kept.append(i)
+        if suppressed[i]:
+            continue
+        kept.append(i)
         if len(kept) == config.max_proposals:
             break
+        suppressed |= duplicate[i]
     return ProposalResult(
         proposals=[Proposal(box=candidates[i][0], source=candidates[i][1]) for i in kept], horizon_y=horizon_y
     )

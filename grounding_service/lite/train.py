@@ -30,6 +30,16 @@ MAX_TIME_S = 120.0
 #: Attempts to find a free camera position before falling back to the scene's start pose.
 POSE_ATTEMPTS = 40
 DISTRACTOR_SETS = ("none", "colour", "shape", "semantic", "all")
+#: How often each distractor set is drawn: "all" most, since look-alikes beside (and overlapping
+#: in view with) the targets are the hard cases.
+DISTRACTOR_WEIGHTS = (0.15, 0.15, 0.15, 0.15, 0.4)
+#: Share of views taken on an approach: from the scene's start pose part of the way towards a
+#: target candidate or distractor (as an episode sees them); the others look from anywhere.
+APPROACH_SHARE = 0.5
+#: On an approach, the camera has covered this fraction of the way, and looks this far off the
+#: bearing (radians, uniform).
+APPROACH_PROGRESS = (0.0, 0.8)
+APPROACH_HEADING_RAD = 0.3
 #: Weight of the box-regression loss (offsets are small numbers: window sides).
 REGRESSION_WEIGHT = 5.0
 
@@ -53,7 +63,7 @@ class TrainLiteConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    frames: int = Field(1500, ge=3)
+    frames: int = Field(1800, ge=3)
     seed: int = Field(0, ge=0)
     out: Path = DEFAULT_WEIGHTS
     views_per_scene: int = Field(5, ge=1, le=100)
@@ -74,7 +84,10 @@ def model_classes() -> tuple[tuple[str, ...], tuple[str, ...]]:
 
 
 def sample_pose(scene, rng: np.random.Generator) -> tuple[tuple[float, float, float], float]:
-    """A camera pose on open water looking roughly at a random object, and a render time.
+    """A camera pose looking roughly at an object, and a render time.
+
+    Either an approach (from the start pose part of the way towards a target candidate or
+    distractor) or a free view (open water at a random range and bearing from a random object).
 
     Args:
         scene: a ``sim_service.world.Scene``.
@@ -88,6 +101,17 @@ def sample_pose(scene, rng: np.random.Generator) -> tuple[tuple[float, float, fl
     t = float(rng.uniform(0.0, MAX_TIME_S))
     water = scene.water_polygon
     obstacles = scene.obstacles(t)
+    focus = [o for o in scene.objects if o.role in ("target_candidate", "distractor")]
+    if focus and rng.uniform() < APPROACH_SHARE:
+        obj = focus[int(rng.integers(len(focus)))]
+        oe, on = obj.position(t)
+        se, sn, _ = scene.start_pose
+        progress = rng.uniform(*APPROACH_PROGRESS)
+        east, north = se + progress * (oe - se), sn + progress * (on - sn)
+        heading = math.atan2(on - north, oe - east) + rng.uniform(-APPROACH_HEADING_RAD, APPROACH_HEADING_RAD)
+        spot = Point(east, north)
+        if water.contains(spot) and all(g.distance(spot) >= CLEARANCE_M for g in obstacles):
+            return (east, north, heading), t
     for _ in range(POSE_ATTEMPTS):
         obj = scene.objects[int(rng.integers(len(scene.objects)))]
         oe, on = obj.position(t)
@@ -132,7 +156,7 @@ def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=No
         rng = np.random.default_rng([config.seed, stream, scene_index])
         task = 1 + scene_index % 3
         layout = config.layouts[(scene_index // 3) % len(config.layouts)]
-        distractors = DISTRACTOR_SETS[int(rng.integers(len(DISTRACTOR_SETS)))]
+        distractors = DISTRACTOR_SETS[int(rng.choice(len(DISTRACTOR_SETS), p=DISTRACTOR_WEIGHTS))]
         scene = build_scene(task, layout, distractors, seed=int(rng.integers(10_000, 2**31 - 1)))
         for _ in range(min(config.views_per_scene, n_frames - frame)):
             pose, t = sample_pose(scene, rng)

@@ -15,7 +15,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("train-lite")
     def train_lite(
-        frames: Annotated[int, typer.Option(help="Rendered training frames (validation adds 20 %).")] = 1500,
+        frames: Annotated[int, typer.Option(help="Rendered training frames (validation adds 20 %).")] = 1800,
         seed: Annotated[int, typer.Option(help="Seed of scenes, poses, crops and training.")] = 0,
         out: Annotated[Path, typer.Option(help="Weights file to write (atomically).")] = DEFAULT_WEIGHTS,
         epochs: Annotated[int, typer.Option(help="Passes over the training crops.")] = 18,
