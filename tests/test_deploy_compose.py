@@ -25,7 +25,8 @@ def test_compose_file_validates_against_the_compose_specification(compose: dict,
     import jsonschema
 
     schema = json.loads((shared_dir / "schemas" / "compose-spec.json").read_text())
-    jsonschema.validate(compose, schema)
+    # The schema is draft-07; naming the validator keeps jsonschema from guessing.
+    jsonschema.Draft7Validator(schema).validate(compose)
 
 
 def test_compose_commands_are_the_loop_that_sgnav_up_runs(compose: dict) -> None:
