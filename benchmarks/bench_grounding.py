@@ -385,4 +385,10 @@ def main(
 
 
 if __name__ == "__main__":
-    typer.run(main)
+    from services.errors import SGNavError
+
+    try:
+        typer.run(main)
+    except SGNavError as error:
+        console.print(f"[red]error:[/] {error}")
+        sys.exit(2)
