@@ -4,7 +4,8 @@
 
 Frames are simulator renders (640x480) of the three tasks with all Exp-3 distractors present,
 seen from each scene's start pose. The process is pinned to one CPU core and torch to one thread.
-Prints a table of median / p90 / mean milliseconds per call.
+Prints a table of median / p90 / mean wall-clock milliseconds per call, and the median CPU time
+of the calling thread (the figure that counts when other processes share the core).
 """
 
 from __future__ import annotations
@@ -57,10 +58,13 @@ def main() -> None:
     frames = _frames(args.frames)
     times: dict[str, list[float]] = {}
 
+    cpu_times: dict[str, list[float]] = {}
+
     def timed(name: str, call, *args):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         out = call(*args)
         times.setdefault(name, []).append((time.perf_counter() - start) * 1e3)
+        cpu_times.setdefault(name, []).append((time.thread_time() - start_cpu) * 1e3)
         return out
 
     proposal_counts, scored_counts = [], []

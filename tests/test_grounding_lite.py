@@ -10,7 +10,8 @@ import torch
 from grounding_service.lite import concept
 from grounding_service.lite.colour import FAMILY_NAMES, hue_family_map
 from grounding_service.lite.config import ProposalConfig
-from grounding_service.lite.model import CROP_SIZE, CropNet, extract_crops, load_model, save_model, to_input
+from grounding_service.lite.crops import CROP_SIZE, extract_crops
+from grounding_service.lite.model import CropNet, load_model, save_model, to_input
 from grounding_service.lite.proposals import box_iou, propose
 from grounding_service.vocabulary import CATEGORIES, COLOUR_CLASSES
 from services.errors import ModelNotFoundError

@@ -18,13 +18,14 @@ import numpy as np
 from grounding_service.backends.base import Detection
 from grounding_service.lite import concept
 from grounding_service.lite.config import LiteConfig
+from grounding_service.lite.crops import CropOutputs, apply_deltas, extract_crops
 from grounding_service.lite.proposals import iou_matrix, propose
 from grounding_service.vocabulary import PARENT_CATEGORIES
 from services.errors import InputError
 
 if TYPE_CHECKING:
     from grounding_service.config import GroundingConfig
-    from grounding_service.lite.model import CropOutputs, LoadedModel
+    from grounding_service.lite.model import LoadedModel
 
 Box = tuple[float, float, float, float]
 #: When assigning a box to one phrase, a phrase that leaves the category at parent level ("boat")
@@ -33,6 +34,25 @@ Box = tuple[float, float, float, float]
 SPECIFICITY_FACTOR = 0.9
 #: Frames whose per-box crop-model outputs are remembered (detect, then verify, of one refresh).
 RECENT_FRAMES = 4
+
+
+class _FrameMemo:
+    """Crop-model outputs of one frame's boxes: chunks of outputs and where each box's row is."""
+
+    def __init__(self) -> None:
+        self.chunks: list[CropOutputs] = []
+        self.rows: dict[tuple[float, ...], tuple[int, int]] = {}
+
+    def add(self, boxes: list[tuple[float, ...]], outputs: CropOutputs) -> None:
+        chunk = len(self.chunks)
+        self.chunks.append(outputs)
+        self.rows.update({box: (chunk, row) for row, box in enumerate(boxes)})
+
+    def gather(self, boxes: list[tuple[float, ...]]) -> CropOutputs:
+        where = [self.rows[b] for b in boxes]
+        if all(chunk == where[0][0] for chunk, _ in where):
+            return self.chunks[where[0][0]].take([row for _, row in where])
+        return CropOutputs.stack([self.chunks[chunk].take([row]) for chunk, row in where])
 
 
 def _frame_key(image: np.ndarray) -> tuple:
@@ -100,7 +120,7 @@ class LiteBackend:
         self.settings: LiteConfig = lite or (config.lite if config is not None else LiteConfig())
         self._model: LoadedModel | None = None
         self._lock = threading.Lock()
-        self._recent: dict[tuple, dict[tuple[float, ...], tuple[np.ndarray, ...]]] = {}
+        self._recent: dict[tuple, _FrameMemo] = {}
 
     # ------------------------------------------------------------------ model
     @property
@@ -130,25 +150,24 @@ class LiteBackend:
         Outputs of the most recent frames are remembered per box, so ``verify`` after ``detect`` on
         the same frame does not run the model again for boxes ``detect`` already classified.
         """
-        from grounding_service.lite.model import CropOutputs, extract_crops
 
         image = _check_image(image)
         key = _frame_key(image)
         wanted = [tuple(float(v) for v in b) for b in boxes]
         with self._lock:
-            known = self._recent.get(key, {})
-        missing = [b for b in dict.fromkeys(wanted) if b not in known]
+            memo = self._recent.get(key)
+        missing = list(dict.fromkeys(b for b in wanted if memo is None or b not in memo.rows))
         if missing:
             outputs = self.model.predict(extract_crops(image, missing, self.settings.crop_context))
-            fresh = {b: outputs.take([i]) for i, b in enumerate(missing)}
             with self._lock:
-                known = {**self._recent.pop(key, {}), **fresh}
-                self._recent[key] = known
+                memo = self._recent.pop(key, None) or _FrameMemo()
+                memo.add(missing, outputs)
+                self._recent[key] = memo
                 while len(self._recent) > RECENT_FRAMES:
                     self._recent.pop(next(iter(self._recent)))
         if not wanted:
             return CropOutputs.empty(len(self.model.categories), len(self.model.colours))
-        return CropOutputs.stack([known[b] for b in wanted])
+        return memo.gather(wanted)
 
     def candidates(self, image: np.ndarray) -> tuple[list[Box], list[str], CropOutputs, float]:
         """Every scored box of a frame: proposals, then the model's refinements of the object-like ones.
@@ -157,7 +176,6 @@ class LiteBackend:
             ``(boxes, sources, outputs, horizon_y)``: pixels, where each box came from, the crop
             model's outputs for each box, and the proposal stage's horizon row.
         """
-        from grounding_service.lite.model import CropOutputs, apply_deltas
 
         image = _check_image(image)
         result = propose(image, self.settings.proposals)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from grounding_service.lite.config import LiteConfig
-from grounding_service.lite.model import crop_window, extract_crops, regression_targets
+from grounding_service.lite.crops import crop_window, extract_crops, regression_targets
 from grounding_service.lite.proposals import box_iou, propose
 
 Box = tuple[float, float, float, float]
@@ -81,7 +81,7 @@ class CropSet:
     def concatenate(parts: list[CropSet]) -> CropSet:
         """One set from many (an empty list gives an empty set)."""
         if not parts:
-            from grounding_service.lite.model import CROP_SIZE
+            from grounding_service.lite.crops import CROP_SIZE
 
             return CropSet(
                 np.zeros((0, CROP_SIZE, CROP_SIZE, 3), np.uint8),

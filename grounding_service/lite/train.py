@@ -277,8 +277,9 @@ def evaluate(net, val_set) -> dict:
     """
     import torch
 
+    from grounding_service.lite.crops import crop_window
     from grounding_service.lite.dataset import IGNORE
-    from grounding_service.lite.model import crop_window, to_input
+    from grounding_service.lite.model import to_input
     from grounding_service.lite.proposals import box_iou
 
     categories, _ = model_classes()
