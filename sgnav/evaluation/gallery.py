@@ -21,6 +21,9 @@ from sgnav.evaluation.episodes import OUTCOMES, EpisodeRecord, RefreshRecord
 #: Box line width (pixels) and label font scale for the drawn frames.
 LINE_PX = 2
 FONT_SCALE = 0.4
+#: Gallery frames are enlarged by this factor and get a caption strip this tall (pixels).
+SCALE = 2
+CAPTION_PX = 22
 
 
 @dataclass(frozen=True)
@@ -96,6 +99,18 @@ def draw(frame: np.ndarray, refresh: RefreshRecord | None, result: Any, target_i
     return image
 
 
+def captioned(image: np.ndarray, caption: str) -> np.ndarray:
+    """``image`` enlarged by :data:`SCALE` with ``caption`` on a dark strip below it."""
+    import cv2
+
+    big = cv2.resize(image, (image.shape[1] * SCALE, image.shape[0] * SCALE), interpolation=cv2.INTER_NEAREST)
+    strip = np.full((CAPTION_PX, big.shape[1], 3), 30, np.uint8)
+    cv2.putText(
+        strip, caption, (6, CAPTION_PX - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (240, 240, 240), 1, cv2.LINE_AA
+    )
+    return np.vstack([big, strip])
+
+
 def _write_png(path: Path, image: np.ndarray) -> None:
     import cv2
 
@@ -134,6 +149,7 @@ def build(
         step, frame, result = replay.frames[which]
         refresh = next((r for r in replay.record.refreshes if r.step == step), None)
         path = out_dir / f"{outcome}.png"
-        _write_png(path, draw(frame, refresh, result, record.target_id))
+        caption = f"{outcome} | task {record.task} | step {step} | '{record.description}'"
+        _write_png(path, captioned(draw(frame, refresh, result, record.target_id), caption))
         items.append(GalleryItem(outcome, path, record.key, record.description, step, matches))
     return items

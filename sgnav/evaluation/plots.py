@@ -108,9 +108,9 @@ def rate_bars(
     return _save(fig, path)
 
 
-def instruction_bars(rows: Sequence[Row], path: Path) -> Path:
+def instruction_bars(rows: Sequence[Row], paper: dict[PaperKey, PaperValue], path: Path) -> Path:
     """Paper Figure 7: SR (left) and GA (right) per instruction type, one bar per task, with the
-    mean under seen instructions as a dashed line."""
+    mean under seen instructions as a dashed line and the paper's all-task figures as diamonds."""
     plt = _pyplot()
     import numpy as np
 
@@ -133,6 +133,20 @@ def instruction_bars(rows: Sequence[Row], path: Path) -> Path:
         seen = by_key.get(("all", "seen", "sgnav", metric))
         if seen is not None:
             ax.axhline(seen.mean, linestyle="--", color="black", linewidth=1, label="seen (mean)")
+        published = [
+            (i, paper.get(("exp2", "all", kind, "sgnav", metric))) for i, kind in enumerate(INSTRUCTION_TYPES)
+        ]
+        published = [(i, p) for i, p in published if p is not None]
+        if published:
+            ax.scatter(
+                [i for i, _ in published],
+                [p.mean for _, p in published],
+                marker="D",
+                s=18,
+                color="black",
+                zorder=3,
+                label="paper (all tasks)",
+            )
         ax.set_xticks(x, INSTRUCTION_TYPES)
         ax.set_title(f"{metric} (%)", fontsize=10)
         ax.set_ylim(0, 105)

@@ -86,7 +86,7 @@ def _figures(
                 EXPERIMENTS[name].title,
             )
     if "exp2" in rows:
-        plots.instruction_bars(rows["exp2"], plot_dir / "exp2_instructions.png")
+        plots.instruction_bars(rows["exp2"], paper, plot_dir / "exp2_instructions.png")
     for name, by in (("exp1", "task"), ("exp4", "layout")):
         if name in per_experiment:
             _trajectory_figure(name, by, per_experiment[name], store, plot_dir / f"{name}_trajectories.png")

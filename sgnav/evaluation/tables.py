@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
 NA = "N/A"
 #: Decimals per metric (as the paper prints them); others get one.
-DECIMALS: dict[str, int] = {"PE": 3, "STA": 2, "time_ms": 2}
+DECIMALS: dict[str, int] = {"PE": 3, "STA": 2, "time_ms": 2, "p50_ms": 2, "p90_ms": 2, "p95_ms": 2}
 #: Column headers of metrics.
 HEADERS: dict[str, str] = {
     "SR": "SR (%)",
