@@ -38,6 +38,7 @@ log = logging.getLogger("sgnav.control")
 LOCKSTEP_POLL_S = 0.0005
 #: Lockstep: re-send the last command after this long without a new state, and ask the simulator
 #: to restart its episode after this long (s) -- its state may have gone out before we subscribed.
+#: Before the first command the restart is asked for after ``LOCKSTEP_RESEND_S``.
 LOCKSTEP_RESEND_S = 0.5
 LOCKSTEP_RESET_S = 2.0
 #: Pause between the final zero-speed command and closing the session, so it is delivered (s).
@@ -322,7 +323,7 @@ class ControlClient:
                     # The command may have been lost (peer reconnecting): the simulator ignores duplicates.
                     self._publisher.put(c.encode_message(self._last_command))
                     resent = True
-                if stalled > LOCKSTEP_RESET_S:
+                if stalled > (LOCKSTEP_RESEND_S if self._last_command is None else LOCKSTEP_RESET_S):
                     # Its state was published before we could hear it (start-up, restarted simulator):
                     # ask it to restart the current episode (same seed: the same episode).
                     log.info(
