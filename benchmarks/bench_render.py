@@ -4,8 +4,9 @@ Each row renders frames along approach paths (the ASV driving from the start pos
 task's target, so objects grow, get cropped and occlude one another) in every layout with all
 distractors, and reports the median and 90th percentile over frames of the wall time of
 ``Renderer.render`` (frame and ground truth), and of ``truth_only``. OpenCV runs on one thread.
-Every frame is rendered ``--repeats`` times: "all" columns count every call (including waits for
-a core when the machine is busy), "best" columns take each frame's fastest call (its own cost).
+Each scene's path is rendered ``--repeats`` times: "all" columns count every call (including
+waits for a core when the machine is busy), "best" columns take each frame's fastest call (its
+own cost).
 
     .venv/bin/python benchmarks/bench_render.py [--frames 240] [--repeats 5]
 """
@@ -40,25 +41,27 @@ def approach(scene: Scene, frames: int) -> list[Pose]:
 
 def measure(width: int, height: int, frames: int, repeats: int, truth_only: bool
             ) -> tuple[list[float], list[float]]:
-    """Wall times (s) of every call, and each frame's fastest call."""
+    """Wall times (s) of every call, and each frame's fastest call.
+
+    As in an episode, one scene's frames are rendered in sequence; each scene's approach path is
+    run ``repeats`` times, so a frame's repeats are spread over time.
+    """
     every, best = [], []
-    per_scene = max(frames // 12, 1)
     for layout in "ABCD":
         for task in (1, 2, 3):
             scene = build_scene(task, layout, "all", seed=task)
             renderer = Renderer(CameraConfig(width=width, height=height))
             renderer.render(scene, scene.start_pose)  # per-episode precompute, not timed
-            for k, pose in enumerate(approach(scene, per_scene)):
-                times = []
-                for _ in range(repeats):
+            call = renderer.truth_only if truth_only else renderer.render
+            poses = approach(scene, max(frames // 12, 1))
+            times = np.zeros((repeats, len(poses)))
+            for r in range(repeats):
+                for k, pose in enumerate(poses):
                     t0 = time.perf_counter()
-                    if truth_only:
-                        renderer.truth_only(scene, pose, 0.1 * k)
-                    else:
-                        renderer.render(scene, pose, 0.1 * k)
-                    times.append(time.perf_counter() - t0)
-                every += times
-                best.append(min(times))
+                    call(scene, pose, 0.1 * k)
+                    times[r, k] = time.perf_counter() - t0
+            every += times.ravel().tolist()
+            best += times.min(axis=0).tolist()
     return every, best
 
 
