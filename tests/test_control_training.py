@@ -128,3 +128,23 @@ def test_cli_rejects_bad_input_in_one_line(tmp_path: Path, capsys: pytest.Captur
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1 and err.startswith("error:") and words in err, err
     assert not list(tmp_path.glob("*.zip"))
+
+
+@pytest.mark.slow
+def test_train_all_two_at_a_time_writes_the_manifest(tmp_path: Path) -> None:
+    from control_client.train_all import MANIFEST, run_all
+
+    overrides = {
+        "out": tmp_path / "out",
+        "runs_dir": tmp_path / "runs",
+        "timesteps": 256,
+        "eval_episodes_per_task": 1,
+        "ppo": TINY_PPO,
+    }
+    manifest = run_all("ci", None, overrides, methods=("oracle", "no_target"), seeds=(0,), parallel=2)
+    entries = {(e["method"], e["seed"]): e for e in manifest["checkpoints"]}
+    assert set(entries) == {("oracle", 0), ("no_target", 0)}
+    for entry in entries.values():
+        assert entry["timesteps"] == 256 and entry["commit"] and entry["date"] and entry["bytes"] > 0
+        assert set(entry["eval"]) >= {"task1", "task2", "task3"}
+    assert json.loads((tmp_path / "out" / MANIFEST).read_text()) == manifest
