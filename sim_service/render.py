@@ -29,7 +29,7 @@ from sim_service.world import Pose, Scene
 STRUCTURE_ID = 255
 MAX_OBJECTS = 254
 #: Share of an object's colour in its reflection (the rest is the water's).
-REFLECTION_MIX = 0.24
+REFLECTION_MIX = 0.32
 #: Larger silhouettes are rasterised at reduced scale to count their unoccluded pixels.
 SILHOUETTE_MAX_PIXELS = 250_000
 
@@ -202,7 +202,7 @@ class Renderer:
             for d in drawn:
                 if d.reflection is not None:
                     polys, rgb = d.reflection
-                    water = cache.sky.water_rgb(2 * cache.sky.sea_top - d.bbox[1])
+                    water = cache.sky.water_rgb(float(polys[0][:, 1].mean()))
                     mixed = REFLECTION_MIX * rgb + (1 - REFLECTION_MIX) * water
                     cv2.fillPoly(canvas, polys, (int(mixed[0]), int(mixed[1]), int(mixed[2]), 0))
             cache.sky.add_waves(canvas, pose, t)
