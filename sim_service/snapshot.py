@@ -137,15 +137,25 @@ def snapshot(config: SnapshotConfig) -> tuple[np.ndarray, FrameTruth, Pose]:
 
 def write_atomically(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    write_all_atomically({path: data})
+
+
+def write_all_atomically(files: dict[Path, bytes]) -> None:
+    """Write several files: every one goes to a temporary file first, and only when all are
+    written are they moved into place, so a failure leaves the old files (or none)."""
+    temps: list[tuple[str, Path]] = []
     try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
-        os.chmod(temp, FILE_MODE)  # mkstemp makes it private; outputs are ordinary files
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
+        for path, data in files.items():
+            handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+            temps.append((temp, path))
+            with os.fdopen(handle, "wb") as stream:
+                stream.write(data)
+            os.chmod(temp, FILE_MODE)  # mkstemp makes it private; outputs are ordinary files
+        for temp, path in temps:
+            os.replace(temp, path)
+    finally:
+        for temp, _ in temps:
+            Path(temp).unlink(missing_ok=True)
 
 
 def encode_png(frame: np.ndarray) -> bytes:
@@ -171,6 +181,5 @@ def run(config: SnapshotConfig) -> FrameTruth:
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
-    write_atomically(out / "frame.png", png)
-    write_atomically(out / "truth.json", document)
+    write_all_atomically({out / "frame.png": png, out / "truth.json": document})
     return truth
