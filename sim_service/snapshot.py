@@ -143,6 +143,9 @@ def write_atomically(path: Path, data: bytes) -> None:
 def write_all_atomically(files: dict[Path, bytes]) -> None:
     """Write several files: every one goes to a temporary file first, and only when all are
     written are they moved into place, so a failure leaves the old files (or none)."""
+    for path in files:
+        if path.is_dir():
+            raise ConfigError(f"{path}: is a folder; remove it or choose another --out")
     temps: list[tuple[str, Path]] = []
     try:
         for path, data in files.items():

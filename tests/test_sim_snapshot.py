@@ -147,6 +147,15 @@ def test_out_that_is_a_file_is_refused_and_left_alone(tmp_path: Path) -> None:
     assert out.read_text() == "keep me"
 
 
+def test_a_failed_write_leaves_the_old_files(tmp_path: Path) -> None:
+    (tmp_path / "frame.png").write_bytes(b"old frame")
+    (tmp_path / "truth.json").mkdir()  # cannot be replaced by a file
+    with pytest.raises(ConfigError, match="truth.json"):
+        run(SnapshotConfig(task=1, out=tmp_path, camera=SMALL))
+    assert (tmp_path / "frame.png").read_bytes() == b"old frame"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frame.png", "truth.json"]
+
+
 def test_contact_sheet_is_a_labelled_grid_under_the_size_limit(tmp_path: Path) -> None:
     out = tmp_path / "sheet.png"
     contact_sheet(ContactSheetConfig(out=out, tile_width=160))
