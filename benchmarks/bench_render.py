@@ -82,7 +82,7 @@ def main() -> None:
                   1000 * np.median(best), 1000 * np.percentile(best, 90)]
             table.add_row(f"{width}x{height}", "truth_only" if truth_only else "render",
                           *(f"{v:.2f}" for v in ms), "" if truth_only else goals.get((width, height), ""))
-    Console().print(table)
+    Console(width=120).print(table)
 
 
 if __name__ == "__main__":
