@@ -112,6 +112,9 @@ class ObjectBatch:
             self._place(i, self.poses[i])
         self.base_lit = _lit(self.base_lit_body, self.normals, sun)
         self.spheres = {i: m.spheres for i, m in enumerate(models) if m.spheres}
+        self._disc_rgb = {  # unhazed colour of each shading disc, per colour name
+            name: [rgb * shade if shade > 0 else 0.45 * rgb + 0.55 * 255.0 for _, _, shade in SPHERE_DISCS]
+            for name, rgb in palette.items()}
         # convex single-colour runs of faces ("pieces"), drawn as hulls when small on screen
         face_piece = np.concatenate(pieces) if pieces else np.zeros(0, np.int64)
         self.piece_f0 = np.flatnonzero(np.diff(face_piece, prepend=-1)) if len(face_piece) else face_piece
@@ -179,6 +182,10 @@ class ObjectBatch:
             water_rows = (cam.cy + cam.fy * (rel @ rot[1]) / np.maximum(rel @ rot[2], 1e-6)).tolist()
             trans = np.exp(-self.scene.appearance.haze_density_per_m * distance)[:, None]
             reflect_rgb = self.body_rgb * 0.8 * trans + self.haze_rgb * (1 - trans)
+        sun_cam = rot @ self.sun
+        light = sun_cam[:2] / (np.linalg.norm(sun_cam[:2]) + 1e-9)
+        discs = np.concatenate([scale * self.unit_circle + offset * light
+                                for scale, offset, _ in SPHERE_DISCS])
         bounds = self.bounds
         has_verts = np.array([v1 > v0 for v0, v1 in self.vert_range])
         vstarts = np.array([v0 for v0, _ in self.vert_range])[has_verts]
@@ -189,14 +196,15 @@ class ObjectBatch:
             lo[has_verts] = np.minimum.reduceat(uvi, vstarts)
             hi[has_verts] = np.maximum.reduceat(uvi, vstarts)
             any_bad[has_verts] = np.logical_or.reduceat(bad, vstarts)
+        boxes = np.hstack([lo, hi])
         out = []
         for i in np.flatnonzero(active)[np.argsort(-distance[active], kind="stable")].tolist():
-            drawn = DrawnObject(index=i, distance_m=float(distance[i]))
-            if not any_bad[i]:  # every vertex projects: their bounds enclose the silhouette
-                drawn.bbox = np.concatenate([lo[i], hi[i]]).astype(float)
+            drawn = DrawnObject(index=i, distance_m=float(distance[i]), bbox=boxes[i])
+            if any_bad[i]:  # some vertex does not project: bound the drawn polygons instead
+                drawn.bbox = np.array([np.inf, np.inf, -np.inf, -np.inf])
             if flat_obj[i] and not any_bad[i]:
                 self._hull_parts(drawn, i, piece_visible, uvi, piece_rgb)
-                self._spheres(drawn, i, rot, rel[i], colour, float(distance[i]))
+                self._spheres(drawn, i, rot, rel[i], discs, float(distance[i]))
                 if drawn.parts:
                     if colour:
                         v0, v1 = self.vert_range[i]
@@ -225,7 +233,7 @@ class ObjectBatch:
                 drawn.parts.append(DrawnPart(polys, fills))
                 if any_bad[i]:
                     drawn.extend(polys)
-            self._spheres(drawn, i, rot, rel[i], colour, float(distance[i]))
+            self._spheres(drawn, i, rot, rel[i], discs, float(distance[i]))
             if drawn.parts:
                 if colour:
                     v0, v1 = self.vert_range[i]
@@ -251,32 +259,34 @@ class ObjectBatch:
             fills = parts[rank]
             drawn.parts.append(DrawnPart([f[1][0] for f in fills], fills))
 
-    def _spheres(self, drawn: DrawnObject, i: int, rot: np.ndarray, rel: np.ndarray, colour: bool,
-                 distance: float) -> None:
+    def _spheres(self, drawn: DrawnObject, i: int, rot: np.ndarray, rel: np.ndarray,
+                 discs: np.ndarray, distance: float) -> None:
+        """Shaded discs of each sphere of object ``i``, cut at the waterline; ``discs`` are the
+        unit disc outlines (len(SPHERE_DISCS) * SPHERE_VERTICES, 2) offset towards the light."""
         cam = self.camera
+        c, s = math.cos(self.poses[i][2]), math.sin(self.poses[i][2])
         for part, centre_b, radius, name in self.spheres.get(i, ()):
-            c, s = math.cos(self.poses[i][2]), math.sin(self.poses[i][2])
-            point = np.array([c * centre_b[0] - s * centre_b[1], s * centre_b[0] + c * centre_b[1],
-                              centre_b[2]]) + rel
-            pc = rot @ point
-            if pc[2] <= cam.config.near_m + radius:
+            px = c * centre_b[0] - s * centre_b[1] + rel[0]
+            py = s * centre_b[0] + c * centre_b[1] + rel[1]
+            pz = centre_b[2] + rel[2]
+            x = rot[0, 0] * px + rot[0, 1] * py + rot[0, 2] * pz
+            y = rot[1, 0] * px + rot[1, 1] * py + rot[1, 2] * pz
+            z = rot[2, 0] * px + rot[2, 1] * py + rot[2, 2] * pz
+            if z <= cam.config.near_m + radius:
                 continue
-            u, v = cam.cx + cam.fx * pc[0] / pc[2], cam.cy + cam.fy * pc[1] / pc[2]
-            r_px = cam.fx * radius / pc[2]
-            water = rot @ np.array([point[0], point[1], rel[2]])
-            v_water = cam.cy + cam.fy * water[1] / water[2]
-            sun_cam = rot @ self.sun
-            light = sun_cam[:2] / (np.linalg.norm(sun_cam[:2]) + 1e-9)
-            fills = []
-            for scale, offset, shade in SPHERE_DISCS:
-                pts = np.array([u, v]) + r_px * (scale * self.unit_circle + offset * light)
-                pts[:, 1] = np.minimum(pts[:, 1], v_water)  # the water hides the lower cap
-                poly = np.rint(pts).astype(np.int32)
-                rgb = self.palette[name]
-                rgb = rgb * shade if shade > 0 else 0.45 * rgb + 0.55 * 255.0
-                fills.append((self.haze(rgb, distance), [poly]))
-            drawn.parts.insert(min(part, len(drawn.parts)), DrawnPart([fills[0][1][0]], fills))
-            drawn.extend([fills[0][1][0]])
+            u, v, r_px = cam.cx + cam.fx * x / z, cam.cy + cam.fy * y / z, cam.fx * radius / z
+            # the waterline under the centre: same point at the water's height
+            wy = y + rot[1, 2] * (rel[2] - pz)
+            wz = z + rot[2, 2] * (rel[2] - pz)
+            v_water = cam.cy + cam.fy * wy / wz
+            pts = discs * r_px
+            pts[:, 0] += u
+            pts[:, 1] += v
+            np.minimum(pts[:, 1], v_water, out=pts[:, 1])  # the water hides the lower cap
+            polys = np.split(np.rint(pts).astype(np.int32), len(SPHERE_DISCS))
+            fills = [(self.haze(self._disc_rgb[name][k], distance), [poly]) for k, poly in enumerate(polys)]
+            drawn.parts.insert(min(part, len(drawn.parts)), DrawnPart([polys[0]], fills))
+            drawn.extend([polys[0]])
 
     def _reflect(self, drawn: DrawnObject, water: float, colour: np.ndarray,
                  points: np.ndarray | None) -> None:
