@@ -115,6 +115,14 @@ class RecordingGrounder:
         return getattr(self._grounder, name)
 
 
+@functools.lru_cache(maxsize=64)
+def _file_label(path: Path) -> str:
+    """``sha256:<16 hex>`` of a file's bytes, or ``missing:<name>``."""
+    if not path.is_file():
+        return f"missing:{path.name}"
+    return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+
+
 def _scaled(box: Any, from_wh: tuple[int, int], to_wh: tuple[int, int]) -> BoxPx:
     sx, sy = to_wh[0] / from_wh[0], to_wh[1] / from_wh[1]
     x1, y1, x2, y2 = (float(v) for v in box)
@@ -202,6 +210,13 @@ class EpisodeRunner:
         )
         return base.model_copy(update={"backend": self.backend, **VARIANTS[variant]})
 
+    def weights_label(self, variant: str) -> str:
+        """What identifies the grounding weights: the lite crop model's sha256 prefix (hf: its ids)."""
+        config = self.grounding(variant)
+        if config.backend != "lite":
+            return f"hf:{config.hf.detector}"
+        return _file_label(Path(config.lite.weights))
+
     def grounder(self, variant: str) -> RecordingGrounder:
         if variant not in self._grounders:
             from grounding_service.pipeline import Grounder
@@ -226,10 +241,7 @@ class EpisodeRunner:
             return f"factory:{self.policy_factory}"
         from control_client.policies import checkpoint_path
 
-        path = checkpoint_path(method, seed, self.checkpoint_dir)
-        if not path.is_file():
-            return f"missing:{path.name}"
-        return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+        return _file_label(checkpoint_path(method, seed, self.checkpoint_dir))
 
     def env(self, cell: Cell, seed: int) -> tuple[Any, RecordingGrounder | None]:
         from control_client.policies import make_env

@@ -100,6 +100,7 @@ def plan(config: EvalConfig, runner: EpisodeRunner) -> tuple[dict[str, list[Job]
                     seed=seed,
                     checkpoint=runner.checkpoint_label(cell.method, seed),
                     grounding=variant_grounding,
+                    weights=runner.weights_label(cell.variant) if cell.uses_grounding else None,
                     factory=config.policy_factory,
                     env=runner.env_overrides,
                 )
