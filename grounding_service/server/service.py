@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import threading
 import time
@@ -81,6 +82,9 @@ class GroundingService:
         log.info("loading grounding backend %r", self.config.grounding.backend)
         grounder = self._factory(self.config.grounding)
         grounder.warmup()
+        # The models, modules and caches now live for the whole process: move them out of the cyclic
+        # collector's view, or every full collection rescans them (a fifth of the CPU under load).
+        gc.freeze()
         sessions = GroundingSessions(grounder, self.config.grounding.session_ttl_s, self.config.max_sessions)
         with self._lifecycle:
             if self._closed:  # the server stopped while the models loaded
