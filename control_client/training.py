@@ -95,11 +95,14 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-#: Per-method changes to a preset. Vision-Only's CNN update costs ~4x an MLP's on 2 CPU cores, so the
-#: shipped (quick) set gives it half the steps and the authors' 4 epochs per rollout; it cannot succeed
-#: beyond chance anyway, having no instruction (see the README).
+#: Per-method changes to a preset (see the README). SGNav learns from grounded, noisier z_t and gets
+#: 1.5x the steps. Vision-Only's CNN update costs ~4x an MLP's on 2 CPU cores, so it gets half the
+#: steps and the authors' 4 epochs per rollout; having no instruction, it cannot beat chance anyway.
 METHOD_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "quick": {"vision_only": {"timesteps": 50_000, "ppo": {"n_epochs": 4}}},
+    "quick": {
+        "sgnav": {"timesteps": 150_000},
+        "vision_only": {"timesteps": 50_000, "ppo": {"n_epochs": 4}},
+    },
 }
 
 
