@@ -26,6 +26,12 @@ class ProposalConfig(BaseModel):
         ("red", "orange", "yellow", "green", "magenta"),
         description="Hue families that seed proposals (blue is left out: it is the colour of water and sky)",
     )
+    outline_step_fraction: float = Field(
+        0.25,
+        gt=0.0,
+        le=1.0,
+        description="A colour region splits where its outline jumps by this share of its height",
+    )
     contrast_window_px: int = Field(
         7, ge=3, le=63, description="Local background = box blur of this side (reduced-image pixels)"
     )
@@ -49,9 +55,15 @@ class ProposalConfig(BaseModel):
         0.03, ge=0.0, le=1.0, description="Drop regions ending this far (fraction of H) above the horizon"
     )
     dedupe_iou: float = Field(
-        0.85, gt=0.0, le=1.0, description="A box this close to an earlier one is dropped"
+        0.7, gt=0.0, le=1.0, description="A box this close to an earlier one is dropped"
     )
     max_proposals: int = Field(36, ge=1, le=256, description="At most this many crops reach the model")
+    contrast_quota: int = Field(
+        12,
+        ge=0,
+        le=256,
+        description="Places among max_proposals kept for contrast regions when there are any",
+    )
 
 
 class LiteConfig(BaseModel):

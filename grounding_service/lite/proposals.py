@@ -113,6 +113,46 @@ def _regions(
     return regions
 
 
+def _column_pieces(
+    mask: np.ndarray, region: tuple[int, int, int, int], x0: int, y0: int, config: ProposalConfig
+) -> list[tuple[int, int, int, int]]:
+    """Split a region where its top or bottom outline jumps: two objects of one colour side by side.
+
+    A ball in front of a taller buoy of the same paint is one colour region, but its upper outline
+    steps where one ends and the other begins; each column run between steps is a piece.
+
+    Args:
+        mask: binary mask whose origin is at (x0, y0).
+        region: (x, y, w, h) of one outer region of ``mask``, image coordinates (reduced).
+        x0: mask origin, column.
+        y0: mask origin, row.
+        config: proposal settings (``outline_step_fraction``, ``min_area_px``).
+
+    Returns:
+        (x, y, w, h) of each piece, or [] when the outline has no step.
+    """
+    x, y, w, h = region
+    if w < 4 or h < 4:
+        return []
+    window = mask[y - y0 : y - y0 + h, x - x0 : x - x0 + w] > 0
+    filled = window.any(axis=0)
+    top = np.where(filled, window.argmax(axis=0), h)
+    bottom = np.where(filled, h - 1 - window[::-1].argmax(axis=0), -1)
+    limit = max(2.0, config.outline_step_fraction * h)
+    steps = np.flatnonzero((np.abs(np.diff(top)) >= limit) | (np.abs(np.diff(bottom)) >= limit) | ~filled[1:])
+    if len(steps) == 0:
+        return []
+    pieces = []
+    for start, stop in zip(np.r_[0, steps + 1], np.r_[steps + 1, w], strict=True):
+        columns = slice(int(start), int(stop))
+        if stop - start < 2 or not filled[columns].any():
+            continue
+        y_top, y_bottom = int(top[columns].min()), int(bottom[columns].max())
+        if (stop - start) * (y_bottom - y_top + 1) >= config.min_area_px:
+            pieces.append((x + int(start), y + y_top, int(stop - start), y_bottom - y_top + 1))
+    return pieces
+
+
 def propose(image: np.ndarray, config: ProposalConfig | None = None) -> ProposalResult:
     """Find candidate object boxes in a frame.
 
@@ -121,8 +161,8 @@ def propose(image: np.ndarray, config: ProposalConfig | None = None) -> Proposal
         config: proposal settings; defaults if None.
 
     Returns:
-        At most ``config.max_proposals`` proposals (colour seeds first, then contrast regions,
-        larger first within each) and the horizon row.
+        At most ``config.max_proposals`` proposals (colour seeds, then contrast regions, larger
+        first within each; contrast regions keep ``contrast_quota`` places) and the horizon row.
     """
     config = config or ProposalConfig()
     height, width = image.shape[:2]
@@ -147,7 +187,9 @@ def propose(image: np.ndarray, config: ProposalConfig | None = None) -> Proposal
         roi = mask[y0 : y + h + _ROI_PAD, x0 : x + w + _ROI_PAD]
         source = f"colour:{name}"
         closed = cv2.morphologyEx(roi, cv2.MORPH_CLOSE, _SEED_CLOSE)
-        seeds += [(r, source) for r in _regions(closed, config, max_area, x0, y0)]
+        for region in _regions(closed, config, max_area, x0, y0):
+            seeds.append((region, source))
+            seeds += [(piece, source) for piece in _column_pieces(closed, region, x0, y0, config)]
         # Unclosed too: neighbours of one colour that the closing joined come apart again.
         seeds += [(r, source) for r in _regions(roi, config, max_area, x0, y0)]
         # And closed wide: a hull interrupted by a differently painted section is one piece again.
@@ -181,6 +223,7 @@ def propose(image: np.ndarray, config: ProposalConfig | None = None) -> Proposal
         for (x, y, w, h), source in ordered
         if (y + h) * scale_y >= sky_limit
     ]
+    n_seeds = sum(1 for _, source in candidates if source != "contrast")
     if not candidates:
         return ProposalResult(proposals=[], horizon_y=horizon_y)
     boxes = np.array([c[0] for c in candidates])
@@ -188,12 +231,14 @@ def propose(image: np.ndarray, config: ProposalConfig | None = None) -> Proposal
     suppressed = np.zeros(len(candidates), bool)
     kept: list[int] = []
     for i in range(len(candidates)):
-        if suppressed[i]:
-            continue
-        kept.append(i)
-        if len(kept) == config.max_proposals:
-            break
-        suppressed |= duplicate[i]
+        if not suppressed[i]:
+            kept.append(i)
+            suppressed |= duplicate[i]
+    # Colour seeds first, but contrast regions (grey, white, black, blue objects) keep a quota.
+    colour = [i for i in kept if i < n_seeds]
+    contrast = [i for i in kept if i >= n_seeds]
+    n_contrast = min(len(contrast), max(config.contrast_quota, config.max_proposals - len(colour)))
+    kept = colour[: config.max_proposals - n_contrast] + contrast[:n_contrast]
     return ProposalResult(
         proposals=[Proposal(box=candidates[i][0], source=candidates[i][1]) for i in kept], horizon_y=horizon_y
     )
