@@ -24,7 +24,7 @@ class BusConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     mode: Literal["peer", "client", "router"] = "peer"
-    listen: list[str] = Field(default_factory=list, description="Endpoints to listen on, e.g. tcp/127.0.0.1:7447")
+    listen: list[str] = Field(default_factory=list, description="Endpoints to listen on (tcp/127.0.0.1:7447)")
     connect: list[str] = Field(default_factory=list, description="Endpoints to connect to")
     multicast_scouting: bool = False
     connect_timeout_ms: int = DEFAULT_CONNECT_TIMEOUT_MS

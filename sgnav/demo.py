@@ -8,13 +8,13 @@ Lite grounding backend, shipped SGNav checkpoint, no server. Writes ``trajectory
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from services.files import atomic_write_text
 
 #: Resolution of the onboard video (the policy's grounding frames are rendered separately).
 VIDEO_SIZE = (640, 480)
@@ -34,45 +34,40 @@ class DemoConfig(BaseModel):
     video: Literal["mp4", "gif"] = "mp4"
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "wb") as handle:
-        handle.write(data)
-    os.replace(tmp, path)
-
-
 def run_demo(config: DemoConfig) -> dict:
     """Run the episode, write the three outputs into ``config.out`` and return the episode record."""
     import torch
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from control_client.policies import env_config_for, load_policy
-    from control_client.sources import GroundedSource
-    from grounding_service import Grounder, GroundingConfig
+    from control_client.policies import load_policy, make_env
     from sgnav.visuals import draw_onboard_overlay, save_topdown_plot, write_video
-    from sim_service.env import HarbourEnv
     from sim_service.world import TASK_DESCRIPTIONS
 
     torch.set_num_threads(1)
     console = Console()
     description = config.description or TASK_DESCRIPTIONS[config.task]
     model = load_policy("sgnav", config.policy_seed)
-    grounder = Grounder(GroundingConfig())
-    source = GroundedSource(grounder)
-    env_config = env_config_for("sgnav", layout=config.layout, distractors=config.distractors)
-    env = HarbourEnv(env_config, target_source=source)
+    env = make_env("sgnav", config.seed, layout=config.layout, distractors=config.distractors)
+    source = env.target_source
     obs, info = env.reset(
         seed=config.seed,
-        options={"task": config.task, "description": description, "layout": config.layout, "distractors": config.distractors},
+        options={
+            "task": config.task,
+            "description": description,
+            "layout": config.layout,
+            "distractors": config.distractors,
+        },
     )
     frames: list[np.ndarray] = []
     steps: list[dict] = []
-    max_steps = env_config.max_episode_steps
+    max_steps = env.config.max_episode_steps
     with Progress(
-        TextColumn("[bold]demo[/] {task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
-        TimeElapsedColumn(), console=console,
+        TextColumn("[bold]demo[/] {task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} steps"),
+        TimeElapsedColumn(),
+        console=console,
     ) as progress:
         bar = progress.add_task(f"'{description}'", total=max_steps)
         done = False
@@ -80,7 +75,7 @@ def run_demo(config: DemoConfig) -> dict:
             action, _ = model.predict(obs, deterministic=True)
             obs, reward, terminated, truncated, info = env.step(action)
             done = terminated or truncated
-            frame, _truth = env.unwrapped.render_camera(*VIDEO_SIZE)
+            frame, _truth = env.render_camera(*VIDEO_SIZE)
             frames.append(draw_onboard_overlay(frame, source.last_result, info["z_t"], info["step"]))
             steps.append(
                 {
@@ -123,10 +118,10 @@ def run_demo(config: DemoConfig) -> dict:
     }
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    save_topdown_plot(env.unwrapped.scene, [np.asarray([s["pose"][:2] for s in steps])], out / "trajectory.png",
+    save_topdown_plot(env.scene, [np.asarray(env.trajectory)], out / "trajectory.png",
                       title=f"{description} - {outcome}")
     video_path = write_video(frames, out / f"onboard.{config.video}", fps=VIDEO_FPS)
-    _atomic_write_bytes(out / "episode.json", json.dumps(record, indent=2).encode("utf-8"))
+    atomic_write_text(out / "episode.json", json.dumps(record, indent=2))
     efficiency = record["path_efficiency"]
     console.print(
         f"outcome: [bold]{outcome}[/]  time {record['sim_time_s']:.1f} s  steps {record['steps']}  "

@@ -52,8 +52,8 @@ def load_loop_config(path: str | Path | None = None) -> LoopConfig:
 class Endpoints(BaseModel):
     """Where the processes find each other: loopback for ``sgnav up``, service names in compose."""
 
-    sim_zenoh: list[str] = Field(description="--listen for the simulator peer (empty in compose: it connects)")
-    connect_zenoh: str = Field(description="Zenoh endpoint the other processes (and, in compose, the sim) connect to")
+    sim_zenoh: list[str] = Field(description="--listen of the simulator peer (empty in compose)")
+    connect_zenoh: str = Field(description="Zenoh endpoint the other processes connect to")
     grounding_host: str = Field(description="Address the grounding server binds")
     grounding_url: str = Field(description="URL the control client posts frames to")
 

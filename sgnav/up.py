@@ -15,8 +15,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sgnav.loop import ROLES, LoopConfig, loopback_endpoints, process_commands
 from services.errors import ServiceUnavailableError
+from sgnav.loop import ROLES, LoopConfig, loopback_endpoints, process_commands
 
 #: Seconds to wait for a process to become ready (the grounding server loads and warms its models).
 READY_TIMEOUT_S = 120.0

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+
+from services.files import atomic_path
 
 #: Scene colour names -> matplotlib colours (plain English names are used across the project).
 PLOT_COLOURS = {
@@ -37,7 +37,7 @@ def save_topdown_plot(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle, Polygon
+    from matplotlib.patches import Polygon
 
     fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
     ax.set_facecolor("#cfe3f2")
@@ -53,9 +53,9 @@ def save_topdown_plot(
         ax.fill(xs, ys, facecolor=colour, edgecolor="black", linewidth=0.6, zorder=3)
         if obj.id == scene.target_id:
             centre = footprint.centroid
-            radius = obj.standoff_m + max(obj.size_m / 2.0, 0.5)
-            ax.add_patch(Circle((centre.x, centre.y), radius, fill=False, edgecolor="#0a7d0a",
-                                linewidth=2, linestyle=":", zorder=4, label="target stand-off"))
+            region_x, region_y = obj.standoff_region(0.0).exterior.xy
+            ax.plot(region_x, region_y, color="#0a7d0a", linewidth=2, linestyle=":", zorder=4,
+                    label="target stand-off")
             ax.annotate(f"target: {obj.colour} {obj.category.replace('_', ' ')}", (centre.x, centre.y),
                         xytext=(6, 6), textcoords="offset points", fontsize=8, zorder=5)
     start = scene.start_pose
@@ -72,14 +72,10 @@ def save_topdown_plot(
     ax.set_ylabel("north (m)")
     ax.set_title(title, fontsize=10)
     ax.legend(loc="lower right", fontsize=8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".png")
-    os.close(fd)
-    fig.savefig(tmp, bbox_inches="tight")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, bbox_inches="tight")
     plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return Path(path)
 
 
 def draw_onboard_overlay(frame: np.ndarray, result, z_t: Sequence[float], step: int) -> np.ndarray:
@@ -115,19 +111,16 @@ def write_video(frames: Sequence[np.ndarray], path: Path, fps: int = 10) -> Path
     import imageio.v2 as imageio
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=path.suffix)
-    os.close(fd)
-    if path.suffix == ".gif":
-        # GIFs grow fast: every second frame at half size keeps the file small.
-        imageio.mimsave(tmp, [frame[::2, ::2] for frame in frames[::2]], format="GIF",
-                        duration=2.0 / fps, loop=0)
-    else:
-        writer = imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=16)
-        try:
-            for frame in frames:
-                writer.append_data(np.ascontiguousarray(frame))
-        finally:
-            writer.close()
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        if path.suffix == ".gif":
+            # GIFs grow fast: every second frame at half size keeps the file small.
+            imageio.mimsave(tmp, [frame[::2, ::2] for frame in frames[::2]], format="GIF",
+                            duration=2.0 / fps, loop=0)
+        else:
+            writer = imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=16)
+            try:
+                for frame in frames:
+                    writer.append_data(np.ascontiguousarray(frame))
+            finally:
+                writer.close()
     return path
