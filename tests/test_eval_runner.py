@@ -6,6 +6,9 @@ a run stopped part way (``limit``) and resumed gives byte-identical tables to an
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -14,6 +17,7 @@ from services.errors import ConfigError
 from sgnav.evaluation.episodes import EpisodeStore
 from sgnav.evaluation.runner import EPISODES_DIR, EvalConfig, read_csv, run
 
+ROOT = Path(__file__).resolve().parents[1]
 SCRIPTED = "sgnav.evaluation.scripted:load"
 #: Short episodes keep the suite fast; the full protocol uses the environment's 600 steps.
 STEPS = 120
@@ -54,44 +58,157 @@ def _config(out: Path, experiments: list[str], **kw) -> EvalConfig:
 def test_killed_run_resumes_to_the_same_tables(tmp_path):
     experiments = ["exp5"]
     first = run(_config(tmp_path / "a", experiments, limit=5))
-    assert not first.complete and first.new_episodes == 5 and first.missing == 3
+    assert not first.complete and first.new_episodes == 5 and first.missing == 7
     assert not (tmp_path / "a" / "exp5.csv").exists()  # no table from a partial run
     with pytest.raises(ConfigError, match="--resume"):
         run(_config(tmp_path / "a", experiments))
     resumed = run(_config(tmp_path / "a", experiments, resume=True))
-    assert resumed.complete and resumed.new_episodes == 3
+    assert resumed.complete and resumed.new_episodes == 7
     straight = run(_config(tmp_path / "b", experiments))
-    assert straight.new_episodes == 8
+    assert straight.new_episodes == 12  # 2 tasks x 3 variants x 2 episodes
     assert (tmp_path / "a" / "exp5.csv").read_bytes() == (tmp_path / "b" / "exp5.csv").read_bytes()
     again = run(_config(tmp_path / "a", experiments, resume=True))  # nothing left to run
     assert again.new_episodes == 0
 
+    # A real kill: SIGKILL a `sgnav eval` process once it has written two episodes, then resume.
+    killed = tmp_path / "c"
+    command = [
+        sys.executable,
+        "-m",
+        "sgnav.cli",
+        "eval",
+        "--experiment",
+        "5",
+        "--episodes",
+        "2",
+        "--seeds",
+        "0",
+        "--out",
+        str(killed),
+        "--policy-factory",
+        SCRIPTED,
+        "--max-episode-steps",
+        str(STEPS),
+        "--no-plots",
+        "--no-gallery",
+        "--no-progress",
+    ]
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    store = EpisodeStore(killed / EPISODES_DIR)
+    deadline = time.monotonic() + 120
+    while store.count() < 2 and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)  # polling the store for the condition, not sleeping to synchronise
+    process.kill()
+    _, stderr = process.communicate(timeout=30)
+    written = store.count()
+    assert 2 <= written < 12, stderr.decode()[-2000:]
+    resumed_after_kill = run(_config(killed, experiments, resume=True))
+    assert resumed_after_kill.complete and resumed_after_kill.new_episodes == 12 - written
+    assert (killed / "exp5.csv").read_bytes() == (tmp_path / "b" / "exp5.csv").read_bytes()
+
 
 @pytest.mark.slow
-def test_reduced_run_outputs_shape_and_ranges(tmp_path):
-    out = tmp_path / "run"
-    result = run(_config(out, ["exp1", "exp3", "exp5"], plots=True, gallery=True))
-    assert result.complete
+def test_reduced_run_of_all_experiments_through_the_cli(tmp_path):
+    from typer.testing import CliRunner
+
+    from sgnav.cli import build_app
+
+    out, docs = tmp_path / "run", tmp_path / "docs"
+    args = [
+        "eval",
+        "--experiment",
+        "all",
+        "--episodes",
+        "2",
+        "--seeds",
+        "0",
+        "--out",
+        str(out),
+        "--policy-factory",
+        SCRIPTED,
+        "--max-episode-steps",
+        str(STEPS),
+        "--runtime-frames",
+        "10",
+        "--docs",
+        str(docs),
+        "--no-progress",
+    ]
+    result = CliRunner().invoke(build_app(), args)
+    assert result.exit_code == 0, result.output + repr(result.exception)
     store = EpisodeStore(out / EPISODES_DIR)
-    # exp1: 12 cells, exp3: 3, exp5: 6 of which 2 are exp1's SGNav cells -> 19 cells x 2 episodes
-    assert store.count() == 38
-    exp1 = read_csv(out / "exp1.csv")
-    assert {(r.task, r.method) for r in exp1 if r.metric == "SR"} == {
+    # unique cells: exp1 12, exp2 12 (its 'seen' cells are exp1's), exp3 3, exp4 12 (layout A is
+    # exp1's task 1), exp5 4 (full SGNav is exp1's) -> 43 cells x 2 episodes
+    assert store.count() == 86
+    rows = {name: read_csv(out / f"{name}.csv") for name in ("exp1", "exp2", "exp3", "exp4", "exp5")}
+    assert {(r.task, r.method) for r in rows["exp1"] if r.metric == "SR"} == {
         (t, m) for t in "123" for m in ("sgnav", "oracle_ppo", "no_target_ppo", "vision_only_ppo")
     }
-    assert not [r for r in exp1 if r.metric in ("STA", "WTR") and r.method != "sgnav"]
-    exp3 = read_csv(out / "exp3.csv")
-    assert {r.metric for r in exp3} >= {"CTR", "DRR_colour", "DRR_shape", "DRR_semantic", "WTR", "ColR"}
-    for rows in result.rows.values():
-        for row in rows:
+    assert not [r for r in rows["exp1"] if r.metric in ("STA", "WTR") and r.method != "sgnav"]
+    assert {(r.task, r.setting) for r in rows["exp2"] if r.metric == "SR"} == {
+        (t, k) for t in ("1", "2", "3", "all") for k in ("seen", "synonym", "attribute", "context", "long")
+    }
+    assert {r.metric for r in rows["exp3"]} >= {
+        "CTR",
+        "DRR_colour",
+        "DRR_shape",
+        "DRR_semantic",
+        "WTR",
+        "ColR",
+    }
+    assert {r.setting for r in rows["exp4"]} == {"layoutA", "layoutB", "layoutC", "layoutD"}
+    assert {r.method for r in rows["exp5"]} == {
+        "sgnav",
+        "sgnav_no_filtering",
+        "sgnav_no_semantic_consistency",
+    }
+    for table in rows.values():
+        for row in table:
             low, high = RANGES[row.metric]
             assert low <= row.mean <= high, row
             assert row.std is None and row.n >= 1  # one seed: no std
-    sr = {r.n for r in exp1 if r.metric == "SR"}
-    assert sr == {2}
-    markdown = (out / "results.md").read_text()
+    assert {r.n for r in rows["exp1"] if r.metric == "SR"} == {2}
+    runtime = read_csv(out / "runtime.csv")
+    per_refresh = {r.method: r for r in runtime if r.setting == "per_refresh_ms" and r.metric == "time_ms"}
+    assert {"detection", "filtering", "verification", "policy", "total"} <= set(per_refresh)
+    assert all(r.n == 20 and r.mean >= 0 for r in per_refresh.values())  # 10 frames of Tasks 1 and 3
+    assert per_refresh["total"].mean >= per_refresh["detection"].mean
+    markdown = (docs / "results.md").read_text()
     assert "## Experiment 1" in markdown and "reduced run" in markdown and "| 97.0 ± 1.2 |" in markdown
-    assert (out / "plots" / "exp1_sr.png").stat().st_size > 1000
-    assert (out / "plots" / "exp1_trajectories.png").is_file()
-    gallery = list((out / "gallery").glob("*.png"))
-    assert gallery, "at least one outcome must have a gallery frame"
+    assert "## Runtime" in markdown and "## Grounding gallery" in markdown
+    for image in (
+        "exp1_sr.png",
+        "exp1_trajectories.png",
+        "exp2_instructions.png",
+        "exp4_trajectories.png",
+        "exp5_sr.png",
+    ):
+        assert (docs / "images" / "results" / "plots" / image).stat().st_size > 1000
+        assert f"images/results/plots/{image}" in markdown
+    assert list((docs / "images" / "results" / "gallery").glob("*.png"))
+
+
+@pytest.mark.slow
+def test_reduced_exp1_with_the_shipped_checkpoints(tmp_path):
+    from control_client.methods import METHODS
+    from control_client.policies import checkpoint_path
+
+    missing = [m for m in METHODS if not checkpoint_path(m, 0).is_file()]
+    if missing:
+        pytest.skip(f"no shipped seed-0 checkpoints for {missing} (control_client/checkpoints)")
+    result = run(_config(tmp_path, ["exp1"], policy_factory="control_client.policies:load_policy"))
+    assert result.complete
+    rows = result.rows["exp1"]
+    assert {r.method for r in rows if r.metric == "SR"} == {
+        "sgnav",
+        "oracle_ppo",
+        "no_target_ppo",
+        "vision_only_ppo",
+    }
+    for row in rows:
+        low, high = RANGES[row.metric]
+        assert low <= row.mean <= high, row
+    record = EpisodeStore(tmp_path / EPISODES_DIR).read(
+        next(p.parent.name for p in (tmp_path / EPISODES_DIR).glob("sgnav-t1-*/*.json")), 0, 0
+    )
+    assert record.checkpoint.startswith("sha256:")  # the episode names the policy file it ran
