@@ -152,6 +152,15 @@ def render_markdown(
     ]
     if meta.get("reduced"):
         lines.append(f"- **reduced run**: {meta['reduced']}")
+    timed, seconds = meta.get("episodes_timed", 0), meta.get("episode_seconds", 0.0)
+    if timed and meta.get("full_protocol_episodes"):
+        pace = seconds / timed
+        full = meta["full_protocol_episodes"]
+        lines.append(
+            f"- pace: {pace:.2f} s wall per episode with {config.get('workers')} worker(s) "
+            f"({meta.get('episodes')} distinct episodes in this run); the full protocol (Exp 1-5, 100 "
+            f"episodes, 3 seeds) has {full} distinct episodes: about {full * pace / 3600:.1f} h at this pace"
+        )
     lines += ["", DEFINITIONS]
     for name in [*EXPERIMENTS, "runtime"]:
         if name not in rows:

@@ -260,11 +260,12 @@ def run(config: EvalConfig, runner: EpisodeRunner | None = None, command: str | 
     if not config.resume:
         (config.out / WALL_TIME_FILE).unlink(missing_ok=True)
     pending = [job for job in jobs if not store.has(job.folder, job.seed, job.index)]
+    new = 0
     try:
         new = execute(config, pending, store, runner) if pending else 0
     finally:  # a run stopped by limit, error or Ctrl-C still counts its time
         counted = time.monotonic() - started
-        _add_wall_time(config, counted)
+        _add_wall_time(config, counted, episodes=new)
     missing = len(pending) - new
     rows: dict[str, list[Row]] = {}
     if missing == 0:
@@ -278,7 +279,10 @@ def run(config: EvalConfig, runner: EpisodeRunner | None = None, command: str | 
             write_csv(config.out / "runtime.csv", rows["runtime"])
     result = RunResult(rows, missing == 0, new, missing, config.out)
     if missing == 0:
-        _write_meta(config, result, command, _add_wall_time(config, time.monotonic() - started - counted))
+        totals = _add_wall_time(config, time.monotonic() - started - counted)
+        protocol = {"episodes": FULL_EPISODES, "seeds": FULL_SEEDS, "experiments": list(EXPERIMENTS)}
+        full = len(plan(config.model_copy(update=protocol), runner)[1])
+        _write_meta(config, result, command, totals, len(jobs), full)
         from sgnav.evaluation.report import write_outputs
 
         write_outputs(config, result, store, per_experiment, runner)
@@ -336,22 +340,34 @@ def _commit() -> str:
 WALL_TIME_FILE = "wall_time.json"
 
 
-def _add_wall_time(config: EvalConfig, seconds: float) -> float:
-    """Add ``seconds`` to the run's wall time (a fresh run starts from zero); return the total."""
+def _add_wall_time(config: EvalConfig, seconds: float, episodes: int = 0) -> dict[str, float]:
+    """Add ``seconds`` (of which running ``episodes`` new episodes, if any) to the run's totals; a
+    fresh run starts from zero. Returns ``{"seconds", "episode_seconds", "episodes"}``."""
     import os
 
     path = config.out / WALL_TIME_FILE
-    total = seconds
+    totals = {"seconds": 0.0, "episode_seconds": 0.0, "episodes": 0.0}
     if path.is_file():
-        total += float(json.loads(path.read_text(encoding="utf-8")).get("seconds", 0.0))
+        totals.update(json.loads(path.read_text(encoding="utf-8")))
+    totals["seconds"] += seconds
+    if episodes:
+        totals["episode_seconds"] += seconds
+        totals["episodes"] += episodes
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{WALL_TIME_FILE}.tmp")
-    tmp.write_text(json.dumps({"seconds": total}), encoding="utf-8")
+    tmp.write_text(json.dumps(totals), encoding="utf-8")
     os.replace(tmp, path)
-    return total
+    return totals
 
 
-def _write_meta(config: EvalConfig, result: RunResult, command: str | None, wall_time_s: float) -> None:
+def _write_meta(
+    config: EvalConfig,
+    result: RunResult,
+    command: str | None,
+    totals: dict[str, float],
+    episodes: int,
+    full_protocol_episodes: int,
+) -> None:
     import datetime
     import os
 
@@ -362,7 +378,11 @@ def _write_meta(config: EvalConfig, result: RunResult, command: str | None, wall
         "command": command or "sgnav eval",
         "commit": _commit(),
         "finished": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "wall_time_s": wall_time_s,
+        "wall_time_s": totals["seconds"],
+        "episodes": episodes,
+        "episodes_timed": int(totals["episodes"]),
+        "episode_seconds": totals["episode_seconds"],
+        "full_protocol_episodes": full_protocol_episodes,
         "reduced": reductions(config),
     }
     tmp = path.with_name(".run.json.tmp")
