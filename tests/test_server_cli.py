@@ -14,7 +14,6 @@ from grounding_service.server.settings import ServerConfig
 from grounding_service.server_cli import TOKEN_ENV, build_server_config, resolve_token
 from grounding_service.stream_cli import build_stream_config
 from services.errors import ConfigError, ServiceUnavailableError
-from tests.conftest import SGNAV_EXE
 from tests.grounding_synth import SynthBackend
 
 
@@ -113,10 +112,14 @@ def test_a_busy_port_is_a_clean_error():
         (["ground", "stream", "--instance", "a/b"], "instance"),
     ],
 )
-def test_cli_refuses_bad_flags_with_one_line(argv, needle):
-    done = subprocess.run([SGNAV_EXE, *argv], capture_output=True, text=True, timeout=60)
-    assert done.returncode == 2, done.stderr
-    assert needle in done.stderr and "Traceback" not in done.stderr
+def test_cli_refuses_bad_flags_with_one_line(argv, needle, capsys):
+    from sgnav.cli import main
+
+    with pytest.raises(SystemExit) as exited:
+        main(argv)
+    stderr = capsys.readouterr().err
+    assert exited.value.code == 2, stderr
+    assert needle in stderr and "Traceback" not in stderr
 
 
 def test_help_does_not_import_heavy_libraries():

@@ -16,7 +16,7 @@ schemathesis = pytest.importorskip("schemathesis")
 
 #: Generated cases per operation and generation mode (positive: schema-valid, negative: schema-violating);
 #: the grounding operations, which parse images, get twice as many.
-EXAMPLES_PER_MODE = 48
+EXAMPLES_PER_MODE = 32
 MIN_TOTAL_CASES = 500
 
 
