@@ -26,8 +26,9 @@ MAX_IMAGE_PIXELS = 4096 * 4096
 MAX_IMAGE_SIDE = 8192
 #: Frames in one ``POST /ground/batch`` call.
 MAX_BATCH_ITEMS = 16
-#: Model calls running at once (threads); further admitted requests wait in a bounded queue.
-MAX_CONCURRENCY = 4
+#: Model calls running at once (threads); further admitted requests wait in a bounded queue. One per
+#: core of the 2-core target: the pipeline's Python parts share the GIL, so more threads only contend.
+MAX_CONCURRENCY = 2
 #: Requests allowed to wait for a model slot; beyond that the server answers 503 with Retry-After.
 MAX_QUEUE = 64
 #: Seconds a client should wait after a 503 before retrying (the Retry-After header).
