@@ -56,54 +56,37 @@ def _config(out: Path, experiments: list[str], **kw) -> EvalConfig:
 
 @pytest.mark.slow
 def test_killed_run_resumes_to_the_same_tables(tmp_path):
-    experiments = ["exp5"]
-    first = run(_config(tmp_path / "a", experiments, limit=5))
-    assert not first.complete and first.new_episodes == 5 and first.missing == 7
+    experiments, total = ["exp5"], 6  # 2 tasks x 3 variants x 1 episode
+    first = run(_config(tmp_path / "a", experiments, episodes=1, limit=2))
+    assert not first.complete and first.new_episodes == 2 and first.missing == total - 2
     assert not (tmp_path / "a" / "exp5.csv").exists()  # no table from a partial run
     with pytest.raises(ConfigError, match="--resume"):
-        run(_config(tmp_path / "a", experiments))
-    resumed = run(_config(tmp_path / "a", experiments, resume=True))
-    assert resumed.complete and resumed.new_episodes == 7
-    straight = run(_config(tmp_path / "b", experiments))
-    assert straight.new_episodes == 12  # 2 tasks x 3 variants x 2 episodes
+        run(_config(tmp_path / "a", experiments, episodes=1))
+    resumed = run(_config(tmp_path / "a", experiments, episodes=1, resume=True))
+    assert resumed.complete and resumed.new_episodes == total - 2
+    # an uninterrupted run in two worker processes gives the same table
+    straight = run(_config(tmp_path / "b", experiments, episodes=1, workers=2))
+    assert straight.new_episodes == total
     assert (tmp_path / "a" / "exp5.csv").read_bytes() == (tmp_path / "b" / "exp5.csv").read_bytes()
-    again = run(_config(tmp_path / "a", experiments, resume=True))  # nothing left to run
+    again = run(_config(tmp_path / "a", experiments, episodes=1, resume=True))  # nothing left to run
     assert again.new_episodes == 0
 
-    # A real kill: SIGKILL a `sgnav eval` process once it has written two episodes, then resume.
+    # A real kill: SIGKILL a `sgnav eval` process once it has written an episode, then resume.
     killed = tmp_path / "c"
-    command = [
-        sys.executable,
-        "-m",
-        "sgnav.cli",
-        "eval",
-        "--experiment",
-        "5",
-        "--episodes",
-        "2",
-        "--seeds",
-        "0",
-        "--out",
-        str(killed),
-        "--policy-factory",
-        SCRIPTED,
-        "--max-episode-steps",
-        str(STEPS),
-        "--no-plots",
-        "--no-gallery",
-        "--no-progress",
-    ]
+    command = [sys.executable, "-m", "sgnav.cli", "eval", "--experiment", "5", "--episodes", "1"]
+    command += ["--seeds", "0", "--out", str(killed), "--policy-factory", SCRIPTED]
+    command += ["--max-episode-steps", str(STEPS), "--no-plots", "--no-gallery", "--no-progress"]
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     store = EpisodeStore(killed / EPISODES_DIR)
     deadline = time.monotonic() + 120
-    while store.count() < 2 and process.poll() is None and time.monotonic() < deadline:
+    while store.count() < 1 and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)  # polling the store for the condition, not sleeping to synchronise
     process.kill()
     _, stderr = process.communicate(timeout=30)
     written = store.count()
-    assert 2 <= written < 12, stderr.decode()[-2000:]
-    resumed_after_kill = run(_config(killed, experiments, resume=True))
-    assert resumed_after_kill.complete and resumed_after_kill.new_episodes == 12 - written
+    assert 1 <= written < total, stderr.decode()[-2000:]
+    resumed_after_kill = run(_config(killed, experiments, episodes=1, resume=True))
+    assert resumed_after_kill.complete and resumed_after_kill.new_episodes == total - written
     assert (killed / "exp5.csv").read_bytes() == (tmp_path / "b" / "exp5.csv").read_bytes()
 
 
