@@ -48,14 +48,20 @@ def choose(records: Iterable[EpisodeRecord]) -> dict[str, EpisodeRecord]:
 
 
 def _frame_index(record: EpisodeRecord, outcome: str) -> int:
-    """Which refresh to show: the most confident one for a success, the last for a failure."""
+    """Which refresh to show: for a success the most confident one; for a wrong target the last one
+    that grounded the object reached; for other failures the last one that grounded anything (else
+    the last refresh)."""
     refreshes = record.refreshes
     if not refreshes:
         return 0
     if outcome == "success":
         scored = [(r.score or -1.0, i) for i, r in enumerate(refreshes)]
         return max(scored)[1]
-    return len(refreshes) - 1
+    grounded = [i for i, r in enumerate(refreshes) if r.grounded_box is not None]
+    if outcome == "wrong_target":
+        wrong = [i for i in grounded if refreshes[i].matched_id == record.wrong_target_id]
+        grounded = wrong or grounded
+    return grounded[-1] if grounded else len(refreshes) - 1
 
 
 def draw(frame: np.ndarray, refresh: RefreshRecord | None, result: Any, target_id: str) -> np.ndarray:
@@ -149,7 +155,8 @@ def build(
         step, frame, result = replay.frames[which]
         refresh = next((r for r in replay.record.refreshes if r.step == step), None)
         path = out_dir / f"{outcome}.png"
-        caption = f"{outcome} | task {record.task} | step {step} | '{record.description}'"
+        reached = f" {record.wrong_target_id}" if record.wrong_target_id else ""
+        caption = f"{outcome}{reached} | task {record.task} | step {step} | '{record.description}'"
         _write_png(path, captioned(draw(frame, refresh, result, record.target_id), caption))
         items.append(GalleryItem(outcome, path, record.key, record.description, step, matches))
     return items
