@@ -144,3 +144,61 @@ def test_cli_rejects_bad_arguments_with_one_line(tmp_path):
     result = runner.invoke(build_app(), ["eval", "--backend", "gpu", "--out", str(tmp_path)])
     assert result.exit_code != 0 and "backend" in str(result.exception)
     assert not any(tmp_path.iterdir())
+
+
+def test_gallery_chooses_one_episode_per_outcome_and_draws_boxes():
+    import numpy as np
+
+    from services.contract import GroundingResult, ImageSize, PromptsOut, TargetOut
+    from sgnav.evaluation import gallery
+    from sgnav.evaluation.episodes import RefreshRecord
+
+    def record(outcome, seed, index, method="sgnav"):
+        return EpisodeRecord(
+            key=f"c/{index}",
+            experiment_cell="c",
+            method=method,
+            task=1,
+            description="d",
+            policy_seed=seed,
+            episode_index=index,
+            episode_seed=index,
+            target_id="T",
+            outcome=outcome,
+            steps=10,
+            completion_time_s=1.0,
+            path_length_m=1.0,
+        )
+
+    records = [
+        record("timeout", 1, 0),
+        record("success", 0, 5),
+        record("success", 0, 2),
+        record("collision", 0, 1, method="oracle"),
+    ]
+    chosen = gallery.choose(records)
+    assert list(chosen) == ["success", "timeout"] and chosen["success"].episode_index == 2
+
+    frame = np.zeros((24, 32, 3), np.uint8)
+    result = GroundingResult(
+        description="d",
+        target=TargetOut(box=[4, 4, 20, 16], score=0.9, phrase="buoy"),
+        z_t=[1, 0.4, 0.4, 0.5, 0.5, 0.25, 0.9, 0],
+        candidates=[],
+        prompts=PromptsOut(positive=["buoy"], negative=[]),
+        timings_ms={},
+        image=ImageSize(width=32, height=24),
+    )
+    refresh = RefreshRecord(
+        step=0,
+        grounded_box=(4, 4, 20, 16),
+        target_box=(4, 4, 20, 16),
+        target_visible_fraction=1.0,
+        matched_id="T",
+    )
+    drawn = gallery.draw(frame, refresh, result, "T")
+    assert drawn[16, 10].tolist() == [0, 200, 0]  # green box edge: the instructed target
+    wrong = gallery.draw(frame, refresh.model_copy(update={"matched_id": "D"}), result, "T")
+    assert wrong[16, 10].tolist() == [230, 30, 30]
+    big = gallery.captioned(drawn, "success")
+    assert big.shape == (24 * gallery.SCALE + gallery.CAPTION_PX, 32 * gallery.SCALE, 3)
