@@ -96,11 +96,11 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 
 #: Per-method changes to a preset (see the README). SGNav learns from grounded, noisier z_t and gets
-#: 1.5x the steps. Vision-Only's CNN update costs ~4x an MLP's on 2 CPU cores, so it gets half the
+#: 2x the steps. Vision-Only's CNN update costs ~4x an MLP's on 2 CPU cores, so it gets half the
 #: steps and the authors' 4 epochs per rollout; having no instruction, it cannot beat chance anyway.
 METHOD_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "quick": {
-        "sgnav": {"timesteps": 150_000},
+        "sgnav": {"timesteps": 200_000},
         "vision_only": {"timesteps": 50_000, "ppo": {"n_epochs": 4}},
     },
 }

@@ -104,7 +104,7 @@ def test_config_errors_name_the_field(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="method 'bogus'"):
         build_config("quick", method="bogus")
     assert build_config("quick", method="oracle").timesteps == 100_000
-    assert build_config("quick", method="sgnav").timesteps == 150_000
+    assert build_config("quick", method="sgnav").timesteps == 200_000
     vision = build_config("quick", method="vision_only")
     assert (vision.timesteps, vision.ppo.n_epochs) == (50_000, 4)
     paper = build_config("paper")
