@@ -77,7 +77,7 @@ def _figures(
         if name in rows:
             plots.rate_bars(
                 rows[name],
-                paper,
+                tables.with_layout_a(paper) if name == "exp4" else paper,
                 name,
                 metric,
                 groups,
@@ -167,6 +167,11 @@ def render_markdown(
             continue
         title = EXPERIMENTS[name].title if name in EXPERIMENTS else "Runtime (Table 3)"
         lines += [f"## {title}", "", tables.BUILDERS[name](rows[name], paper), ""]
+        if name == "exp4":
+            lines += [
+                "Layout A rows: the paper's Table 11 has none; their paper column is Table 8 (Task 1).",
+                "",
+            ]
         if name == "runtime":
             lines += [
                 f"Backend `{config.get('backend')}`, {config.get('runtime_frames')} refresh frames each of "

@@ -135,7 +135,19 @@ def exp3(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
     return _grid("exp3", rows, paper, specs, EXPERIMENTS["exp3"].metrics, ["Task"])
 
 
+def with_layout_a(paper: dict[PaperKey, PaperValue]) -> dict[PaperKey, PaperValue]:
+    """The paper's figures with Exp-4 Layout A (training layout, not in Table 11) taken from Table 8's
+    Task 1, the same setting."""
+    out = dict(paper)
+    for (exp, task, setting, method, metric), value in paper.items():
+        if exp == "exp1" and task == "1" and setting == "layoutA":
+            out.setdefault(("exp4", "1", "layoutA", method, metric), value)
+    return out
+
+
 def exp4(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
+    """Table 11, with Layout A rows whose paper column is Table 8's Task 1."""
+    paper = with_layout_a(paper)
     specs = [
         ([METHOD_LABELS[m], f"Layout {layout}"], "1", f"layout{layout}", m)
         for m in BASELINES
