@@ -114,6 +114,11 @@ class Thresholds(_Strict):
             names the most salient X. Size words replace this rule with their own.
         peer_margin: Size and position words ("largest", "leftmost") choose among the verified
             candidates within this similarity of the best (the same kind of object).
+        fragment_containment: A verified box with at least this share of its area inside a larger
+            verified box that matches within ``peer_margin`` is a fragment of that object (a hull
+            without its superstructure) and gives way to the enclosing box ...
+        fragment_score_margin: ... provided the enclosing box's detector score is within this of
+            the fragment's (a box around two neighbours scores lower and swallows neither).
         conflict_score_ratio: A distractor box enters d_i only when its detector score is at least
             this times the candidate's (0: every distractor box counts, the paper's literal rule).
         geometry: Plausible box shapes per category, parent and "unknown".
@@ -129,6 +134,8 @@ class Thresholds(_Strict):
     beta: float = Field(2.0, ge=0.0)
     tie_margin: float = Field(0.03, ge=0.0, le=2.0)
     peer_margin: float = Field(0.15, ge=0.0, le=2.0)
+    fragment_containment: float = Field(0.8, gt=0.0, le=1.0)
+    fragment_score_margin: float = Field(0.1, ge=0.0, le=1.0)
     conflict_score_ratio: float = Field(1.0, ge=0.0)
     geometry: dict[str, GeometryLimits] = Field(default_factory=_default_geometry)
     colours: dict[str, ColourRange] = Field(default_factory=_default_colours)

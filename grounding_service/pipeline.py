@@ -227,7 +227,7 @@ class Grounder:
         chosen = select_target(
             pixels,
             candidates,
-            prompt_set.positive,
+            prompt_set.verification,
             self.backend,
             spec,
             self.thresholds,

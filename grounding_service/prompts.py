@@ -12,7 +12,8 @@ distractor vocabulary plus every scene category in other colours, and drops targ
   embeddings barely separate colours.
 
 The instruction's own negated objects are always added (except a size-only contrast such as "instead
-of the small one", which the size rule of verification resolves).
+of the small one", which the size rule of verification resolves). Verification maximises over the
+target-equivalent part of P+ only (``PromptSet.verification``), see :func:`equivalent_prompts`.
 """
 
 from __future__ import annotations
@@ -54,6 +55,8 @@ class PromptSet:
         spec: The parsed description.
         positive: P+(g), original wording first.
         negative: P-(g); empty means the distractor-conflict term is skipped.
+        verify: The prompts of P+ that name the target's own category (the original wording and
+            its equivalents, not generalisations such as "yellow boat" for a patrol boat).
         excluded: ``(term, reason)`` for each vocabulary term dropped from P-: reason is "synonym"
             (same category), "parent" (parent/child category) or "embedding" (cosine >= tau_excl).
     """
@@ -62,6 +65,12 @@ class PromptSet:
     positive: tuple[str, ...]
     negative: tuple[str, ...]
     excluded: tuple[tuple[str, str], ...] = ()
+    verify: tuple[str, ...] = ()
+
+    @property
+    def verification(self) -> tuple[str, ...]:
+        """The prompts s_i maximises over: the target-equivalent part of P+ (all of P+ if none)."""
+        return self.verify or self.positive
 
 
 def _clean(text: str) -> str:
@@ -82,6 +91,22 @@ def positive_prompts(spec: TargetSpec) -> tuple[str, ...]:
             if colour or spec.category is None or parse_phrase(phrase).category == spec.category:
                 out.append(phrase)
     return tuple(dict.fromkeys(p for p in (_clean(p) for p in out) if p))
+
+
+def equivalent_prompts(spec: TargetSpec, positive: tuple[str, ...]) -> tuple[str, ...]:
+    """The prompts of P+ that name the target itself: same category (or none named) and colour.
+
+    Generalising templates ("yellow boat" for a yellow patrol boat, "floating magenta object" for a
+    magenta floating marker) help detection recall, but in the verifier's max over prompts they
+    would let a sibling category (a yellow tugboat, a magenta buoy) match as well as the target.
+    """
+    out = []
+    for i, phrase in enumerate(positive):
+        p = parse_phrase(phrase)
+        same_category = p.category == spec.category or (i == 0 and p.category is None)
+        if same_category and p.colour in (None, spec.colour):
+            out.append(phrase)
+    return tuple(out)
 
 
 def _candidate_terms(spec: TargetSpec) -> list[str]:
@@ -192,7 +217,13 @@ class PromptBuilder:
                 keep.append(phrase)
         order = {t: i for i, t in enumerate(_candidate_terms(spec))}
         negative = sorted(dict.fromkeys(keep), key=lambda t: order.get(t, len(order)))
-        return PromptSet(spec=spec, positive=positive, negative=tuple(negative), excluded=tuple(excluded))
+        return PromptSet(
+            spec=spec,
+            positive=positive,
+            negative=tuple(negative),
+            excluded=tuple(excluded),
+            verify=equivalent_prompts(spec, positive),
+        )
 
     def _embed(self, texts: list[str]) -> np.ndarray:
         with self._lock:

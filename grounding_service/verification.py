@@ -7,13 +7,17 @@ that match about as well as the best (``peer_margin``): by apparent physical siz
 divided by the box bottom's depth below the horizon (on a flat sea, an object's distance is
 inversely proportional to that depth, so the ratio is its height over the camera height), or by
 position. Without such words, candidates within ``tie_margin`` of the best are an even match and
-the most prominent one wins ("the buoy" names the most salient buoy).
+the most prominent one wins ("the buoy" names the most salient buoy). Before choosing, a verified
+box lying mostly inside a larger verified box that matches about as well is treated as a fragment
+of that object and dropped.
 
 With ``semantic_verification`` off (Exp. 5 ablation) the highest detector score survivor is taken;
 size and position words still apply.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -23,21 +27,69 @@ from grounding_service.filtering import Candidate
 from grounding_service.parse import TargetSpec
 from grounding_service.vocabulary import SPATIAL_ATTRIBUTES
 
-#: The horizon-depth denominator never drops below this fraction of the image height (objects
-#: right at the horizon would otherwise get unbounded apparent size).
-_MIN_DEPTH_FRACTION = 0.02
+#: The horizon-depth denominator never drops below this fraction of the image height: below it, a
+#: few pixels of box-bottom error dominate the depth, so the cue falls back to plain apparent size.
+_MIN_DEPTH_FRACTION = 0.05
+#: Sizes within about this relative difference are equal and fall back to box area.
+_SIZE_TIE = 0.02
 
 
 def apparent_size(box: tuple[float, float, float, float], horizon: float | None, image_height: int) -> float:
-    """Size cue normalised by distance: box height / depth of its bottom below the horizon.
+    """Size cue normalised by distance: box height / depth of the box bottom below the horizon.
 
-    Without a horizon estimate, the plain box height in pixels.
+    Height, not width: a vessel's width depends on its heading, and a box around two neighbours
+    is wider but hardly taller. Without a horizon estimate, the plain box height in pixels.
     """
     height = max(0.0, box[3] - box[1])
     if horizon is None:
         return height
     depth = max(box[3] - horizon, _MIN_DEPTH_FRACTION * image_height)
     return height / depth
+
+
+def _size_key(box: tuple[float, float, float, float], horizon: float | None, image_height: int) -> tuple:
+    """Size order: the distance-normalised height (to 2 %), then the box area (whole over part)."""
+    cue = apparent_size(box, horizon, image_height)
+    return (round(math.log(max(cue, 1e-9)) / _SIZE_TIE), _area(box))
+
+
+def _area(box: tuple[float, float, float, float]) -> float:
+    return max(0.0, box[2] - box[0]) * max(0.0, box[3] - box[1])
+
+
+def _inside_share(
+    inner: tuple[float, float, float, float], outer: tuple[float, float, float, float]
+) -> float:
+    """Share of ``inner``'s area that lies inside ``outer``."""
+    ix = max(0.0, min(inner[2], outer[2]) - max(inner[0], outer[0]))
+    iy = max(0.0, min(inner[3], outer[3]) - max(inner[1], outer[1]))
+    area = _area(inner)
+    return ix * iy / area if area > 0 else 0.0
+
+
+def absorb_fragments(verified: list[Candidate], thresholds: Thresholds) -> list[Candidate]:
+    """Drop verified boxes that are fragments of a larger verified box rated about as well.
+
+    Detectors often return part of an object (a hull, a mast) beside the whole, and a saturating
+    verifier scores both alike. A box with ``fragment_containment`` of its area inside a larger
+    verified box gives way to it when the larger box's similarity is within ``peer_margin`` and its
+    detector score within ``fragment_score_margin``: the detector's score reflects box quality, so
+    a box around two neighbouring objects (scored lower) does not swallow one of them.
+    """
+    kept = []
+    for c in verified:
+        s_c = c.similarity or 0.0
+        hosted = any(
+            o is not c
+            and _area(o.box) > _area(c.box)
+            and (o.similarity or 0.0) >= s_c - thresholds.peer_margin
+            and o.det_score >= c.det_score - thresholds.fragment_score_margin
+            and _inside_share(c.box, o.box) >= thresholds.fragment_containment
+            for o in verified
+        )
+        if not hosted:
+            kept.append(c)
+    return kept or verified
 
 
 def _position_key(attribute: str, box: tuple[float, float, float, float], width: int) -> float:
@@ -62,8 +114,9 @@ def _choose(
     """Pick one of ``peers`` by the description's size or position words (else prominence or first)."""
     width, height = image_size
     if spec.size is not None:
-        sign = -1.0 if spec.size == "large" else 1.0
-        chosen = min(peers, key=lambda c: sign * apparent_size(c.box, horizon, height))
+        keys = {id(c): _size_key(c.box, horizon, height) for c in peers}
+        pick = max if spec.size == "large" else min
+        chosen = pick(peers, key=lambda c: keys[id(c)])
         for c in peers:
             if c is not chosen:
                 c.rejected_by = "size"
@@ -72,7 +125,7 @@ def _choose(
     if spatial:
         return min(peers, key=lambda c: _position_key(spatial[0], c.box, width))
     if prominence:
-        return max(peers, key=lambda c: apparent_size(c.box, horizon, height))
+        return max(peers, key=lambda c: _size_key(c.box, horizon, height))
     return peers[0]
 
 
@@ -126,6 +179,7 @@ def select_target(
             cand.rejected_by = "semantic"
     if not verified:
         return None
+    verified = absorb_fragments(verified, thresholds)
     verified.sort(key=lambda c: -(c.similarity or 0.0))
     best = verified[0].similarity or 0.0
     worded = spec.size is not None or any(a in SPATIAL_ATTRIBUTES for a in spec.attributes)

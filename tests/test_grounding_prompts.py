@@ -123,3 +123,15 @@ def test_prompt_sets_and_text_features_are_cached() -> None:
     assert backend.calls["embed_text"] == calls + 1  # only the new head/prompts were embedded
     builder.build(parse_description("the blue buoy"))
     assert builder.build(spec) is not first  # evicted from the LRU (size 2)
+
+
+def test_verification_prompts_are_the_target_equivalent_part_of_p_plus() -> None:
+    ps = _builder().build(parse_description("Navigate to the yellow patrol boat."))
+    assert "yellow boat" in ps.positive and "yellow boat" not in ps.verification
+    assert ps.verification[0] == "yellow patrol boat"
+    marker = _builder().build(parse_description("Go to the magenta target point."))
+    assert (
+        "floating magenta object" in marker.positive and "floating magenta object" not in marker.verification
+    )
+    parent = _builder().build(parse_description("the yellow vessel"))
+    assert parent.verification == parent.positive  # a parent-level target keeps every prompt

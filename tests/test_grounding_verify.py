@@ -128,3 +128,28 @@ def test_ablation_picks_highest_detector_score_without_calling_verifier() -> Non
 
 def test_no_candidates() -> None:
     assert select_target(IMG, [], ["p"], TableBackend({}), parse_description("a buoy"), TH) is None
+
+
+def test_fragments_give_way_to_the_whole_object() -> None:
+    whole, hull = (100, 100, 200, 140), (100, 120, 150, 140)  # the hull lies inside the whole boat box
+    backend = TableBackend({whole: [0.85], hull: [0.95]})
+    cands = [Candidate(box=whole, phrase="p", det_score=0.45), Candidate(box=hull, phrase="p", det_score=0.5)]
+    assert select_target(IMG, cands, ["p"], backend, parse_description("the boat"), TH).box == whole
+
+
+def test_a_box_around_two_neighbours_does_not_swallow_one() -> None:
+    buoy, merged = (100, 100, 120, 150), (100, 100, 150, 152)
+    backend = TableBackend({buoy: [0.99], merged: [0.9]})
+    cands = [
+        Candidate(box=buoy, phrase="p", det_score=0.85),
+        Candidate(box=merged, phrase="p", det_score=0.6),
+    ]
+    assert select_target(IMG, cands, ["p"], backend, parse_description("the buoy"), TH).box == buoy
+
+
+def test_equal_heights_prefer_the_whole_box() -> None:
+    core, whole = (110, 100, 114, 150), (100, 100, 124, 150)  # a narrow core box as tall as the object
+    backend = TableBackend({core: [1.0], whole: [1.0]})
+    cands = [Candidate(box=core, phrase="p", det_score=0.8), Candidate(box=whole, phrase="p", det_score=0.8)]
+    chosen = select_target(IMG, cands, ["p"], backend, parse_description("the larger buoy"), TH, horizon=90.0)
+    assert chosen.box == whole
