@@ -21,17 +21,15 @@ import queue
 import signal
 import threading
 import time
-from concurrent.futures import Future
-from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
+from control_client.config import ControlConfig
 from control_client.grounding_link import GroundingLink, make_link
-from control_client.methods import GROUNDING_FRAME_SIZE, VISION_IMAGE_SIZE
+from control_client.methods import VISION_IMAGE_SIZE
+from control_client.target import GroundedTarget
 from services import contract as c
-from services.bus import BusConfig
 
 log = logging.getLogger("sgnav.control")
 #: Sleep between polls while waiting for the next simulator state in lockstep (s).
@@ -43,37 +41,6 @@ LOCKSTEP_RESEND_S = 0.5
 LOCKSTEP_RESET_S = 2.0
 #: Pause between the final zero-speed command and closing the session, so it is delivered (s).
 FINAL_LINGER_S = 0.1
-#: z_t slot index of chi (valid target) and the threshold for "valid".
-CHI = c.Z_FIELDS.index("chi")
-
-
-class ControlConfig(BaseModel):
-    """Configuration of ``sgnav control run``."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    description: str = Field(min_length=1, max_length=2000, description="The operator's target description")
-    vehicle: str = Field(c.DEFAULT_VEHICLE, pattern=c.VEHICLE_ID_PATTERN)
-    grounding: str = Field("inproc", description="'inproc' or the grounding server's URL")
-    grounding_timeout_s: float = Field(2.0, gt=0, description="Per-request timeout (s)")
-    grounding_token: str | None = None
-    rate_hz: float = Field(10.0, gt=0, le=200, description="Control rate (Hz), real-time mode")
-    refresh_every: int = Field(5, ge=1, description="Control steps between grounding requests")
-    max_age_steps: int = Field(10, ge=1, description="Cache age (control steps) after which z_t is null")
-    safe_stop_after_s: float = Field(
-        3.0, gt=0, description="Time without a valid target before a safe stop (s)"
-    )
-    ground_size: tuple[int, int] | None = Field(
-        GROUNDING_FRAME_SIZE, description="Frames are resized to this (W, H) before grounding, as in training"
-    )
-    method: Literal["sgnav", "no_target", "vision_only"] = "sgnav"
-    seed: int = Field(0, ge=0, description="Policy seed (which checkpoint)")
-    checkpoint_dir: Path | None = None
-    lockstep: bool = False
-    frame_timeout_s: float = Field(2.0, gt=0, description="Lockstep: wait for a refresh step's frame (s)")
-    state_timeout_s: float = Field(1.0, gt=0, description="Real time: state older than this is stale (s)")
-    max_steps: int | None = Field(None, ge=1, description="Stop after this many commands (tests, benchmarks)")
-    bus: BusConfig = Field(default_factory=BusConfig)
 
 
 class ControlClient:
@@ -101,14 +68,9 @@ class ControlClient:
             else make_link(config.grounding, config.grounding_timeout_s, config.grounding_token)
         )
         self.description = config.description
-        self.session = config.vehicle
         self._stop = threading.Event()
         self._events: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
-        self._z = c.null_target_state()
         self._image: np.ndarray | None = None
-        self._pending: Future | None = None
-        self._pending_step = 0
-        self._pending_t = 0.0
         self._step = 0
         self._state: c.VehicleState | None = None
         self._state_t = 0.0
@@ -119,7 +81,6 @@ class ControlClient:
         self._episode_step: int | None = None
         self._safe_stopped = False
         self._state_stale = False
-        self._last_error = ""
         self._publisher: Any = None
         self._session: Any = None
         self._last_command: c.Command | None = None
@@ -135,6 +96,18 @@ class ControlClient:
             "grounding_s": [],
             "act_s": [],
         }
+        self.target = (
+            None
+            if self.link is None
+            else GroundedTarget(
+                self.link,
+                config.vehicle,
+                config.max_age_steps,
+                config.ground_size,
+                config.grounding_timeout_s,
+                self.stats,
+            )
+        )
 
     # ------------------------------------------------------------------ public
     def stop(self) -> None:
@@ -287,11 +260,13 @@ class ControlClient:
                 next_t = time.perf_counter()  # overran: start the next period now rather than bursting
 
     def _realtime_step(self, now: float) -> None:
-        self._poll_grounding(now)
-        if self.uses_grounding and self._step % self.config.refresh_every == 0:
-            frame = self._frame_image()
-            if frame is not None:
-                self._submit(frame[1])
+        if self.target is not None:
+            self.target.age(1)
+            self.target.poll(self._step)
+            if self._step % self.config.refresh_every == 0:
+                frame = self._frame_image()
+                if frame is not None:
+                    self.target.submit(frame[1], self.description, self._step)
         if self.config.method == "vision_only" and self._step % self.config.refresh_every == 0:
             self._update_image()
         self._step += 1
@@ -337,10 +312,10 @@ class ControlClient:
                 continue
             progress, resent = time.monotonic(), False
             now = float(state.stamp_s)
-            if not self._check_episode(state, now):
-                self._age(1)
+            if not self._check_episode(state, now) and self.target is not None:
+                self.target.age(1)
             if state.episode_step % self.config.refresh_every == 0:
-                if self.uses_grounding:
+                if self.target is not None:
                     self._ground_now(state)
                 if self.config.method == "vision_only":
                     self._wait_frame(state)
@@ -364,71 +339,14 @@ class ControlClient:
     # ------------------------------------------------------------------ grounding and z_t
     def _new_episode(self, now: float | None, wait: bool = False) -> None:
         """Clear the cache, the step counter and the grounder's session (``wait``: until it is cleared)."""
-        self._z = c.null_target_state()
         self._step = 0
         self._last_valid = now
-        self._pending = None
         self._image = None
-        if self.link is not None:
-            done = self.link.reset_session(self.session)
-            if wait and done is not None:
-                try:
-                    done.result(timeout=self.config.grounding_timeout_s)
-                except Exception:  # noqa: BLE001 - the server may be down: grounding then fails and ages
-                    pass
-
-    def _age(self, steps: int) -> None:
-        from grounding_service.state import age_state
-
-        self._z = age_state(self._z, steps, self.config.max_age_steps)
-
-    def _submit(self, image: np.ndarray) -> None:
-        if self._pending is not None:
-            self.stats["busy_refreshes"] += 1
-            return
-        self._pending = self.link.submit(self._resize(image), self.description, self.session)
-        self._pending_step = self._step
-        self._pending_t = time.perf_counter()
-
-    def _resize(self, image: np.ndarray) -> np.ndarray:
-        size = self.config.ground_size
-        if size is None or (image.shape[1], image.shape[0]) == tuple(size):
-            return image
-        import cv2
-
-        return cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
-
-    def _poll_grounding(self, now: float) -> None:
-        """Age the cache one step; take a finished grounding result if there is one."""
-        self._age(1)
-        if self._pending is None or not self._pending.done():
-            return
-        future, self._pending = self._pending, None
-        self.stats["grounding_s"].append(time.perf_counter() - self._pending_t)
-        self._take(future, self._step - self._pending_step)
-
-    def _take(self, future: Future, steps_old: int) -> None:
-        from grounding_service.state import age_state
-
-        try:
-            result = future.result(timeout=0)
-        except Exception as error:  # noqa: BLE001 - any grounding failure just leaves the cache to age
-            self.stats["grounding_errors"] += 1
-            message = str(error).splitlines()[0] if str(error) else type(error).__name__
-            if message != self._last_error:
-                log.warning("control %s: grounding failed (%s); z_t ages out", self.config.vehicle, message)
-                self._last_error = message
-            return
-        if self._last_error:
-            log.info("control %s: grounding answers again", self.config.vehicle)
-            self._last_error = ""
-        self.stats["grounded"] += 1
-        self._z = age_state(
-            np.asarray(result.z_t, dtype=np.float32), max(0, steps_old), self.config.max_age_steps
-        )
+        if self.target is not None:
+            self.target.reset(wait)
 
     def _ground_now(self, state: c.VehicleState) -> None:
-        """Lockstep refresh: ground this step's frame and wait for the answer (bounded by the timeout)."""
+        """Lockstep refresh: ground this step's frame and wait for the answer."""
         frame = self._wait_frame(state)
         if frame is None:
             log.warning(
@@ -438,12 +356,7 @@ class ControlClient:
                 self.config.frame_timeout_s,
             )
             return
-        future = self.link.submit(self._resize(frame[1]), self.description, self.session)
-        try:
-            future.result(timeout=self.config.grounding_timeout_s + 1.0)
-        except Exception:  # noqa: BLE001 - reported by _take
-            pass
-        self._take(future, 0)
+        self.target.ground_now(frame[1], self.description)
 
     def _wait_frame(self, state: c.VehicleState) -> tuple[c.FrameHeader, np.ndarray] | None:
         """Lockstep: the frame of this state (the simulator publishes both with the same ``seq``)."""
@@ -482,13 +395,14 @@ class ControlClient:
             if image is None:
                 image = np.zeros((3, VISION_IMAGE_SIZE[1], VISION_IMAGE_SIZE[0]), dtype=np.uint8)
             return {"state": o_env, "image": image}
-        return np.concatenate([o_env, self._z]).astype(np.float32)
+        z = self.target.z if self.target is not None else c.null_target_state()
+        return np.concatenate([o_env, z]).astype(np.float32)
 
     def _command(self, state: c.VehicleState, now: float) -> None:
-        if self.uses_grounding:
+        if self.target is not None:
             if self._last_valid is None:
                 self._last_valid = now
-            if self._z[CHI] >= 0.5:
+            if self.target.valid:
                 self._last_valid = now
                 if self._safe_stopped:
                     self._safe_stopped = False

@@ -202,7 +202,7 @@ def test_grounding_server_killed_ages_out_safe_stops_and_resumes(policy: Any, gr
     )
     thread = _start(client)
     try:
-        _wait(lambda: client.stats["grounded"] >= 3 and client._z[0] == 1.0, 30, "a grounded target")
+        _wait(lambda: client.stats["grounded"] >= 3 and client.target.valid, 30, "a grounded target")
         grounding_server.kill()
         killed = time.monotonic()
         _wait(lambda: "safe_stop" in commands.sources(), 10, "a safe stop")
