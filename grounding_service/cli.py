@@ -132,6 +132,7 @@ def run(
         raise InputError("give at least one --description")
     image = decode_image(image_path)
     grounder = Grounder(config, backend)
+    grounder.warmup()  # load weights first, so timings_ms shows the pass itself
     return [grounder.ground(image, text) for text in descriptions]
 
 
