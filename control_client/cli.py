@@ -91,6 +91,9 @@ def train(
         from control_client.train_all import run_all
 
         manifest = run_all(preset, base, overrides, parallel=parallel, resume=resume)
+        from control_client.train_all import manifest_table
+
+        typer.echo(manifest_table(manifest))
         typer.echo(f"trained {len(manifest['checkpoints'])} checkpoints into {cfg.out}")
     else:
         record = run_training(cfg, resume=resume)

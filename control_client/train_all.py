@@ -103,3 +103,30 @@ def write_manifest(directory: Path) -> dict[str, Any]:
     manifest = {"checkpoints": entries, "written": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")}
     write_json_atomic(directory / MANIFEST, manifest)
     return manifest
+
+
+def manifest_table(manifest: dict[str, Any]) -> str:
+    """Markdown table of the quick evaluation in ``manifest``: success rate per task, mean over seeds
+    with each seed's figure in brackets."""
+    by_method: dict[str, list[dict[str, Any]]] = {}
+    for entry in manifest["checkpoints"]:
+        by_method.setdefault(entry["method"], []).append(entry)
+    lines = [
+        "| method | steps a seed | episodes a seed | Task 1 SR | Task 2 SR | Task 3 SR |",
+        "|---|---|---|---|---|---|",
+    ]
+    for method in [m for m in METHODS if m in by_method]:
+        entries = sorted(by_method[method], key=lambda e: e["seed"])
+        cells = []
+        for task in ("task1", "task2", "task3"):
+            rates = [100 * e["eval"][task]["success_rate"] for e in entries if e.get("eval")]
+            mean = sum(rates) / len(rates) if rates else float("nan")
+            cells.append(f"{mean:.0f} % ({' / '.join(f'{r:.0f}' for r in rates)})")
+        steps = sorted({e["timesteps"] for e in entries})
+        episodes = [e["episodes"] for e in entries]
+        lines.append(
+            f"| {method} | {'/'.join(f'{s:,}' for s in steps)} | {min(episodes)}-{max(episodes)} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    return "\n".join(lines)

@@ -133,7 +133,7 @@ def test_cli_rejects_bad_input_in_one_line(tmp_path: Path, capsys: pytest.Captur
 
 @pytest.mark.slow
 def test_train_all_two_at_a_time_writes_the_manifest(tmp_path: Path) -> None:
-    from control_client.train_all import MANIFEST, run_all
+    from control_client.train_all import MANIFEST, manifest_table, run_all
 
     overrides = {
         "out": tmp_path / "out",
@@ -149,3 +149,5 @@ def test_train_all_two_at_a_time_writes_the_manifest(tmp_path: Path) -> None:
         assert entry["timesteps"] == 256 and entry["commit"] and entry["date"] and entry["bytes"] > 0
         assert set(entry["eval"]) >= {"task1", "task2", "task3"}
     assert json.loads((tmp_path / "out" / MANIFEST).read_text()) == manifest
+    table = manifest_table(manifest)
+    assert "| oracle | 256 |" in table and "| no_target | 256 |" in table
