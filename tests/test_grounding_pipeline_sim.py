@@ -1,0 +1,46 @@
+"""The Grounder with the shipped lite backend on a rendered simulator frame (pixels only)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from grounding_service.filtering import iou
+from grounding_service.pipeline import Grounder
+from services.contract import NULL_TARGET_STATE
+from sim_service.camera import CameraConfig
+from sim_service.render import Renderer
+from sim_service.world import build_scene
+
+
+@pytest.fixture(scope="module")
+def frame():
+    scene = build_scene(2, layout="A", distractors="all", seed=0)
+    e0, n0, _ = scene.start_pose
+    te, tn = scene.target().position(0.0)
+    image, truth = Renderer(CameraConfig(width=640, height=480)).render(
+        scene, (e0, n0, math.atan2(tn - n0, te - e0)), 0.0
+    )
+    return image, truth
+
+
+@pytest.fixture(scope="module")
+def grounder() -> Grounder:
+    g = Grounder()
+    g.warmup()
+    return g
+
+
+def test_large_green_buoy_is_grounded_among_small_ones(grounder: Grounder, frame) -> None:
+    image, truth = frame
+    result = grounder.ground(image, "Go to the larger green buoy.")
+    assert result.target is not None
+    assert iou(tuple(result.target.box), truth.target().box) >= 0.5
+    assert "size" in {c.rejected_by for c in result.candidates}  # the small green buoys lost on size
+    assert result.z_t[0] == 1.0 and 0 < result.z_t[6] <= 1
+
+
+def test_absent_object_is_not_grounded(grounder: Grounder, frame) -> None:
+    result = grounder.ground(frame[0], "the blue tanker")
+    assert result.target is None and tuple(result.z_t) == NULL_TARGET_STATE
