@@ -31,6 +31,8 @@ GOAL_P99_MS = 50.0
 GOAL_CONCURRENCY = 8
 GOAL_RSS_GROWTH = 0.10
 READY_TIMEOUT_S = 120.0
+#: Consecutive 200s from /readyz (each on a new connection) before the load starts.
+READY_PROBES = 8
 
 
 @dataclass
@@ -180,15 +182,17 @@ def wait_ready(url: str, process: subprocess.Popen | None) -> None:
     import httpx
 
     deadline = time.monotonic() + READY_TIMEOUT_S
+    ready = 0
     while time.monotonic() < deadline:
         if process is not None and process.poll() is not None:
             raise SystemExit(f"sgnav serve exited with code {process.returncode}")
         try:
-            if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
-                return
+            ready = ready + 1 if httpx.get(f"{url}/readyz", timeout=2).status_code == 200 else 0
         except httpx.TransportError:
-            pass
-        time.sleep(0.2)
+            ready = 0
+        if ready >= READY_PROBES:  # fresh connections: with --workers, every worker answered
+            return
+        time.sleep(0.05 if ready else 0.2)
     raise SystemExit(f"{url} did not become ready in {READY_TIMEOUT_S:.0f} s")
 
 

@@ -41,6 +41,10 @@ def create_app(
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         loader = asyncio.create_task(service.start(), name="sgnav-load-backend")
+        if config.workers > 1:
+            # Workers share one listening socket: a worker accepts only once warm, so no request (and no
+            # /readyz probe) reaches one that is still loading while its siblings serve.
+            await asyncio.shield(loader)
         sweeper = asyncio.create_task(service.sweep_forever(), name="sgnav-sweep-sessions")
         try:
             yield
