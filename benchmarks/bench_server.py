@@ -44,6 +44,7 @@ class Level:
     errors: dict[str, int] = field(default_factory=dict)
     wall_s: float = 0.0
     server_cpu_s: float | None = None
+    client_cpu_s: float = 0.0
 
     @property
     def requests(self) -> int:
@@ -130,9 +131,10 @@ async def run_level(
                 if task is not None:
                     progress.advance(task)
 
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         await asyncio.gather(*(worker(i) for i in range(concurrency)))
         level.wall_s = time.perf_counter() - started
+        level.client_cpu_s = time.process_time() - cpu_started
     return level
 
 
@@ -202,7 +204,17 @@ def report(levels: list[Level], rss: tuple[float, float] | None, backend: str) -
     from rich.table import Table
 
     table = Table(title=f"POST /ground, 640x480 JPEG, backend {backend}")
-    for column in ("concurrency", "requests", "req/s", "p50 ms", "p99 ms", "errors", "server CPU ms/req"):
+    columns = (
+        "concurrency",
+        "requests",
+        "req/s",
+        "p50 ms",
+        "p99 ms",
+        "errors",
+        "server CPU ms/req",
+        "client CPU ms/req",
+    )
+    for column in columns:
         table.add_column(column, justify="right")
     for level in levels:
         throughput = len(level.latencies_ms) / level.wall_s if level.wall_s else 0.0
@@ -212,6 +224,7 @@ def report(levels: list[Level], rss: tuple[float, float] | None, backend: str) -
             if level.server_cpu_s and level.requests
             else "-"
         )
+        client = f"{level.client_cpu_s * 1e3 / level.requests:.2f}" if level.requests else "-"
         table.add_row(
             str(level.concurrency),
             str(level.requests),
@@ -220,6 +233,7 @@ def report(levels: list[Level], rss: tuple[float, float] | None, backend: str) -
             f"{level.percentile(99):.1f}",
             errors,
             cpu,
+            client,
         )
     console = Console()
     console.print(table)
