@@ -241,10 +241,11 @@ class GroundingStream:
             message = GroundingMessage(
                 vehicle=vehicle, frame_seq=header.seq, frame_stamp_s=header.stamp_s, result=result
             )
-            self._publish(vehicle, encode_message(message))
+            # Count before publishing: whoever receives the result then also sees it in the stats.
             self.stats.frames_grounded += 1
             if self.metrics is not None:
                 self.metrics.observe_stages(result.timings_ms, "zenoh")
+            self._publish(vehicle, encode_message(message))
         except SGNavError as error:
             self.stats.errors += 1
             log.warning("frame on %s not grounded: %s", key, error)
