@@ -98,6 +98,7 @@ def write_manifest(directory: Path) -> dict[str, Any]:
                 or dt.datetime.fromtimestamp(zip_path.stat().st_mtime, dt.UTC).isoformat(timespec="seconds"),
                 "train_success_rate_last100": record.get("train_success_rate_last100"),
                 "eval": record.get("eval"),
+                "selection": record.get("selection", "final checkpoint of the run"),
             }
         )
     manifest = {"checkpoints": entries, "written": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")}
