@@ -1,9 +1,10 @@
 """Control-client timing: control-period jitter at 10 Hz with grounding running concurrently, and
 policy inference time.
 
-Set-up (all real): the simulator service in real-time mode (10 Hz, 640x480 frames) and a Zenoh peer,
-a ``sgnav serve`` process (lite backend) on loopback, and the control client posting every 5th frame to
-it while it runs the shipped SGNav policy. Goals: p99 |period - 100 ms| <= 2 ms; inference <= 0.2 ms.
+Set-up (all real): the simulator service process (``sgnav sim run``, real time, 10 Hz, 640x480 frames) on
+a Zenoh peer, a ``sgnav serve`` process (lite backend) on loopback, and the control client in this process
+posting every 5th frame to it while it runs the shipped SGNav policy.
+Goals: p99 |period - 100 ms| <= 2 ms; inference <= 0.2 ms.
 
     .venv/bin/python benchmarks/bench_control.py [--steps 300] [--grounding http|inproc]
 """
@@ -14,7 +15,6 @@ import argparse
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -88,7 +88,6 @@ def main() -> None:
     from control_client.policies import load_policy, spaces_for
     from control_client.runner import PolicyRunner
     from services.bus import BusConfig
-    from sim_service.service import SimService, SimServiceConfig
 
     torch.set_num_threads(1)
     console = Console()
@@ -115,12 +114,27 @@ def main() -> None:
             predict_s.append(t2 - t1)
 
     endpoint = f"tcp/127.0.0.1:{_port()}"
-    sim = SimService(
-        SimServiceConfig(task=1, seed=3, mode="realtime", linger_s=0.0, bus=BusConfig(listen=[endpoint]))
+    # The simulator runs in its own process, as deployed: rendering 640x480 frames in this process would
+    # compete with the control loop for the GIL.
+    sim = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sgnav.cli",
+            "sim",
+            "run",
+            "--mode",
+            "realtime",
+            "--task",
+            "1",
+            "--seed",
+            "3",
+            "--listen",
+            endpoint,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
-    sim_thread = threading.Thread(target=sim.run, daemon=True)
-    sim_thread.start()
-    sim.ready.wait(30)
     server = None
     try:
         if args.grounding == "http":
@@ -140,8 +154,8 @@ def main() -> None:
         with console.status(f"running the control loop for {args.steps} steps at 10 Hz..."):
             stats = client.run()
     finally:
-        sim.stop()
-        sim_thread.join(10)
+        sim.terminate()
+        sim.wait(10)
         if server is not None:
             server.terminate()
             server.wait(10)
@@ -161,7 +175,13 @@ def main() -> None:
         ("SB3 predict(), alone (reference)", _percentiles(predict_s), ""),
     ]
     if stats["grounding_s"]:
-        rows.append(("grounding round trip (async)", _percentiles(stats["grounding_s"]), "off the loop"))
+        rows.append(
+            (
+                "grounding round trip (seen at the next step)",
+                _percentiles(stats["grounding_s"]),
+                "off the loop",
+            )
+        )
     for name, (p50, p99, top), goal in rows:
         table.add_row(name, f"{p50:.3f}", f"{p99:.3f}", f"{top:.3f}", goal)
     console.print(table)

@@ -14,8 +14,20 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from services.contract import GroundingResult, image_to_b64_png
+from services.contract import GroundingResult
 from services.errors import ServiceUnavailableError
+
+
+def _png(image: np.ndarray) -> bytes:
+    """Lossless PNG bytes of an RGB frame (fast compression: the link is loopback or a LAN)."""
+    import cv2
+
+    ok, buffer = cv2.imencode(
+        ".png", np.ascontiguousarray(image[:, :, ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    )
+    if not ok:
+        raise ServiceUnavailableError("PNG encoding of the frame failed")
+    return buffer.tobytes()
 
 
 class GroundingLink(Protocol):
@@ -35,7 +47,7 @@ class GroundingLink(Protocol):
 
 
 class HttpGrounding:
-    """``POST {url}/ground`` with a base64 PNG; one asyncio loop thread holds the connection pool.
+    """``POST {url}/ground`` with the frame as a multipart PNG; one asyncio loop thread holds the pool.
 
     Args:
         url: Base URL of ``sgnav serve``, e.g. ``http://127.0.0.1:8000``.
@@ -65,14 +77,15 @@ class HttpGrounding:
     async def _post(self, image: np.ndarray, description: str, session: str) -> GroundingResult:
         import httpx
 
-        # PNG keeps the pixels exact (the grounder saw raw frames in training); encoded off the control loop.
-        body = {
-            "image_b64": await asyncio.to_thread(image_to_b64_png, image),
-            "description": description,
-            "session": session,
-        }
+        # PNG keeps the pixels exact (the grounder saw raw frames in training); encoded in a worker thread
+        # (OpenCV releases the GIL) and sent as multipart, which spares base64 and JSON work in this process.
+        png = await asyncio.to_thread(_png, image)
         try:
-            response = await self._client.post("/ground", json=body)
+            response = await self._client.post(
+                "/ground",
+                files={"image": ("frame.png", png, "image/png")},
+                data={"description": description, "session": session},
+            )
         except httpx.HTTPError as error:
             raise ServiceUnavailableError(
                 f"grounding server {self.url}: {type(error).__name__}: {error}"
