@@ -10,8 +10,9 @@ valid target the client commands zero speed and says so; it resumes as soon as a
 Two modes:
 
 * real time (default): a fixed-rate loop (``rate_hz``) that answers the newest vehicle state;
-* lockstep: exactly one command per simulator state (the simulator steps once per command), grounding
-  on refresh steps is awaited, and time is the simulator's: episodes are deterministic.
+* lockstep: exactly one command per simulator state (the simulator steps once per command), at most
+  ``rate_hz`` commands a second; grounding on refresh steps is awaited, and time is the simulator's:
+  episodes are deterministic.
 """
 
 from __future__ import annotations
@@ -289,6 +290,10 @@ class ControlClient:
     def _run_lockstep(self) -> None:
         progress = time.monotonic()
         resent = False
+        # Lockstep still runs at the control rate: simulated time then tracks wall-clock time, so an
+        # outage of the grounding server lasts as many control steps as it would on a real vehicle.
+        period = 1.0 / self.config.rate_hz
+        next_due = time.monotonic()
         while not self._stop.is_set():
             self._drain()
             state = self._state
@@ -311,6 +316,9 @@ class ControlClient:
                 self._stop.wait(LOCKSTEP_POLL_S)
                 continue
             progress, resent = time.monotonic(), False
+            if progress < next_due:
+                self._stop.wait(next_due - progress)
+            next_due = max(next_due, progress) + period
             now = float(state.stamp_s)
             if not self._check_episode(state, now) and self.target is not None:
                 self.target.age(1)
