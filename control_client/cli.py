@@ -40,6 +40,8 @@ def _setup_logging() -> None:
         handlers=[RichHandler(console=Console(stderr=True), show_path=False)],
         force=True,
     )
+    # httpx logs every request at INFO: one line per grounding call would drown the client's own log.
+    logging.getLogger("httpx").setLevel(logging.WARNING)
 
 
 def train(
