@@ -90,14 +90,16 @@ def main() -> None:
     table = Table(
         title=f"lite backend, {len(frames)} frames x {args.repeats}, 640x480, one core ({args.core})"
     )
-    for column in ("call", "median ms", "p90 ms", "mean ms"):
+    for column in ("call", "median ms", "p90 ms", "mean ms", "median CPU ms"):
         table.add_column(column, justify="left" if column == "call" else "right")
     for name, values in times.items():
+        cpu = cpu_times.get(name)
         table.add_row(
             name,
             f"{statistics.median(values):.2f}",
             f"{np.percentile(values, 90):.2f}",
             f"{statistics.fmean(values):.2f}",
+            f"{statistics.median(cpu):.2f}" if cpu else "-",
         )
     Console().print(table)
     print(

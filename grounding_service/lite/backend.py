@@ -19,7 +19,7 @@ from grounding_service.backends.base import Detection
 from grounding_service.lite import concept
 from grounding_service.lite.config import LiteConfig
 from grounding_service.lite.crops import CropOutputs, apply_deltas, extract_crops
-from grounding_service.lite.proposals import iou_matrix, propose
+from grounding_service.lite.proposals import iou_matrix, paired_iou, propose
 from grounding_service.vocabulary import PARENT_CATEGORIES
 from services.errors import InputError
 
@@ -85,15 +85,28 @@ def _clip(box: tuple[float, ...], width: int, height: int) -> Box:
     return (x1, y1, max(x2, x1 + 1.0), max(y2, y1 + 1.0))
 
 
-def _nms(indices: list[int], boxes: list[Box], scores: np.ndarray, iou: float) -> list[int]:
-    """Greedy non-maximum suppression over ``indices`` (best score first)."""
+def _nms(
+    indices: list[int], boxes: list[Box], scores: np.ndarray, labels: np.ndarray, iou: float, contain: float
+) -> list[int]:
+    """Greedy non-maximum suppression over ``indices`` (best score first).
+
+    A box is dropped when it overlaps a kept box by more than ``iou``, or when it has the same
+    label (phrase) as a kept box and one of the two lies mostly (``contain`` of its area) inside
+    the other: a looser box around the same object (with its reflection, or a neighbour's edge).
+    """
     if not indices:
         return []
     order = sorted(indices, key=lambda k: -scores[k])
-    overlaps = iou_matrix(np.asarray([boxes[k] for k in order]), np.asarray([boxes[k] for k in order]))
+    ordered = np.asarray([boxes[k] for k in order], np.float64)
+    overlaps = iou_matrix(ordered, ordered)
+    areas = (ordered[:, 2] - ordered[:, 0]) * (ordered[:, 3] - ordered[:, 1])
+    inter = overlaps * (areas[:, None] + areas[None, :]) / (1.0 + overlaps)
+    inside = inter / np.maximum(np.minimum(areas[:, None], areas[None, :]), 1e-9)
+    same = labels[order][:, None] == labels[order][None, :]
+    clash = (overlaps > iou) | (same & (inside >= contain))
     kept: list[int] = []
     for rank in range(len(order)):
-        if not kept or overlaps[rank, kept].max() <= iou:
+        if not kept or not clash[rank, kept].any():
             kept.append(rank)
     return [order[rank] for rank in kept]
 
@@ -188,20 +201,42 @@ class LiteBackend:
                 CropOutputs.empty(len(self.model.categories), len(self.model.colours)),
                 result.horizon_y,
             )
-        first = self.classify(image, boxes)
         height, width = image.shape[:2]
-        refine = np.flatnonzero(1.0 - first.p_category[:, -1] >= self.settings.refine_min_object)
-        refined = [
-            _clip(apply_deltas(boxes[i], first.deltas[i], self.settings.crop_context), width, height)
-            for i in refine
-        ]
-        second = self.classify(image, refined)
-        return (
-            boxes + refined,
-            sources + [f"{sources[i]}+refined" for i in refine],
-            CropOutputs.stack([first, second]),
-            result.horizon_y,
-        )
+        all_boxes, all_sources = list(boxes), list(sources)
+        rounds = [self.classify(image, boxes)]
+        latest = list(range(len(boxes)))  # indices (into all_boxes) of the last round's boxes
+        for _ in range(self.settings.refine_rounds):
+            # Refine object-like boxes the model thinks are badly framed; drop refinements that
+            # barely move (the earlier outputs already stand for them).
+            outputs = rounds[-1]
+            wanted = (1.0 - outputs.p_category[:, -1] >= self.settings.refine_min_object) & (
+                outputs.iou < self.settings.refine_max_iou
+            )
+            rows = np.flatnonzero(wanted)
+            # The most object-like first, at most refine_max_boxes of them (the budget of a refresh).
+            rows = rows[np.argsort(outputs.p_category[rows, -1], kind="stable")][
+                : self.settings.refine_max_boxes
+            ]
+            origins = np.asarray([all_boxes[latest[row]] for row in rows], np.float64).reshape(-1, 4)
+            moved = [
+                _clip(
+                    apply_deltas(tuple(origin), outputs.deltas[row], self.settings.crop_context),
+                    width,
+                    height,
+                )
+                for origin, row in zip(origins, rows, strict=True)
+            ]
+            still = paired_iou(origins, np.asarray(moved, np.float64).reshape(-1, 4))
+            keep = np.flatnonzero(still < self.settings.refine_same_iou).tolist()
+            refined = [moved[k] for k in keep]
+            refined_from = [latest[rows[k]] for k in keep]
+            if not refined:
+                break
+            latest = list(range(len(all_boxes), len(all_boxes) + len(refined)))
+            all_boxes += refined
+            all_sources += [f"{all_sources[k]}+refined" for k in refined_from]
+            rounds.append(self.classify(image, refined))
+        return all_boxes, all_sources, CropOutputs.stack(rounds), result.horizon_y
 
     # ------------------------------------------------------------------ protocol
     def detect(
@@ -238,7 +273,8 @@ class LiteBackend:
         positives: list[Detection] = []
         negatives: list[Detection] = []
         categories, colours = self.model.categories, self.model.colours
-        for i in _nms(confident, boxes, best_score, self.settings.nms_iou):
+        kept = _nms(confident, boxes, best_score, best, self.settings.nms_iou, self.settings.nms_contain)
+        for i in kept:
             j = int(best[i])
             detection = Detection(
                 box=tuple(float(v) for v in boxes[i]),
@@ -293,4 +329,5 @@ class LiteBackend:
                 spec.colour is None
             )
             factors[j] = SPECIFICITY_FACTOR**missing
+        factors.setflags(write=False)  # shared through the cache
         return factors

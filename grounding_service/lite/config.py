@@ -32,8 +32,11 @@ class ProposalConfig(BaseModel):
         le=1.0,
         description="A colour region splits where its outline jumps by this share of its height",
     )
+    contrast_downscale: int = Field(
+        2, ge=1, le=8, description="Outlines are found at a further 1/contrast_downscale of the reduced image"
+    )
     contrast_window_px: int = Field(
-        7, ge=3, le=63, description="Local background = box blur of this side (reduced-image pixels)"
+        5, ge=3, le=63, description="Local background = box blur of this side (outline-image pixels)"
     )
     luma_weight: float = Field(1.0, ge=0.0, le=4.0, description="Weight of luma (Y) in the local contrast")
     chroma_weight: float = Field(2.0, ge=0.0, le=4.0, description="Weight of Cr and Cb in the local contrast")
@@ -57,9 +60,9 @@ class ProposalConfig(BaseModel):
     dedupe_iou: float = Field(
         0.7, gt=0.0, le=1.0, description="A box this close to an earlier one is dropped"
     )
-    max_proposals: int = Field(36, ge=1, le=256, description="At most this many crops reach the model")
+    max_proposals: int = Field(30, ge=1, le=256, description="At most this many crops reach the model")
     contrast_quota: int = Field(
-        12,
+        10,
         ge=0,
         le=256,
         description="Places among max_proposals kept for contrast regions when there are any",
@@ -82,11 +85,26 @@ class LiteConfig(BaseModel):
     min_score: float = Field(
         0.3, ge=0.0, le=1.0, description="Detections below this phrase score are dropped"
     )
+    refine_rounds: int = Field(
+        1, ge=0, le=5, description="Box-regression rounds after the first pass (each scores its new boxes)"
+    )
+    refine_max_boxes: int = Field(
+        12, ge=0, le=256, description="At most this many boxes are refined per round"
+    )
     refine_min_object: float = Field(
-        0.2, ge=0.0, le=1.0, description="Proposals at least this likely an object get a regressed second box"
+        0.3, ge=0.0, le=1.0, description="Proposals at least this likely an object get a regressed second box"
+    )
+    refine_max_iou: float = Field(
+        0.8, ge=0.0, le=1.0, description="... unless their predicted IoU already reaches this (well framed)"
+    )
+    refine_same_iou: float = Field(
+        0.9, ge=0.0, le=1.0, description="A regressed box this close to its proposal is not scored again"
     )
     nms_iou: float = Field(
         0.5, gt=0.0, le=1.0, description="Boxes overlapping a better one more are suppressed"
+    )
+    nms_contain: float = Field(
+        0.8, gt=0.0, le=1.0, description="Same-phrase boxes lying this much inside one another are suppressed"
     )
     unknown_category_weight: float = Field(
         0.25,

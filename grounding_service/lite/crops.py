@@ -16,6 +16,10 @@ CROP_SIZE = 32
 MIN_WINDOW_PX = 8
 #: Where the box bottom sits in its crop window, as a fraction of the window height from the top.
 WINDOW_BOTTOM_ANCHOR = 0.8
+#: Channels of a crop: R, G, B and the box mask (255 inside the box, 0 around it), which tells
+#: the model which part of the window the box frames (a narrow piece and the whole object have
+#: the same window).
+CROP_CHANNELS = 4
 
 
 def crop_window(box: tuple[float, float, float, float], context: float) -> tuple[int, int, int, int]:
@@ -33,6 +37,19 @@ def crop_window(box: tuple[float, float, float, float], context: float) -> tuple
     return left_px, top_px, left_px + size, top_px + size
 
 
+def crop_windows(boxes: np.ndarray, context: float) -> np.ndarray:
+    """:func:`crop_window` of many boxes at once: (N, 4) float boxes -> (N, 4) int windows."""
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    side = np.maximum(
+        MIN_WINDOW_PX, context * np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
+    )
+    top = np.minimum(boxes[:, 3] - WINDOW_BOTTOM_ANCHOR * side, (boxes[:, 1] + boxes[:, 3]) / 2 - side / 2)
+    left = (boxes[:, 0] + boxes[:, 2]) / 2 - side / 2
+    # np.round rounds half to even like Python's round(), so both functions agree exactly.
+    left_px, top_px, size = np.round(left), np.round(top), np.round(side)
+    return np.stack([left_px, top_px, left_px + size, top_px + size], 1).astype(np.int64)
+
+
 def extract_crops(
     image: np.ndarray, boxes: list[tuple[float, float, float, float]], context: float
 ) -> np.ndarray:
@@ -44,26 +61,40 @@ def extract_crops(
         context: window side over the box's longer side.
 
     Returns:
-        (N, CROP_SIZE, CROP_SIZE, 3) uint8.
+        (N, CROP_SIZE, CROP_SIZE, CROP_CHANNELS) uint8: RGB and the box mask.
     """
     height, width = image.shape[:2]
-    out = np.empty((len(boxes), CROP_SIZE, CROP_SIZE, 3), np.uint8)
+    out = np.empty((len(boxes), CROP_SIZE, CROP_SIZE, CROP_CHANNELS), np.uint8)
+    if not len(boxes):
+        return out
+    box_array = np.asarray(boxes, np.float64).reshape(-1, 4)
+    windows = crop_windows(box_array, context)
     double = (2 * CROP_SIZE, 2 * CROP_SIZE)
-    for i, box in enumerate(boxes):
-        left, top, right, bottom = crop_window(box, context)
+    for i, (left, top, right, bottom) in enumerate(windows.tolist()):
         x1, y1 = min(max(0, left), width - 1), min(max(0, top), height - 1)
         x2, y2 = max(min(width, right), x1 + 1), max(min(height, bottom), y1 + 1)
         patch = image[y1:y2, x1:x2]
-        if (x1, y1, x2, y2) != (left, top, right, bottom):
-            pads = [max(0, v) for v in (y1 - top, bottom - y2, x1 - left, right - x2)]
+        if x1 != left or y1 != top or x2 != right or y2 != bottom:
+            pads = (max(0, y1 - top), max(0, bottom - y2), max(0, x1 - left), max(0, right - x2))
             patch = cv2.copyMakeBorder(patch, *pads, cv2.BORDER_REPLICATE)
-        # Bilinear to twice the crop side, then an exact 2x2 average: a fixed, cheap
-        # anti-aliased resize (INTER_AREA at arbitrary ratios costs ~10x more).
-        out[i] = cv2.resize(
-            cv2.resize(patch, double, interpolation=cv2.INTER_LINEAR),
-            (CROP_SIZE, CROP_SIZE),
-            interpolation=cv2.INTER_AREA,
-        )
+        if right - left <= 2 * CROP_SIZE:
+            out[i, :, :, :3] = cv2.resize(patch, (CROP_SIZE, CROP_SIZE), interpolation=cv2.INTER_LINEAR)
+        else:
+            # Bilinear to twice the crop side, then an exact 2x2 average: a fixed, cheap
+            # anti-aliased resize (INTER_AREA at arbitrary ratios costs ~10x more).
+            out[i, :, :, :3] = cv2.resize(
+                cv2.resize(patch, double, interpolation=cv2.INTER_LINEAR),
+                (CROP_SIZE, CROP_SIZE),
+                interpolation=cv2.INTER_AREA,
+            )
+    # The box mask channel, for all crops at once.
+    scale = CROP_SIZE / (windows[:, 2] - windows[:, 0])
+    edges = np.round((box_array - windows[:, [0, 1, 0, 1]]) * scale[:, None])
+    edges[:, 2:] = np.maximum(edges[:, 2:], edges[:, :2] + 1)
+    grid = np.arange(CROP_SIZE)
+    columns = (grid[None, :] >= edges[:, 0:1]) & (grid[None, :] < edges[:, 2:3])
+    rows = (grid[None, :] >= edges[:, 1:2]) & (grid[None, :] < edges[:, 3:4])
+    out[:, :, :, 3] = (rows[:, :, None] & columns[:, None, :]) * np.uint8(255)
     return out
 
 

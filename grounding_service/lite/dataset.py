@@ -81,10 +81,10 @@ class CropSet:
     def concatenate(parts: list[CropSet]) -> CropSet:
         """One set from many (an empty list gives an empty set)."""
         if not parts:
-            from grounding_service.lite.crops import CROP_SIZE
+            from grounding_service.lite.crops import CROP_CHANNELS, CROP_SIZE
 
             return CropSet(
-                np.zeros((0, CROP_SIZE, CROP_SIZE, 3), np.uint8),
+                np.zeros((0, CROP_SIZE, CROP_SIZE, CROP_CHANNELS), np.uint8),
                 np.zeros(0, np.int64),
                 np.zeros(0, np.int64),
                 np.zeros(0, np.float32),

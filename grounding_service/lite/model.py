@@ -25,33 +25,44 @@ import numpy as np
 import torch
 from torch import nn
 
-from grounding_service.lite.crops import CROP_SIZE, CropOutputs
+from grounding_service.lite.crops import CROP_CHANNELS, CROP_SIZE, CropOutputs
 from services.errors import ModelNotFoundError
 
 #: The non-object label appended after the scene categories.
 BACKGROUND = "background"
 #: Conv widths of the three stride-2 stages.
-CHANNELS = (16, 32, 64)
+CHANNELS = (16, 32, 48)
+#: Width of the hidden layer of the heads.
+HIDDEN = 48
 #: Format version written into the weights file; bump when the layout changes.
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 
 
 class CropNet(nn.Module):
-    """Three conv-BN-ReLU stages at stride 2 (32 -> 16 -> 8 -> 4), global average pooling, linear heads."""
+    """Three conv-BN-ReLU stages at stride 2 (32 -> 16 -> 8 -> 4), then a small MLP on the 4x4 map.
+
+    The map is flattened, not pooled: where things are in the window (box edges, the object
+    against its box) is what the IoU and regression heads need.
+    """
 
     def __init__(self, n_categories: int, n_colours: int, channels: tuple[int, int, int] = CHANNELS):
         super().__init__()
         layers: list[nn.Module] = []
-        previous = 3
+        previous = CROP_CHANNELS
         for width in channels:
             layers += [nn.Conv2d(previous, width, 3, stride=2, padding=1), nn.BatchNorm2d(width), nn.ReLU()]
             previous = width
-        self.features = nn.Sequential(*layers, nn.AdaptiveAvgPool2d(1), nn.Flatten())
+        side = CROP_SIZE // 2 ** len(channels)
+        self.features = nn.Sequential(*layers, nn.Flatten())
         self.n_categories, self.n_colours = n_categories, n_colours
-        self.head = nn.Linear(previous, n_categories + n_colours + 1 + 4)
+        self.head = nn.Sequential(
+            nn.Linear(previous * side * side, HIDDEN),
+            nn.ReLU(),
+            nn.Linear(HIDDEN, n_categories + n_colours + 1 + 4),
+        )
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Args: x (N, 3, S, S) float in [-1, 1].
+        """Args: x (N, CROP_CHANNELS, S, S) float in [-1, 1].
 
         Returns:
             (category logits (N, C), colour logits (N, K), IoU logit (N,), box deltas (N, 4)).
@@ -62,7 +73,7 @@ class CropNet(nn.Module):
 
 
 def to_input(crops: np.ndarray) -> torch.Tensor:
-    """(N, S, S, 3) uint8 RGB crops -> (N, 3, S, S) float32 in [-1, 1]."""
+    """(N, S, S, CROP_CHANNELS) uint8 crops -> (N, CROP_CHANNELS, S, S) float32 in [-1, 1]."""
     tensor = torch.from_numpy(np.ascontiguousarray(crops)).permute(0, 3, 1, 2).float()
     return tensor.mul_(2.0 / 255.0).sub_(1.0)
 
@@ -78,7 +89,7 @@ class LoadedModel:
 
     @torch.inference_mode()
     def predict(self, crops: np.ndarray) -> CropOutputs:
-        """Model outputs for (N, S, S, 3) uint8 crops."""
+        """Model outputs for (N, S, S, CROP_CHANNELS) uint8 crops."""
         if len(crops) == 0:
             return CropOutputs.empty(len(self.categories), len(self.colours))
         category, colour, iou, deltas = self.net(to_input(crops))

@@ -23,8 +23,8 @@ from grounding_service.lite.colour import FAMILY_NAMES, hue_family_map
 from grounding_service.lite.config import ProposalConfig
 
 Box = tuple[float, float, float, float]
-#: Rows (reduced image) either side used for the row-background gradient that finds the horizon.
-_HORIZON_HALF_WINDOW = 2
+#: Sampled rows (every other row of the reduced image) either side of a row-colour step.
+_HORIZON_HALF_WINDOW = 1
 #: A row-colour step at least this share of the strongest counts as a sky boundary.
 _HORIZON_SHARE = 0.5
 #: Closing that joins a buoy's topmark to its body across a thin dark band (3 wide, 5 tall).
@@ -32,6 +32,8 @@ _SEED_CLOSE = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 5))
 #: Wide closing that joins pieces of one hull across a short gap (13 wide, 3 tall).
 _SEED_CLOSE_WIDE = cv2.getStructuringElement(cv2.MORPH_RECT, (13, 3))
 _EDGE_CLOSE = np.ones((3, 3), np.uint8)
+#: Regions narrower or shorter than this (reduced-image pixels) are not split at outline steps.
+_MIN_SPLIT_SIDE = 8
 #: Margin (reduced-image pixels) around a colour's pixels when closing within its rectangle.
 _ROI_PAD = 16
 
@@ -71,13 +73,13 @@ def estimate_horizon(rgb: np.ndarray, column_step: int) -> int:
         Row index; 0 if the image is too short to tell.
     """
     k = _HORIZON_HALF_WINDOW
-    if rgb.shape[0] <= 2 * k + 1:
+    if rgb.shape[0] <= 4 * k + 2:
         return 0
-    columns = rgb[:, ::column_step]
-    rows = np.sort(columns, axis=1)[:, columns.shape[1] // 2].astype(np.float32)
+    columns = rgb[::2, ::column_step]  # every other row: the horizon needs no finer step
+    rows = np.partition(columns, columns.shape[1] // 2, axis=1)[:, columns.shape[1] // 2].astype(np.float32)
     step = rows[2 * k :] - rows[: -2 * k]
     magnitude = np.sqrt(np.einsum("hc,hc->h", step, step))
-    return int(np.flatnonzero(magnitude >= _HORIZON_SHARE * magnitude.max())[0]) + k
+    return 2 * (int(np.flatnonzero(magnitude >= _HORIZON_SHARE * magnitude.max())[0]) + k)
 
 
 def box_iou(a: Box, b: Box) -> float:
@@ -97,6 +99,15 @@ def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
     area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
     union = area_a[:, None] + area_b[None, :] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+
+
+def paired_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of each box in (N, 4) ``a`` with the box in the same row of ``b``, (N,)."""
+    ix = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
+    iy = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
+    inter = ix * iy
+    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
@@ -132,24 +143,24 @@ def _column_pieces(
         (x, y, w, h) of each piece, or [] when the outline has no step.
     """
     x, y, w, h = region
-    if w < 4 or h < 4:
+    if w < _MIN_SPLIT_SIDE or h < _MIN_SPLIT_SIDE:
         return []
     window = mask[y - y0 : y - y0 + h, x - x0 : x - x0 + w] > 0
     filled = window.any(axis=0)
     top = np.where(filled, window.argmax(axis=0), h)
     bottom = np.where(filled, h - 1 - window[::-1].argmax(axis=0), -1)
     limit = max(2.0, config.outline_step_fraction * h)
-    steps = np.flatnonzero((np.abs(np.diff(top)) >= limit) | (np.abs(np.diff(bottom)) >= limit) | ~filled[1:])
-    if len(steps) == 0:
+    jumps = (np.abs(top[1:] - top[:-1]) >= limit) | (np.abs(bottom[1:] - bottom[:-1]) >= limit) | ~filled[1:]
+    steps = np.flatnonzero(jumps).tolist()
+    if not steps:
         return []
     pieces = []
-    for start, stop in zip(np.r_[0, steps + 1], np.r_[steps + 1, w], strict=True):
-        columns = slice(int(start), int(stop))
-        if stop - start < 2 or not filled[columns].any():
+    for start, stop in zip([0, *(k + 1 for k in steps)], [*(k + 1 for k in steps), w], strict=True):
+        if stop - start < 2 or not filled[start:stop].any():
             continue
-        y_top, y_bottom = int(top[columns].min()), int(bottom[columns].max())
+        y_top, y_bottom = int(top[start:stop].min()), int(bottom[start:stop].max())
         if (stop - start) * (y_bottom - y_top + 1) >= config.min_area_px:
-            pieces.append((x + int(start), y + y_top, int(stop - start), y_bottom - y_top + 1))
+            pieces.append((x + start, y + y_top, stop - start, y_bottom - y_top + 1))
     return pieces
 
 
@@ -196,7 +207,13 @@ def propose(image: np.ndarray, config: ProposalConfig | None = None) -> Proposal
         wide = cv2.morphologyEx(roi, cv2.MORPH_CLOSE, _SEED_CLOSE_WIDE)
         seeds += [(r, source) for r in _regions(wide, config, max_area, x0, y0)]
 
-    ycc = cv2.cvtColor(small, cv2.COLOR_RGB2YCrCb)
+    # Outlines are found at a further reduced resolution: vessels and structures are large, and
+    # small vivid objects are already seeded by colour.
+    k = config.contrast_downscale
+    coarse = cv2.resize(
+        small, (max(1, small.shape[1] // k), max(1, small.shape[0] // k)), interpolation=cv2.INTER_AREA
+    )
+    ycc = cv2.cvtColor(coarse, cv2.COLOR_RGB2YCrCb)
     blurred = cv2.blur(ycc, (config.contrast_window_px, config.contrast_window_px))
     weights = np.array([[config.luma_weight, config.chroma_weight, config.chroma_weight]], np.float32)
     contrast = cv2.transform(cv2.absdiff(ycc, blurred), weights)
@@ -204,13 +221,13 @@ def propose(image: np.ndarray, config: ProposalConfig | None = None) -> Proposal
     # Rows that are mostly edge are the horizon or a shoreline: they would chain every object on them.
     line_rows = cv2.reduce(edges, 1, cv2.REDUCE_AVG).ravel() > config.line_row_fraction * 255
     edges[line_rows] = 0
-    edges |= seed_mask
+    edges |= cv2.resize(seed_mask, (edges.shape[1], edges.shape[0]), interpolation=cv2.INTER_AREA)
     edges = cv2.morphologyEx(edges, cv2.MORPH_CLOSE, _EDGE_CLOSE)
     # The blur spreads an outline by about half its window: take that back off contrast boxes.
     spill = config.contrast_window_px // 2 - 1
     regions = [
-        ((x + spill, y + spill, w - 2 * spill, h - 2 * spill), "contrast")
-        for x, y, w, h in _regions(edges, config, max_area)
+        (((x + spill) * k, (y + spill) * k, (w - 2 * spill) * k, (h - 2 * spill) * k), "contrast")
+        for x, y, w, h in _regions(edges, config, max_area / (k * k))
         if w > 2 * spill and h > 2 * spill
     ]
 

@@ -175,6 +175,19 @@ def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=No
 
 
 def _augment(x, generator):
+    """Jitter the RGB channels of a (N, C, S, S) batch in [0, 1] (the box mask only flips).
+
+    Returns the batch and the (N,) bool mask of horizontally flipped crops.
+    """
+    import torch
+
+    rgb, flipped = _augment_rgb(x[:, :3], generator)
+    mask = x[:, 3:].clone()
+    mask[flipped] = mask[flipped].flip(-1)
+    return torch.cat([rgb, mask], 1), flipped
+
+
+def _augment_rgb(x, generator):
     """Photometric and geometric jitter of a (N, 3, S, S) batch in [0, 1], so real cameras are less foreign.
 
     Returns the batch and the (N,) bool mask of horizontally flipped crops.
