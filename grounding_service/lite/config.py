@@ -101,10 +101,10 @@ class LiteConfig(BaseModel):
         0.9, ge=0.0, le=1.0, description="A regressed box this close to its proposal is not scored again"
     )
     nms_iou: float = Field(
-        0.5, gt=0.0, le=1.0, description="Boxes overlapping a better one more are suppressed"
+        0.45, gt=0.0, le=1.0, description="Boxes overlapping a better one more are suppressed"
     )
     nms_contain: float = Field(
-        0.8, gt=0.0, le=1.0, description="Same-phrase boxes lying this much inside one another are suppressed"
+        0.7, gt=0.0, le=1.0, description="Same-phrase boxes lying this much inside one another are suppressed"
     )
     unknown_category_weight: float = Field(
         0.25,

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 #: Crop side fed to the network, pixels.
-CROP_SIZE = 32
+CROP_SIZE = 24
 #: Smallest crop window, pixels of the input image (tiny distant objects keep some context).
 MIN_WINDOW_PX = 8
 #: Where the box bottom sits in its crop window, as a fraction of the window height from the top.

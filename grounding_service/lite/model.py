@@ -35,11 +35,11 @@ CHANNELS = (16, 32, 48)
 #: Width of the hidden layer of the heads.
 HIDDEN = 48
 #: Format version written into the weights file; bump when the layout changes.
-FORMAT_VERSION = 4
+FORMAT_VERSION = 5
 
 
 class CropNet(nn.Module):
-    """Three conv-BN-ReLU stages at stride 2 (32 -> 16 -> 8 -> 4), then a small MLP on the 4x4 map.
+    """Three conv-BN-ReLU stages at stride 2 (24 -> 12 -> 6 -> 3), then a small MLP on the 3x3 map.
 
     The map is flattened, not pooled: where things are in the window (box edges, the object
     against its box) is what the IoU and regression heads need.
@@ -155,6 +155,8 @@ def load_model(path: Path) -> LoadedModel:
         payload = torch.load(path, map_location="cpu", weights_only=True)
         if payload.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"format_version {payload.get('format_version')!r} != {FORMAT_VERSION}")
+        if payload.get("crop_size") != CROP_SIZE:
+            raise ValueError(f"crop_size {payload.get('crop_size')!r} != {CROP_SIZE}")
         categories, colours = tuple(payload["categories"]), tuple(payload["colours"])
         net = CropNet(len(categories), len(colours), tuple(payload["channels"]))
         net.load_state_dict(payload["state_dict"])
