@@ -96,8 +96,12 @@ def draw_onboard_overlay(frame: np.ndarray, result, z_t: Sequence[float], step: 
         p2 = (int(x2 * scale_x), int(y2 * scale_y))
         cv2.rectangle(canvas, p1, p2, OVERLAY_BOX_BGR, 2)
         label = f"{result.target.phrase} {result.target.score:.2f}"
-        cv2.putText(canvas, label, (p1[0], max(14, p1[1] - 6)), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                    OVERLAY_BOX_BGR, 1, cv2.LINE_AA)
+        (text_w, text_h), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
+        origin = (max(0, min(p1[0], width - text_w - 4)), max(text_h + 6, p1[1] - 6))
+        # A dark plate under the phrase keeps it legible against sky and water alike.
+        cv2.rectangle(canvas, (origin[0] - 2, origin[1] - text_h - 4), (origin[0] + text_w + 2, origin[1] + 4),
+                      (0, 0, 0), -1)
+        cv2.putText(canvas, label, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.5, OVERLAY_BOX_BGR, 1, cv2.LINE_AA)
     names = ("chi", "x", "y", "w", "h", "rho", "q", "eta")
     text = "z_t " + " ".join(f"{n}={v:.2f}" for n, v in zip(names, z_t, strict=True))
     cv2.rectangle(canvas, (0, height - 22), (width, height), (0, 0, 0), -1)
