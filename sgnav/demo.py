@@ -118,15 +118,17 @@ def run_demo(config: DemoConfig) -> dict:
     }
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    save_topdown_plot(env.scene, [np.asarray(env.trajectory)], out / "trajectory.png",
-                      title=f"{description} - {outcome}")
+    save_topdown_plot(
+        env.scene, [np.asarray(env.trajectory)], out / "trajectory.png", title=f"{description} - {outcome}"
+    )
     video_path = write_video(frames, out / f"onboard.{config.video}", fps=VIDEO_FPS)
     atomic_write_text(out / "episode.json", json.dumps(record, indent=2))
     efficiency = record["path_efficiency"]
     console.print(
         f"outcome: [bold]{outcome}[/]  time {record['sim_time_s']:.1f} s  steps {record['steps']}  "
-        f"path efficiency {efficiency:.3f}" if efficiency is not None else
-        f"outcome: [bold]{outcome}[/]  time {record['sim_time_s']:.1f} s  steps {record['steps']}"
+        f"path efficiency {efficiency:.3f}"
+        if efficiency is not None
+        else f"outcome: [bold]{outcome}[/]  time {record['sim_time_s']:.1f} s  steps {record['steps']}"
     )
     console.print(f"wrote {out / 'trajectory.png'}, {video_path}, {out / 'episode.json'}")
     return record

@@ -10,9 +10,16 @@ import typer
 DescriptionOpt = Annotated[
     str | None, typer.Option("--description", help="Operator's target description (default: the task's).")
 ]
-TaskOpt = Annotated[int, typer.Option("--task", min=1, max=3, help="Task 1 magenta marker, 2 large green buoy, 3 yellow patrol boat.")]
+TaskOpt = Annotated[
+    int,
+    typer.Option(
+        "--task", min=1, max=3, help="Task 1 magenta marker, 2 large green buoy, 3 yellow patrol boat."
+    ),
+]
 LayoutOpt = Annotated[str, typer.Option("--layout", help="Port layout A-D (A is the training layout).")]
-SeedOpt = Annotated[int, typer.Option("--seed", min=0, help="Episode seed: the same seed gives the same episode.")]
+SeedOpt = Annotated[
+    int, typer.Option("--seed", min=0, help="Episode seed: the same seed gives the same episode.")
+]
 
 
 def demo(
@@ -20,37 +27,50 @@ def demo(
     task: TaskOpt = 1,
     layout: LayoutOpt = "A",
     seed: SeedOpt = 0,
-    distractors: Annotated[str, typer.Option("--distractors", help="none|colour|shape|semantic|all")] = "none",
+    distractors: Annotated[
+        str, typer.Option("--distractors", help="none|colour|shape|semantic|all")
+    ] = "none",
     out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("sgnav-demo"),
-    policy_seed: Annotated[int, typer.Option("--policy-seed", min=0, help="Which shipped SGNav checkpoint.")] = 0,
+    policy_seed: Annotated[
+        int, typer.Option("--policy-seed", min=0, help="Which shipped SGNav checkpoint.")
+    ] = 0,
     video: Annotated[str, typer.Option("--video", help="mp4 or gif.")] = "mp4",
 ) -> None:
     """Run one SGNav episode in the embedded simulator and write trajectory.png, onboard video and episode.json."""
+    from services.config import validate
     from sgnav.demo import DemoConfig, run_demo
 
-    config = DemoConfig(
-        description=description,
-        task=task,
-        layout=layout,
-        seed=seed,
-        distractors=distractors,
-        out=out,
-        policy_seed=policy_seed,
-        video=video,
-    )
-    run_demo(config)
+    options = {
+        "description": description,
+        "task": task,
+        "layout": layout,
+        "seed": seed,
+        "distractors": distractors,
+        "out": out,
+        "policy_seed": policy_seed,
+        "video": video,
+    }
+    run_demo(validate(DemoConfig, options, "sgnav demo"))
 
 
 def up(
-    config: Annotated[Path | None, typer.Option("--config", help="Loop config (default services/deploy/loop.yaml).")] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", help="Loop config (default services/deploy/loop.yaml).")
+    ] = None,
     description: DescriptionOpt = None,
     task: Annotated[int | None, typer.Option("--task", min=1, max=3)] = None,
     seed: Annotated[int | None, typer.Option("--seed", min=0)] = None,
     keep_up: Annotated[
-        bool, typer.Option("--keep-up", help="Run only the simulator and grounding server, for external vehicles, until Ctrl-C.")
+        bool,
+        typer.Option(
+            "--keep-up",
+            help="Run only the simulator and grounding server, for external vehicles, until Ctrl-C.",
+        ),
     ] = False,
     log_dir: Annotated[Path, typer.Option("--log-dir", help="Per-process logs.")] = Path("sgnav-up-logs"),
-    timeout_s: Annotated[float | None, typer.Option("--timeout-s", help="Give up on the episode after this long.")] = None,
+    timeout_s: Annotated[
+        float | None, typer.Option("--timeout-s", help="Give up on the episode after this long.")
+    ] = None,
 ) -> None:
     """Start simulator, grounding server and controller as separate processes on loopback; run one episode."""
     from rich.console import Console
@@ -60,7 +80,9 @@ def up(
     from sgnav.up import run_up
 
     loop = load_loop_config(config)
-    overrides = {k: v for k, v in {"description": description, "task": task, "seed": seed}.items() if v is not None}
+    overrides = {
+        k: v for k, v in {"description": description, "task": task, "seed": seed}.items() if v is not None
+    }
     loop = loop.model_copy(update=overrides)
     outcome, exits = run_up(loop, log_dir, keep_up=keep_up, timeout_s=timeout_s)
     console = Console()

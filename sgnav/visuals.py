@@ -11,11 +11,24 @@ from services.files import atomic_path
 
 #: Scene colour names -> matplotlib colours (plain English names are used across the project).
 PLOT_COLOURS = {
-    "magenta": "#d0139a", "red": "#d62728", "green": "#2ca02c", "yellow": "#e6c619", "white": "#f4f4f4",
-    "black": "#222222", "blue": "#1f5fbf", "orange": "#ff7f0e", "grey": "#8c8c8c",
+    "magenta": "#d0139a",
+    "red": "#d62728",
+    "green": "#2ca02c",
+    "yellow": "#e6c619",
+    "white": "#f4f4f4",
+    "black": "#222222",
+    "blue": "#1f5fbf",
+    "orange": "#ff7f0e",
+    "grey": "#8c8c8c",
 }
-STRUCTURE_COLOURS = {"land": "#c9b98f", "quay": "#9a9a9a", "dock": "#8b7355", "pier": "#8b7355",
-                     "berth": "#b0b0b0", "breakwater": "#7f7f7f"}
+STRUCTURE_COLOURS = {
+    "land": "#c9b98f",
+    "quay": "#9a9a9a",
+    "dock": "#8b7355",
+    "pier": "#8b7355",
+    "berth": "#b0b0b0",
+    "breakwater": "#7f7f7f",
+}
 OVERLAY_BOX_BGR = (40, 255, 40)
 
 
@@ -44,8 +57,14 @@ def save_topdown_plot(
     bounds = np.asarray(scene.water_bounds, dtype=float)
     ax.add_patch(Polygon(bounds, closed=True, fill=False, edgecolor="#3a6d99", linewidth=1.5, linestyle="--"))
     for structure in scene.structures:
-        ax.add_patch(Polygon(np.asarray(structure.polygon), closed=True,
-                             facecolor=STRUCTURE_COLOURS.get(structure.kind, "#999999"), edgecolor="#555555"))
+        ax.add_patch(
+            Polygon(
+                np.asarray(structure.polygon),
+                closed=True,
+                facecolor=STRUCTURE_COLOURS.get(structure.kind, "#999999"),
+                edgecolor="#555555",
+            )
+        )
     for obj in scene.objects:
         footprint = obj.footprint(0.0)
         xs, ys = footprint.exterior.xy
@@ -54,10 +73,23 @@ def save_topdown_plot(
         if obj.id == scene.target_id:
             centre = footprint.centroid
             region_x, region_y = obj.standoff_region(0.0).exterior.xy
-            ax.plot(region_x, region_y, color="#0a7d0a", linewidth=2, linestyle=":", zorder=4,
-                    label="target stand-off")
-            ax.annotate(f"target: {obj.colour} {obj.category.replace('_', ' ')}", (centre.x, centre.y),
-                        xytext=(6, 6), textcoords="offset points", fontsize=8, zorder=5)
+            ax.plot(
+                region_x,
+                region_y,
+                color="#0a7d0a",
+                linewidth=2,
+                linestyle=":",
+                zorder=4,
+                label="target stand-off",
+            )
+            ax.annotate(
+                f"target: {obj.colour} {obj.category.replace('_', ' ')}",
+                (centre.x, centre.y),
+                xytext=(6, 6),
+                textcoords="offset points",
+                fontsize=8,
+                zorder=5,
+            )
     start = scene.start_pose
     ax.plot(start[0], start[1], marker="^", markersize=10, color="black", zorder=6, label="start")
     for index, trajectory in enumerate(trajectories):
@@ -99,14 +131,27 @@ def draw_onboard_overlay(frame: np.ndarray, result, z_t: Sequence[float], step: 
         (text_w, text_h), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)
         origin = (max(0, min(p1[0], width - text_w - 4)), max(text_h + 6, p1[1] - 6))
         # A dark plate under the phrase keeps it legible against sky and water alike.
-        cv2.rectangle(canvas, (origin[0] - 2, origin[1] - text_h - 4), (origin[0] + text_w + 2, origin[1] + 4),
-                      (0, 0, 0), -1)
+        cv2.rectangle(
+            canvas,
+            (origin[0] - 2, origin[1] - text_h - 4),
+            (origin[0] + text_w + 2, origin[1] + 4),
+            (0, 0, 0),
+            -1,
+        )
         cv2.putText(canvas, label, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.5, OVERLAY_BOX_BGR, 1, cv2.LINE_AA)
     names = ("chi", "x", "y", "w", "h", "rho", "q", "eta")
     text = "z_t " + " ".join(f"{n}={v:.2f}" for n, v in zip(names, z_t, strict=True))
     cv2.rectangle(canvas, (0, height - 22), (width, height), (0, 0, 0), -1)
-    cv2.putText(canvas, f"step {step}  {text}", (6, height - 7), cv2.FONT_HERSHEY_SIMPLEX, 0.42,
-                (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        canvas,
+        f"step {step}  {text}",
+        (6, height - 7),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.42,
+        (255, 255, 255),
+        1,
+        cv2.LINE_AA,
+    )
     return canvas[:, :, ::-1]
 
 
@@ -118,8 +163,9 @@ def write_video(frames: Sequence[np.ndarray], path: Path, fps: int = 10) -> Path
     with atomic_path(path) as tmp:
         if path.suffix == ".gif":
             # GIFs grow fast: every second frame at half size keeps the file small.
-            imageio.mimsave(tmp, [frame[::2, ::2] for frame in frames[::2]], format="GIF",
-                            duration=2.0 / fps, loop=0)
+            imageio.mimsave(
+                tmp, [frame[::2, ::2] for frame in frames[::2]], format="GIF", duration=2.0 / fps, loop=0
+            )
         else:
             writer = imageio.get_writer(tmp, format="FFMPEG", fps=fps, codec="libx264", macro_block_size=16)
             try:

@@ -89,6 +89,6 @@ def test_zenoh_router_config_is_a_valid_zenoh_config() -> None:
 
 def test_dockerfile_installs_the_project_with_the_pinned_torch() -> None:
     dockerfile = (REPO_ROOT / "services" / "docker" / "Dockerfile").read_text()
-    assert 'torch==2.13.0' in dockerfile and "pip install ." in dockerfile
+    assert "torch==2.13.0" in dockerfile and "pip install ." in dockerfile
     for package in ("services", "sim_service", "grounding_service", "control_client", "sgnav"):
         assert f"COPY {package} ./{package}" in dockerfile
