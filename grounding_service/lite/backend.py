@@ -213,7 +213,7 @@ class LiteBackend:
                 outputs.iou < self.settings.refine_max_iou
             )
             rows = np.flatnonzero(wanted)
-            # The most object-like first, at most refine_max_boxes of them (the budget of a refresh).
+            # At most refine_max_boxes of them (the budget of a refresh), the most object-like first.
             rows = rows[np.argsort(outputs.p_category[rows, -1], kind="stable")][
                 : self.settings.refine_max_boxes
             ]
