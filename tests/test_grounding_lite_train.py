@@ -88,6 +88,7 @@ def test_training_is_reproducible_and_writes_a_loadable_model(tmp_path) -> None:
     assert loaded.categories == CATEGORIES and loaded.metadata["frames"] == 3
     assert 0.0 <= metrics["category_accuracy"] <= 1.0
     assert not list(tmp_path.glob("*.tmp")), "a temporary file was left behind"
+    assert first.stat().st_mode & 0o004, "weights must be readable by other users (services, containers)"
 
 
 def test_train_lite_command_validates_its_options(tmp_path) -> None:

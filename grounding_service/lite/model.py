@@ -119,6 +119,9 @@ def save_model(
     os.close(handle)
     try:
         torch.save(payload, temp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temp, 0o666 & ~umask)  # mkstemp makes it owner-only; weights are for everyone
         os.replace(temp, path)
     finally:
         if os.path.exists(temp):
