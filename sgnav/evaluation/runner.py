@@ -372,10 +372,18 @@ def _write_meta(
     import os
 
     path = config.out / "run.json"
+    command = command or "sgnav eval"
+    # A resumed run keeps the commands that made its earlier episodes.
+    earlier = (
+        json.loads(path.read_text(encoding="utf-8")).get("commands", [])
+        if config.resume and path.is_file()
+        else []
+    )
     meta = {
         "config": config.model_dump(mode="json"),
         "experiments": sorted(result.rows),
-        "command": command or "sgnav eval",
+        "command": command,
+        "commands": [*earlier, command] if not earlier or earlier[-1] != command else earlier,
         "commit": _commit(),
         "finished": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "wall_time_s": totals["seconds"],
