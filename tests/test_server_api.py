@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import concurrent.futures
 import json
+import logging
 
 import httpx
 import pytest
@@ -337,7 +338,8 @@ def test_metrics_count_requests_by_route_and_status_and_time_stages(client):
 
 
 # --------------------------------------------------------------------------- readiness, auth, load
-def test_readyz_is_503_until_the_backend_is_warm():
+def test_readyz_is_503_until_the_backend_is_warm(caplog):
+    caplog.set_level(logging.DEBUG, logger="grounding_service")
     gated = GatedBackend(synth_backend(), hold_warmup=True)
     with (
         serve(ServerConfig(), backend=gated, wait_ready=False) as running,
@@ -349,6 +351,9 @@ def test_readyz_is_503_until_the_backend_is_warm():
         assert ready.json()["error"]["code"] == "not_ready"
         early = ground_multipart(http, encode(harbour_frame()), description=DESCRIPTION)
         assert early.status_code == 503 and early.headers["retry-after"] and "loading" in early.text
+        for _ in range(20):  # clients retrying through the warm-up are expected, not log-worthy errors
+            assert ground_multipart(http, encode(harbour_frame()), description=DESCRIPTION).status_code == 503
+        assert not [r for r in caplog.records if r.levelno >= logging.WARNING], caplog.text
         gated.warmup_gate.set()
         assert running.service.settled.wait(30)
         assert http.get("/readyz").status_code == 200

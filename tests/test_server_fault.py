@@ -13,6 +13,8 @@ import subprocess
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
 
 import httpx
 import pytest
@@ -25,6 +27,8 @@ DESCRIPTION = "the yellow patrol boat"
 SESSION = "fault1"
 START_TIMEOUT_S = 90.0
 #: Exceptions a client may see while the server is down or dies mid-request.
+#: A client's pause before retrying after an error (shorter than the server's Retry-After, to probe hard).
+RETRY_PAUSE_S = 0.02
 TRANSPORT_ERRORS = (httpx.ConnectError, httpx.RemoteProtocolError, httpx.ReadError, httpx.WriteError)
 
 
@@ -34,20 +38,21 @@ def _lite_weights_present() -> bool:
     return LiteConfig().weights.is_file()
 
 
-def start_server(port: int) -> subprocess.Popen:
+def start_server(port: int, log_file: IO[bytes]) -> subprocess.Popen:
+    # The log goes to a file, not a pipe nobody reads: a full pipe would block the server's writes.
     return subprocess.Popen(
         [SGNAV_EXE, "serve", "--port", str(port), "--backend", "lite", "--log-level", "warning"],
         stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
+        stderr=log_file,
         start_new_session=True,
     )
 
 
-def wait_ready(url: str, process: subprocess.Popen) -> None:
+def wait_ready(url: str, process: subprocess.Popen, log_path: Path) -> None:
     """Poll /readyz as a deployment's health check would, until 200 (or the process dies)."""
     deadline = time.monotonic() + START_TIMEOUT_S
     while time.monotonic() < deadline:
-        assert process.poll() is None, process.stderr.read().decode() if process.stderr else "server exited"
+        assert process.poll() is None, log_path.read_text()[-2000:]
         try:
             if httpx.get(f"{url}/readyz", timeout=1).status_code == 200:
                 return
@@ -76,9 +81,9 @@ class Client:
             while not self.stop.is_set():
                 try:
                     response = http.post("/ground", json=body)
-                except TRANSPORT_ERRORS as error:
+                except httpx.HTTPError as error:  # recorded, not raised: the assertions judge them all
                     self.outcomes.append(type(error).__name__)
-                    time.sleep(0.02)  # a client's retry pause
+                    time.sleep(RETRY_PAUSE_S)
                     continue
                 if response.status_code == 200:
                     self.results.append(GroundingResult.model_validate_json(response.content))
@@ -87,6 +92,7 @@ class Client:
                     error = response.json()["error"]  # any non-200 must be a JSON error
                     assert response.status_code == 503 and error["code"] == "not_ready", response.text
                     self.outcomes.append("not_ready")
+                    time.sleep(RETRY_PAUSE_S)
 
     def count(self, outcome: str) -> int:
         return self.outcomes.count(outcome)
@@ -100,21 +106,23 @@ class Client:
 
 @pytest.mark.slow
 @pytest.mark.skipif(not _lite_weights_present(), reason="the lite backend's weights are not built yet")
-def test_kill_and_restart_gives_clean_errors_then_success():
+def test_kill_and_restart_gives_clean_errors_then_success(tmp_path):
     port = free_port()
     url = f"http://127.0.0.1:{port}"
-    process = start_server(port)
+    log_path = tmp_path / "serve.log"
+    log_file = log_path.open("wb")
+    process = start_server(port, log_file)
     client = Client(url)
     worker = threading.Thread(target=client.run, daemon=True)
     try:
-        wait_ready(url, process)
+        wait_ready(url, process, log_path)
         worker.start()
         client.wait_for(lambda: client.count("ok") >= 5)
         os.killpg(process.pid, signal.SIGKILL)  # no graceful shutdown
         process.wait(10)
         client.wait_for(lambda: client.count("ConnectError") >= 3)
         served_before = client.count("ok")
-        process = start_server(port)
+        process = start_server(port, log_file)
         client.wait_for(lambda: client.count("ok") >= served_before + 5)
         client.stop.set()
         worker.join(15)
@@ -125,6 +133,7 @@ def test_kill_and_restart_gives_clean_errors_then_success():
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGTERM)
             process.wait(15)
+        log_file.close()
     outcomes = client.outcomes
     first_error = next(i for i, o in enumerate(outcomes) if o != "ok")
     last_error = max(i for i, o in enumerate(outcomes) if o != "ok")

@@ -118,7 +118,11 @@ async def _sgnav_error(request: Request, error: Exception) -> JSONResponse:
         headers["Retry-After"] = str(getattr(error, "retry_after_s", 1))
     if status == 401:
         headers["WWW-Authenticate"] = "Bearer"
-    if status >= 500:
+    if isinstance(error, ServiceUnavailableError):
+        # Loading, overload and missing models are answered states a client retries through, counted
+        # in the metrics: logging each at error level floods the log exactly when the server is busiest.
+        log.debug("%s %s: %s", request.method, request.url.path, error)
+    elif status >= 500:
         log.error("%s %s: %s", request.method, request.url.path, error)
     return JSONResponse(error_body(code, str(error), getattr(error, "field", None)), status, headers=headers)
 
