@@ -99,9 +99,8 @@ class Tally:
 # --------------------------------------------------------------------------- snapshots
 def snapshots(seeds: int, layout: str, distractors: str) -> tuple[list[Snapshot], int]:
     """One rendered 640x480 view per task and seed that sees the target; returns (snapshots, skipped)."""
-    from sim_service.render import Renderer
-
     from sim_service.camera import CameraConfig
+    from sim_service.render import Renderer
     from sim_service.world import build_scene
 
     renderer = Renderer(CameraConfig(width=640, height=480))

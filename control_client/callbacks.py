@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
-import os
 from collections import Counter, deque
 from pathlib import Path
 from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
+
+from services.files import atomic_path, atomic_write_text
 
 #: Episode outcomes the environment reports (``info["outcome"]`` at episode end).
 OUTCOMES: tuple[str, ...] = ("success", "collision", "wrong_target", "out_of_bounds", "timeout")
@@ -124,9 +125,8 @@ class PeriodicCheckpointCallback(BaseCallback):
         self.directory.mkdir(parents=True, exist_ok=True)
         self._last = self.num_timesteps
         stem = self.directory / f"step_{self.num_timesteps:09d}"
-        tmp = stem.with_name(stem.name + ".tmp.zip")
-        self.model.save(tmp)
-        os.replace(tmp, stem.with_suffix(".zip"))
+        with atomic_path(stem.with_suffix(".zip")) as tmp:
+            self.model.save(tmp)
         write_json_atomic(
             stem.with_suffix(".json"),
             {"timesteps": int(self.num_timesteps), "episodes": int(self.outcomes.episodes)},
@@ -145,8 +145,5 @@ def latest_checkpoint(directory: Path) -> tuple[Path, dict[str, int]] | None:
 
 
 def write_json_atomic(path: Path, data: object) -> None:
-    """Write JSON to ``path`` through a temporary file and ``os.replace``."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    """Write JSON to ``path`` atomically."""
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")

@@ -22,7 +22,9 @@ class ControlConfig(BaseModel):
     grounding: str = Field("inproc", description="'inproc' or the grounding server's URL")
     grounding_timeout_s: float = Field(2.0, gt=0, description="Per-request timeout (s)")
     grounding_token: str | None = None
-    rate_hz: float = Field(10.0, gt=0, le=200, description="Control rate (Hz); lockstep answers at most this many states/s")
+    rate_hz: float = Field(
+        10.0, gt=0, le=200, description="Control rate (Hz); lockstep answers at most this many states/s"
+    )
     refresh_every: int = Field(5, ge=1, description="Control steps between grounding requests")
     max_age_steps: int = Field(10, ge=1, description="Cache age (control steps) after which z_t is null")
     safe_stop_after_s: float = Field(

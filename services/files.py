@@ -45,3 +45,12 @@ def atomic_write_bytes(path: str | Path, data: bytes, fsync: bool = False) -> Pa
 def atomic_write_text(path: str | Path, text: str, fsync: bool = False) -> Path:
     """Write UTF-8 ``text`` to ``path`` atomically."""
     return atomic_write_bytes(path, text.encode("utf-8"), fsync=fsync)
+
+
+def atomic_write_all(files: dict[Path, bytes]) -> None:
+    """Write several files that belong together: each goes to a temporary file first and only when
+    all are written are they moved into place, so a failure leaves the old files (or none)."""
+    with contextlib.ExitStack() as stack:
+        temps = {path: stack.enter_context(atomic_path(path)) for path in files}
+        for path, data in files.items():
+            temps[path].write_bytes(data)

@@ -36,7 +36,7 @@ def demo(
     ] = 0,
     video: Annotated[str, typer.Option("--video", help="mp4 or gif.")] = "mp4",
 ) -> None:
-    """Run one SGNav episode in the embedded simulator and write trajectory.png, onboard video and episode.json."""
+    """Run one SGNav episode in the embedded simulator; write its trajectory, onboard video and record."""
     from services.config import validate
     from sgnav.demo import DemoConfig, run_demo
 

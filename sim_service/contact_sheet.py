@@ -13,12 +13,18 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from sim_service.snapshot import SnapshotConfig, encode_png, snapshot, write_atomically
+from sim_service.snapshot import SnapshotConfig, encode_png, snapshot, write_outputs
 from sim_service.world_data import TASK_IDS
 
 ROWS: tuple[tuple[str, str], ...] = (
-    ("A", "none"), ("B", "none"), ("C", "none"), ("D", "none"),
-    ("A", "colour"), ("A", "shape"), ("A", "semantic"), ("A", "all"),
+    ("A", "none"),
+    ("B", "none"),
+    ("C", "none"),
+    ("D", "none"),
+    ("A", "colour"),
+    ("A", "shape"),
+    ("A", "semantic"),
+    ("A", "all"),
 )
 TASK_NAMES = {1: "magenta floating marker", 2: "large green buoy", 3: "yellow patrol boat"}
 LABEL_PX = 18
@@ -34,8 +40,9 @@ class ContactSheetConfig(BaseModel):
 
 
 def _tile(task: int, layout: str, distractors: str, seed: int, width: int) -> np.ndarray:
-    frame, truth, _ = snapshot(SnapshotConfig(task=task, layout=layout, distractors=distractors,
-                                              seed=seed, out=Path(".")))
+    frame, truth, _ = snapshot(
+        SnapshotConfig(task=task, layout=layout, distractors=distractors, seed=seed, out=Path("."))
+    )
     scale = width / frame.shape[1]
     small = cv2.resize(frame, (width, round(frame.shape[0] * scale)), interpolation=cv2.INTER_AREA)
     box = truth.target().box
@@ -44,8 +51,16 @@ def _tile(task: int, layout: str, distractors: str, seed: int, width: int) -> np
         cv2.rectangle(small, (x1 - 2, y1 - 2), (x2 + 1, y2 + 1), BOX_RGB, 1)
     label = np.full((LABEL_PX, width, 3), 24, np.uint8)
     text = f"{layout} | task {task}: {TASK_NAMES[task]} | distractors: {distractors}"
-    cv2.putText(label, text, (4, LABEL_PX - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.36 * width / 320,
-                (235, 235, 235), 1, cv2.LINE_AA)
+    cv2.putText(
+        label,
+        text,
+        (4, LABEL_PX - 5),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.36 * width / 320,
+        (235, 235, 235),
+        1,
+        cv2.LINE_AA,
+    )
     return np.concatenate([label, small], axis=0)
 
 
@@ -54,11 +69,13 @@ def run(config: ContactSheetConfig) -> Path:
     from rich.progress import track
 
     jobs = [(task, layout, distractors) for layout, distractors in ROWS for task in TASK_IDS]
-    tiles = [_tile(task, layout, distractors, config.seed, config.tile_width)
-             for task, layout, distractors in track(jobs, description="rendering frames")]
+    tiles = [
+        _tile(task, layout, distractors, config.seed, config.tile_width)
+        for task, layout, distractors in track(jobs, description="rendering frames")
+    ]
     columns = len(TASK_IDS)
-    rows = [np.concatenate(tiles[i:i + columns], axis=1) for i in range(0, len(tiles), columns)]
+    rows = [np.concatenate(tiles[i : i + columns], axis=1) for i in range(0, len(tiles), columns)]
     sheet = np.concatenate(rows, axis=0)
     config.out.parent.mkdir(parents=True, exist_ok=True)
-    write_atomically(config.out, encode_png(sheet))
+    write_outputs({config.out: encode_png(sheet)})
     return config.out

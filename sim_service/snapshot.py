@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from shapely.geometry import Point
 
 from services.errors import ConfigError
+from services.files import atomic_write_all
 from sim_service.camera import CameraConfig
 from sim_service.render import Renderer
 from sim_service.truth import FrameTruth
@@ -34,7 +33,6 @@ RANGE_HEADING_JITTER_RAD = math.radians(3.0)
 RANGE_TRIES = 48
 #: Offsets (m, metres right of the start heading) tried when the start pose hides the target.
 START_SHIFTS_M = (0.0, 2.0, -2.0, 4.0, -4.0, 6.0, -6.0, 8.0, -8.0)
-FILE_MODE = 0o644
 
 
 class SnapshotConfig(BaseModel):
@@ -135,30 +133,12 @@ def snapshot(config: SnapshotConfig) -> tuple[np.ndarray, FrameTruth, Pose]:
     return frame, truth, pose
 
 
-def write_atomically(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    write_all_atomically({path: data})
-
-
-def write_all_atomically(files: dict[Path, bytes]) -> None:
-    """Write several files: every one goes to a temporary file first, and only when all are
-    written are they moved into place, so a failure leaves the old files (or none)."""
+def write_outputs(files: dict[Path, bytes]) -> None:
+    """Write output files together (see :func:`services.files.atomic_write_all`)."""
     for path in files:
         if path.is_dir():
             raise ConfigError(f"{path}: is a folder; remove it or choose another --out")
-    temps: list[tuple[str, Path]] = []
-    try:
-        for path, data in files.items():
-            handle, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-            temps.append((temp, path))
-            with os.fdopen(handle, "wb") as stream:
-                stream.write(data)
-            os.chmod(temp, FILE_MODE)  # mkstemp makes it private; outputs are ordinary files
-        for temp, path in temps:
-            os.replace(temp, path)
-    finally:
-        for temp, _ in temps:
-            Path(temp).unlink(missing_ok=True)
+    atomic_write_all(files)
 
 
 def encode_png(frame: np.ndarray) -> bytes:
@@ -184,5 +164,5 @@ def run(config: SnapshotConfig) -> FrameTruth:
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
-    write_all_atomically({out / "frame.png": png, out / "truth.json": document})
+    write_outputs({out / "frame.png": png, out / "truth.json": document})
     return truth

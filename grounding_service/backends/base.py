@@ -34,7 +34,9 @@ class GroundingBackend(Protocol):
     ) -> tuple[list[Detection], list[Detection]]:
         """One detection pass over P+ and P- together; returns (B+, B-)."""
 
-    def verify(self, image: np.ndarray, boxes: list[tuple[float, float, float, float]], prompts: list[str]) -> np.ndarray:
+    def verify(
+        self, image: np.ndarray, boxes: list[tuple[float, float, float, float]], prompts: list[str]
+    ) -> np.ndarray:
         """Similarity of each box crop to each prompt: array (len(boxes), len(prompts)), cosine in [-1, 1]."""
 
     def embed_text(self, texts: list[str]) -> np.ndarray:

@@ -16,8 +16,6 @@ with ``torch.load(weights_only=True)``.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +25,7 @@ from torch import nn
 
 from grounding_service.lite.crops import CROP_CHANNELS, CROP_SIZE, CropOutputs
 from services.errors import ModelNotFoundError
+from services.files import atomic_path
 
 #: The non-object label appended after the scene categories.
 BACKGROUND = "background"
@@ -105,7 +104,6 @@ def save_model(
     net: CropNet, categories: tuple[str, ...], colours: tuple[str, ...], path: Path, metadata: dict
 ) -> None:
     """Write weights and metadata atomically (temp file in the same folder, then ``os.replace``)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "format_version": FORMAT_VERSION,
         "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
@@ -115,17 +113,8 @@ def save_model(
         "channels": list(CHANNELS),
         "metadata": metadata,
     }
-    handle, temp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(handle)
-    try:
+    with atomic_path(path) as temp:
         torch.save(payload, temp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(temp, 0o666 & ~umask)  # mkstemp makes it owner-only; weights are for everyone
-        os.replace(temp, path)
-    finally:
-        if os.path.exists(temp):
-            os.unlink(temp)
 
 
 def _fold_batchnorm(net: CropNet) -> None:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections import Counter
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
@@ -23,6 +22,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from services.errors import ConfigError
+from services.files import atomic_write_text
 
 #: A box ``(x1, y1, x2, y2)`` in pixels of the frame the ground truth was taken at.
 BoxPx = tuple[float, float, float, float]
@@ -184,14 +184,7 @@ class EpisodeStore:
     def write(self, cell: str, record: EpisodeRecord) -> Path:
         """Write ``record`` atomically (temp file, fsync, rename) and return its path."""
         path = self.path(cell, record.policy_seed, record.episode_index)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        with open(tmp, "w", encoding="utf-8") as handle:
-            handle.write(record.model_dump_json())
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-        return path
+        return atomic_write_text(path, record.model_dump_json(), fsync=True)
 
     def read(self, cell: str, policy_seed: int, episode_index: int) -> EpisodeRecord:
         path = self.path(cell, policy_seed, episode_index)

@@ -8,7 +8,6 @@ else); the instructed target's ground-truth box is drawn thin and white for refe
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from services.files import atomic_path
 from sgnav.evaluation.episodes import OUTCOMES, EpisodeRecord, RefreshRecord
 
 #: Box line width (pixels) and label font scale for the drawn frames.
@@ -120,11 +120,9 @@ def captioned(image: np.ndarray, caption: str) -> np.ndarray:
 def _write_png(path: Path, image: np.ndarray) -> None:
     import cv2
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    if not cv2.imwrite(str(tmp), image[:, :, ::-1]):
-        raise OSError(f"cannot write {tmp}")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), image[:, :, ::-1]):
+            raise OSError(f"cannot write {tmp}")
 
 
 def build(

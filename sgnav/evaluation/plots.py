@@ -6,11 +6,11 @@ bars; the paper's figure for the same bar, where it has one, is drawn as a black
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from services.files import atomic_path
 from sgnav.evaluation.experiments import INSTRUCTION_TYPES, METHOD_LABELS
 from sgnav.evaluation.paper import PaperKey, PaperValue
 
@@ -49,11 +49,11 @@ def _pyplot() -> Any:
 
 
 def _save(fig: Any, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=DPI, bbox_inches="tight")
-    _pyplot().close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=DPI, bbox_inches="tight")
+    finally:
+        _pyplot().close(fig)
     return path
 
 

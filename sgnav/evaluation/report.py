@@ -8,12 +8,12 @@ folder without running anything.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from services.files import atomic_write_text
 from sgnav.evaluation import paper as paper_data
 from sgnav.evaluation import tables
 from sgnav.evaluation.experiments import EXPERIMENTS, Cell
@@ -213,10 +213,7 @@ def _figure_files(out: Path) -> set[str]:
 
 
 def _write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
 
 
 def _write_json(path: Path, data: Any) -> None:

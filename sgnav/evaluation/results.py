@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+
+from services.files import atomic_write_text
 
 #: Columns of every results CSV (paper_results.csv plus ``n``).
 CSV_COLUMNS: tuple[str, ...] = ("experiment", "task", "setting", "method", "metric", "mean", "std", "n")
@@ -52,10 +53,7 @@ def write_csv(path: Path, rows: Iterable[Row]) -> None:
     writer.writerow(CSV_COLUMNS)
     for row in rows:
         writer.writerow(row.as_csv())
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(buffer.getvalue(), encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_text(path, buffer.getvalue())
 
 
 def read_csv(path: Path) -> list[Row]:

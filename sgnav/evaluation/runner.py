@@ -19,6 +19,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from services.errors import ConfigError
+from services.files import atomic_write_text
 from sgnav.evaluation import metrics as M
 from sgnav.evaluation.episode_loop import DEFAULT_POLICY_FACTORY, EpisodeRunner
 from sgnav.evaluation.episodes import EpisodeRecord, EpisodeStore, cell_key
@@ -343,7 +344,6 @@ WALL_TIME_FILE = "wall_time.json"
 def _add_wall_time(config: EvalConfig, seconds: float, episodes: int = 0) -> dict[str, float]:
     """Add ``seconds`` (of which running ``episodes`` new episodes, if any) to the run's totals; a
     fresh run starts from zero. Returns ``{"seconds", "episode_seconds", "episodes"}``."""
-    import os
 
     path = config.out / WALL_TIME_FILE
     totals = {"seconds": 0.0, "episode_seconds": 0.0, "episodes": 0.0}
@@ -353,10 +353,7 @@ def _add_wall_time(config: EvalConfig, seconds: float, episodes: int = 0) -> dic
     if episodes:
         totals["episode_seconds"] += seconds
         totals["episodes"] += episodes
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{WALL_TIME_FILE}.tmp")
-    tmp.write_text(json.dumps(totals), encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(totals))
     return totals
 
 
@@ -369,7 +366,6 @@ def _write_meta(
     full_protocol_episodes: int,
 ) -> None:
     import datetime
-    import os
 
     path = config.out / "run.json"
     command = command or "sgnav eval"
@@ -393,6 +389,4 @@ def _write_meta(
         "full_protocol_episodes": full_protocol_episodes,
         "reduced": reductions(config),
     }
-    tmp = path.with_name(".run.json.tmp")
-    tmp.write_text(json.dumps(meta, indent=2), encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(meta, indent=2))
