@@ -9,18 +9,7 @@ import numpy as np
 
 from services.files import atomic_path
 
-#: Scene colour names -> matplotlib colours (plain English names are used across the project).
-PLOT_COLOURS = {
-    "magenta": "#d0139a",
-    "red": "#d62728",
-    "green": "#2ca02c",
-    "yellow": "#e6c619",
-    "white": "#f4f4f4",
-    "black": "#222222",
-    "blue": "#1f5fbf",
-    "orange": "#ff7f0e",
-    "grey": "#8c8c8c",
-}
+#: Structure fills by kind (objects are filled with the simulator palette's colour, as rendered).
 STRUCTURE_COLOURS = {
     "land": "#c9b98f",
     "quay": "#9a9a9a",
@@ -29,7 +18,54 @@ STRUCTURE_COLOURS = {
     "berth": "#b0b0b0",
     "breakwater": "#7f7f7f",
 }
+FALLBACK_FILL = "#999999"
+WATER_FILL = "#dbe9f6"
+STANDOFF_COLOUR = "#009E73"
 OVERLAY_BOX_BGR = (40, 255, 40)
+
+
+def draw_scene(ax, scene, label_target: bool = False) -> None:
+    """Draw a scene from above on matplotlib axes: water bounds, structures, objects, the start pose
+    and the instructed target's stand-off region (east-north metres, equal aspect, bounds + margin).
+
+    Args:
+        ax: matplotlib axes.
+        scene: a ``sim_service.world.Scene``.
+        label_target: also annotate the target with its colour and category.
+    """
+    from matplotlib.patches import Polygon
+
+    water = np.asarray(scene.water_bounds, dtype=float)
+    ax.add_patch(Polygon(water, closed=True, facecolor=WATER_FILL, edgecolor="#1f4e79", linewidth=1.2))
+    for structure in scene.structures:
+        fill = STRUCTURE_COLOURS.get(structure.kind, FALLBACK_FILL)
+        ax.add_patch(Polygon(np.asarray(structure.polygon), closed=True, facecolor=fill, edgecolor="#4d4d4d"))
+    for obj in scene.objects:
+        rgb = scene.palette.get(obj.colour)
+        fill = tuple(c / 255.0 for c in rgb) if rgb is not None else FALLBACK_FILL
+        outline = obj.outline_world(0.0)
+        ax.add_patch(Polygon(outline, closed=True, facecolor=fill, edgecolor="black", lw=0.5, zorder=3))
+    target = scene.target()
+    xs, ys = target.standoff_region(0.0).exterior.xy
+    ax.plot(xs, ys, linestyle="--", color=STANDOFF_COLOUR, linewidth=1.2, zorder=4, label="target stand-off")
+    if label_target:
+        centre = target.footprint(0.0).centroid
+        ax.annotate(
+            f"target: {target.colour} {target.category.replace('_', ' ')}",
+            (centre.x, centre.y),
+            xytext=(6, 6),
+            textcoords="offset points",
+            fontsize=8,
+            zorder=5,
+        )
+    east, north, _ = scene.start_pose
+    ax.plot([east], [north], marker="^", color="black", markersize=7, zorder=6, linestyle="", label="start")
+    margin = 0.08 * float(np.ptp(water, axis=0).max())
+    ax.set_xlim(water[:, 0].min() - margin, water[:, 0].max() + margin)
+    ax.set_ylim(water[:, 1].min() - margin, water[:, 1].max() + margin)
+    ax.set_aspect("equal")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
 
 
 def save_topdown_plot(
@@ -50,63 +86,21 @@ def save_topdown_plot(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Polygon
 
     fig, ax = plt.subplots(figsize=(8, 8), dpi=110)
-    ax.set_facecolor("#cfe3f2")
-    bounds = np.asarray(scene.water_bounds, dtype=float)
-    ax.add_patch(Polygon(bounds, closed=True, fill=False, edgecolor="#3a6d99", linewidth=1.5, linestyle="--"))
-    for structure in scene.structures:
-        ax.add_patch(
-            Polygon(
-                np.asarray(structure.polygon),
-                closed=True,
-                facecolor=STRUCTURE_COLOURS.get(structure.kind, "#999999"),
-                edgecolor="#555555",
-            )
-        )
-    for obj in scene.objects:
-        footprint = obj.footprint(0.0)
-        xs, ys = footprint.exterior.xy
-        colour = PLOT_COLOURS.get(obj.colour, "#999999")
-        ax.fill(xs, ys, facecolor=colour, edgecolor="black", linewidth=0.6, zorder=3)
-        if obj.id == scene.target_id:
-            centre = footprint.centroid
-            region_x, region_y = obj.standoff_region(0.0).exterior.xy
-            ax.plot(
-                region_x,
-                region_y,
-                color="#0a7d0a",
-                linewidth=2,
-                linestyle=":",
-                zorder=4,
-                label="target stand-off",
-            )
-            ax.annotate(
-                f"target: {obj.colour} {obj.category.replace('_', ' ')}",
-                (centre.x, centre.y),
-                xytext=(6, 6),
-                textcoords="offset points",
-                fontsize=8,
-                zorder=5,
-            )
-    start = scene.start_pose
-    ax.plot(start[0], start[1], marker="^", markersize=10, color="black", zorder=6, label="start")
+    draw_scene(ax, scene, label_target=True)
     for index, trajectory in enumerate(trajectories):
         trajectory = np.asarray(trajectory, dtype=float)
         if len(trajectory):
             label = labels[index] if labels else ("ASV path" if index == 0 else None)
             ax.plot(trajectory[:, 0], trajectory[:, 1], linewidth=1.8, zorder=5, label=label)
-    ax.set_xlim(bounds[:, 0].min() - 5, bounds[:, 0].max() + 5)
-    ax.set_ylim(bounds[:, 1].min() - 5, bounds[:, 1].max() + 5)
-    ax.set_aspect("equal")
-    ax.set_xlabel("east (m)")
-    ax.set_ylabel("north (m)")
     ax.set_title(title, fontsize=10)
     ax.legend(loc="lower right", fontsize=8)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, bbox_inches="tight")
+    finally:
+        plt.close(fig)
     return Path(path)
 
 

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 from services.files import atomic_path
 from sgnav.evaluation.experiments import INSTRUCTION_TYPES, METHOD_LABELS
 from sgnav.evaluation.paper import PaperKey, PaperValue
+from sgnav.visuals import draw_scene
 
 if TYPE_CHECKING:
     from sgnav.evaluation.episodes import EpisodeRecord
@@ -155,26 +156,6 @@ def instruction_bars(rows: Sequence[Row], paper: dict[PaperKey, PaperValue], pat
     return _save(fig, path)
 
 
-def _draw_scene(ax: Any, scene: Any) -> None:
-    from matplotlib.patches import Polygon as Patch
-
-    water = list(scene.water_bounds)
-    ax.add_patch(Patch(water, closed=True, facecolor="#dbe9f6", edgecolor="#1f4e79", linewidth=1.2))
-    for structure in scene.structures:
-        ax.add_patch(Patch(list(structure.polygon), closed=True, facecolor="#8c8c8c", edgecolor="#4d4d4d"))
-    for obj in scene.objects:
-        rgb = scene.palette.get(obj.colour, (80, 80, 80))
-        colour = tuple(c / 255.0 for c in rgb)
-        outline = obj.outline_world(0.0)
-        ax.add_patch(Patch(outline, closed=True, facecolor=colour, edgecolor="black", linewidth=0.5))
-    target = scene.target()
-    region = target.standoff_region(0.0)
-    xs, ys = region.exterior.xy
-    ax.plot(xs, ys, linestyle="--", color="#009E73", linewidth=1.0, label="target stand-off")
-    e, n, psi = scene.start_pose
-    ax.plot([e], [n], marker="o", color="black", markersize=5, label="start")
-
-
 def trajectories(panels: Sequence[tuple[str, Any, Sequence[EpisodeRecord]]], path: Path, title: str) -> Path:
     """Top-down panels: water bounds, structures, objects, start and the target's stand-off region,
     with each episode's path coloured by method and styled by outcome."""
@@ -182,7 +163,7 @@ def trajectories(panels: Sequence[tuple[str, Any, Sequence[EpisodeRecord]]], pat
 
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.2), squeeze=False)
     for ax, (label, scene, records) in zip(axes[0], panels, strict=True):
-        _draw_scene(ax, scene)
+        draw_scene(ax, scene)
         for record in records:
             method = record.method if record.variant == "full" else f"{record.method}_{record.variant}"
             method_id = {
@@ -201,14 +182,7 @@ def trajectories(panels: Sequence[tuple[str, Any, Sequence[EpisodeRecord]]], pat
                     linewidth=1.4,
                     label=f"{METHOD_LABELS.get(method_id, method_id)}: {record.outcome}",
                 )
-        xs, ys = zip(*scene.water_bounds, strict=True)
-        margin = 0.08 * max(max(xs) - min(xs), max(ys) - min(ys))
-        ax.set_xlim(min(xs) - margin, max(xs) + margin)
-        ax.set_ylim(min(ys) - margin, max(ys) + margin)
-        ax.set_aspect("equal")
         ax.set_title(label, fontsize=9)
-        ax.set_xlabel("east (m)")
-        ax.set_ylabel("north (m)")
         ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2)
     fig.suptitle(title, fontsize=10)
     return _save(fig, path)
