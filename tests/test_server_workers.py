@@ -49,6 +49,11 @@ def test_two_worker_processes_serve_one_port_and_stop_cleanly():
                 f"{url}/ground", files=files, data={"description": "the yellow patrol boat"}
             )
             assert response.status_code == 200 and response.json()["target"] is not None
+        # Whichever worker answers /metrics reports the frames of both (fresh connections spread out).
+        for _ in range(4):
+            text = httpx.get(f"{url}/metrics").text
+            assert 'sgnav_grounded_frames_total{source="http"} 6.0' in text, text[-3000:]
+            assert "sgnav_ready 1.0" in text
     finally:
         process.send_signal(signal.SIGINT)
         assert process.wait(30) == 0

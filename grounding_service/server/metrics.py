@@ -1,17 +1,22 @@
 """Prometheus metrics of one app, and the ASGI middleware that records them, checks tokens, bounds bodies.
 
 Each app owns its ``CollectorRegistry`` (several apps in one test process do not collide). With
-``--workers N`` every worker process reports its own counts.
+``--workers N`` the workers write their values to one shared folder (prometheus_client's multiprocess
+mode, switched on by :func:`multiprocess_folder` before they start), and ``/metrics`` from any worker
+reports the sum over all of them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import tempfile
 import time
-from collections.abc import Awaitable, Callable, MutableMapping
+from collections.abc import Awaitable, Callable, Iterator, MutableMapping
 from typing import Any
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, multiprocess
 
 from grounding_service.server.auth import PUBLIC_PATHS, bearer_problem
 from grounding_service.server.errors import PayloadTooLargeError, error_body
@@ -42,6 +47,30 @@ LATENCY_BUCKETS_S = (
     10,
 )
 UNMATCHED_ROUTE = "<unmatched>"
+#: prometheus_client reads this variable when a process first imports it: it is the library's switch
+#: to multiprocess mode, set only for the worker processes this server spawns.
+MULTIPROCESS_ENV = "PROMETHEUS_MULTIPROC_DIR"
+
+
+@contextlib.contextmanager
+def multiprocess_folder() -> Iterator[str]:
+    """A fresh folder for the workers' metric files, exported to processes started inside the block."""
+    previous = os.environ.get(MULTIPROCESS_ENV)
+    with tempfile.TemporaryDirectory(prefix="sgnav-metrics-") as folder:
+        os.environ[MULTIPROCESS_ENV] = folder
+        try:
+            yield folder
+        finally:
+            if previous is None:
+                os.environ.pop(MULTIPROCESS_ENV, None)
+            else:
+                os.environ[MULTIPROCESS_ENV] = previous
+
+
+def _multiprocess_active() -> bool:
+    from prometheus_client import values
+
+    return values.ValueClass is not values.MutexValue
 
 
 class Metrics:
@@ -49,6 +78,7 @@ class Metrics:
 
     def __init__(self) -> None:
         self.registry = CollectorRegistry(auto_describe=True)
+        self.multiprocess = _multiprocess_active()
         self.requests = Counter(
             "sgnav_http_requests",
             "HTTP requests by route, method and status.",
@@ -75,16 +105,40 @@ class Metrics:
             ["source"],
             registry=self.registry,
         )
+        # Gauges across workers: in-flight requests and sessions add up; ready is the least ready worker.
         self.inflight = Gauge(
-            "sgnav_http_inflight_requests", "Requests being handled.", registry=self.registry
+            "sgnav_http_inflight_requests",
+            "Requests being handled.",
+            registry=self.registry,
+            multiprocess_mode="livesum",
         )
         self.overloaded = Counter(
             "sgnav_overload_rejections",
             "Requests refused with 503 because the queue was full.",
             registry=self.registry,
         )
-        self.ready = Gauge("sgnav_ready", "1 once the backend is loaded and warmed.", registry=self.registry)
-        self.sessions = Gauge("sgnav_sessions", "Sessions remembered.", registry=self.registry)
+        self.ready = Gauge(
+            "sgnav_ready",
+            "1 once the backend is loaded and warmed.",
+            registry=self.registry,
+            multiprocess_mode="livemin",
+        )
+        self.sessions = Gauge(
+            "sgnav_sessions", "Sessions remembered.", registry=self.registry, multiprocess_mode="livesum"
+        )
+
+    def exposition(self) -> bytes:
+        """The Prometheus text of this process, or of all workers in multiprocess mode."""
+        if not self.multiprocess:
+            return generate_latest(self.registry)
+        registry = CollectorRegistry()
+        multiprocess.MultiProcessCollector(registry)
+        return generate_latest(registry)
+
+    def close(self) -> None:
+        """A worker that stops removes its live gauges from the shared folder."""
+        if self.multiprocess:
+            multiprocess.mark_process_dead(os.getpid())
 
     def observe_stages(self, timings_ms: dict[str, float], source: str) -> None:
         """Record one grounded frame's per-stage timings (milliseconds in, seconds out)."""

@@ -52,11 +52,13 @@ def run_server(config: ServerConfig, grounder_factory: GrounderFactory = default
         from uvicorn.supervisors import Multiprocess
 
         from grounding_service.server.app import create_app_from_json
+        from grounding_service.server.metrics import multiprocess_folder
 
         factory = functools.partial(create_app_from_json, config_json(config), grounder_factory)
         uvicorn_config = uvicorn.Config(factory, factory=True, workers=config.workers, **common)
         socket = uvicorn_config.bind_socket()
-        Multiprocess(uvicorn_config, sockets=[socket]).run()
+        with multiprocess_folder():  # one /metrics over all workers
+            Multiprocess(uvicorn_config, sockets=[socket]).run()
         return
 
     from grounding_service.server.app import create_app

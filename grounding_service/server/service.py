@@ -123,6 +123,7 @@ class GroundingService:
         self.metrics.ready.set(0)
         if stream is not None:
             stream.stop()
+        self.metrics.close()
 
     # ------------------------------------------------------------------ requests
     def require_ready(self) -> GroundingSessions:
