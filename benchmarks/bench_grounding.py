@@ -209,7 +209,7 @@ def bench_realworld(grounder: Any) -> dict[str, Counter] | str:
     counts: dict[str, Counter] = {q: Counter() for q in REAL_QUERIES}
     files = sorted(images_dir.glob("*.jpg")) + sorted(images_dir.glob("*.png"))
     for path in track(files, description="real photographs", console=console):
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)[:, :, ::-1]
+        image = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
         label = labels_dir / f"{path.stem}.txt"
         boxes = _yolo_boxes(label, image.shape[1], image.shape[0]) if label.is_file() else []
         for query, cls in REAL_QUERIES.items():

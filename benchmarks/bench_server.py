@@ -72,7 +72,9 @@ def frame_and_description() -> tuple[bytes, str]:
 
     scene = build_scene(3, "A", "all", seed=0)
     image, _ = Renderer(CameraConfig(width=640, height=480)).render(scene, scene.start_pose, 0.0)
-    ok, buffer = cv2.imencode(".jpg", image[:, :, ::-1], [int(cv2.IMWRITE_JPEG_QUALITY), 90])
+    ok, buffer = cv2.imencode(
+        ".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [int(cv2.IMWRITE_JPEG_QUALITY), 90]
+    )
     assert ok, "JPEG encoding failed"
     return buffer.tobytes(), TASK_DESCRIPTIONS[3]
 

@@ -23,7 +23,7 @@ def _png(image: np.ndarray) -> bytes:
     import cv2
 
     ok, buffer = cv2.imencode(
-        ".png", np.ascontiguousarray(image[:, :, ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 1]
+        ".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 1]
     )
     if not ok:
         raise ServiceUnavailableError("PNG encoding of the frame failed")

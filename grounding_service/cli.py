@@ -102,9 +102,9 @@ def decode_image(path: Path) -> np.ndarray:
     if image is None:
         raise InputError(f"{path}: the image could not be decoded (corrupt PNG/JPEG)")
     if image.ndim == 3 and image.shape[2] == 3:
-        image = image[:, :, ::-1]
-    elif image.ndim == 3 and image.shape[2] == 4:
-        image = image[:, :, [2, 1, 0, 3]]
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    if image.ndim == 3 and image.shape[2] == 4:
+        return cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA)
     return np.ascontiguousarray(image)
 
 

@@ -292,7 +292,7 @@ def encode_frame(header: FrameHeader, image: np.ndarray, jpeg_quality: int = 90)
         import cv2
 
         ok, buffer = cv2.imencode(
-            ".jpg", image[:, :, ::-1], [int(cv2.IMWRITE_JPEG_QUALITY), int(jpeg_quality)]
+            ".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [int(cv2.IMWRITE_JPEG_QUALITY), int(jpeg_quality)]
         )
         if not ok:
             raise ContractError("JPEG encoding failed")
@@ -318,10 +318,10 @@ def decode_frame(payload: bytes | bytearray | memoryview) -> tuple[FrameHeader, 
         decoded = cv2.imdecode(np.frombuffer(pixels, np.uint8), cv2.IMREAD_COLOR)
         if decoded is None:
             raise ContractError("frame payload is not a decodable JPEG")
-        image = decoded[:, :, ::-1]
-        if (image.shape[1], image.shape[0]) != (header.width, header.height):
+        if (decoded.shape[1], decoded.shape[0]) != (header.width, header.height):
             raise ContractError("JPEG size does not match the frame header")
-        return header, np.ascontiguousarray(image)
+        # cvtColor, not a [..., ::-1] view: copying that view costs ~3 ms for a 640x480 frame.
+        return header, cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
     expected = header.width * header.height * 3
     if len(pixels) != expected:
         raise ContractError(f"rgb8 frame has {len(pixels)} bytes, header implies {expected}")
@@ -332,7 +332,7 @@ def image_to_b64_png(image: np.ndarray) -> str:
     """Base64 PNG of an RGB image, for JSON requests to ``POST /ground``."""
     import cv2
 
-    ok, buffer = cv2.imencode(".png", np.ascontiguousarray(image[:, :, ::-1]))
+    ok, buffer = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
     if not ok:
         raise ContractError("PNG encoding failed")
     return base64.b64encode(buffer.tobytes()).decode("ascii")

@@ -112,7 +112,7 @@ def draw_onboard_overlay(frame: np.ndarray, result, z_t: Sequence[float], step: 
     """
     import cv2
 
-    canvas = np.ascontiguousarray(frame[:, :, ::-1].copy())
+    canvas = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR)
     height, width = canvas.shape[:2]
     if result is not None and result.target is not None and z_t[0] > 0.5:
         scale_x = width / result.image.width
@@ -146,7 +146,7 @@ def draw_onboard_overlay(frame: np.ndarray, result, z_t: Sequence[float], step: 
         1,
         cv2.LINE_AA,
     )
-    return canvas[:, :, ::-1]
+    return cv2.cvtColor(canvas, cv2.COLOR_BGR2RGB)
 
 
 def write_video(frames: Sequence[np.ndarray], path: Path, fps: int = 10) -> Path:

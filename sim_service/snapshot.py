@@ -145,7 +145,7 @@ def encode_png(frame: np.ndarray) -> bytes:
     """PNG bytes of an RGB frame."""
     import cv2
 
-    ok, buffer = cv2.imencode(".png", np.ascontiguousarray(frame[:, :, ::-1]))
+    ok, buffer = cv2.imencode(".png", cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
     if not ok:
         raise ConfigError("could not encode the frame as PNG")
     return buffer.tobytes()

@@ -121,7 +121,7 @@ def _write_png(path: Path, image: np.ndarray) -> None:
     import cv2
 
     with atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp), image[:, :, ::-1]):
+        if not cv2.imwrite(str(tmp), cv2.cvtColor(image, cv2.COLOR_RGB2BGR)):
             raise OSError(f"cannot write {tmp}")
 
 
