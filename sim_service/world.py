@@ -23,8 +23,8 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+from shapely.geometry import LineString, Polygon
 from shapely.geometry import Point as ShapelyPoint
-from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from services.errors import ConfigError
@@ -46,6 +46,10 @@ Point = tuple[float, float]
 DISTRACTOR_SETS: tuple[str, ...] = ("none", *SINGLE_DISTRACTOR_SETS, "all")
 #: Vertices of the circle approximating a round object's footprint.
 ROUND_FOOTPRINT_VERTICES = 16
+#: Clearance (m), beyond the start zone's jitter, between the direct approach (start to the target's
+#: stand-off region) and any Exp-3 distractor's stand-off region. Entering a distractor's region ends
+#: an episode as wrong_target, so a distractor on the approach would fail even a perfect grounding.
+APPROACH_CLEARANCE_M = 1.5
 
 
 # --------------------------------------------------------------------------- geometry helpers
@@ -354,6 +358,16 @@ def _distractors(
     water = Polygon(layout.water_bounds)
     taken = {s.id: Polygon(s.polygon) for s in layout.structures}
     taken.update({o.id: o.footprint() for o in placed if not o.moving})
+    start = (layout.start.east, layout.start.north)
+    approach = LineString([start, (target.east_m, target.north_m)]).difference(target.standoff_region())
+    approach_clearance = APPROACH_CLEARANCE_M + layout.start.position_jitter_m
+
+    def blocker(obj: SceneObject) -> str | None:
+        found = _blocker(obj, taken, water)
+        if found is None and approach.distance(obj.standoff_region()) < approach_clearance:
+            return "the direct approach to the target"
+        return found
+
     out: list[SceneObject] = []
     for name in names:
         spec = world.distractors.tasks[task][name]  # type: ignore[index]
@@ -362,12 +376,12 @@ def _distractors(
         object_id = f"distractor_{name}_{spec.colour}_{spec.category}"
         heading = _wrap(sight + math.radians(spec.heading_rel_deg))
         obj = _make_object(world, spec, object_id, base[0] + de, base[1] + dn, "distractor", heading)
-        if _blocker(obj, taken, water):
+        if blocker(obj):
             obj = _make_object(world, spec, object_id, float(base[0]), float(base[1]), "distractor", heading)
-        blocker = _blocker(obj, taken, water)
-        if blocker:
+        found = blocker(obj)
+        if found:
             raise ConfigError(
-                f"distractors.yaml: task {task} '{name}' distractor overlaps '{blocker}' in layout "
+                f"distractors.yaml: task {task} '{name}' distractor overlaps '{found}' in layout "
                 f"{layout.name}: change its lateral_m/depth_m"
             )
         taken[object_id] = obj.footprint()

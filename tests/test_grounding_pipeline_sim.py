@@ -32,11 +32,6 @@ def grounder() -> Grounder:
     return g
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known miss: from the start pose the nearer gate buoy, clipped at the image edge, outranks the "
-    "large green buoy when 'larger' is resolved by apparent size against depth below the horizon",
-)
 def test_large_green_buoy_is_grounded_among_small_ones(grounder: Grounder, frame) -> None:
     image, truth = frame
     result = grounder.ground(image, "Go to the larger green buoy.")

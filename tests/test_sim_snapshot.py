@@ -118,7 +118,7 @@ def test_bad_scene_file_in_world_dir_fails_cleanly(
     world = tmp_path / "world"
     shutil.copytree(DATA_DIR, world)
     path = world / "distractors.yaml"
-    path.write_text(path.read_text().replace("lateral_m: 4.5", "lateral_m: four"))
+    path.write_text(path.read_text().replace("lateral_m: 5.0", "lateral_m: four"))
     out = tmp_path / "out"
     with pytest.raises(SystemExit) as info:
         main(["sim", "snapshot", "--task", "1", "--world-dir", str(world), "--out", str(out)])

@@ -7,10 +7,11 @@ import shutil
 from pathlib import Path
 
 import pytest
-from shapely.geometry import Point
+from shapely.geometry import LineString, Point
 
 from services.errors import ConfigError
 from sim_service.world import (
+    APPROACH_CLEARANCE_M,
     DISTRACTOR_SETS,
     TASK_DESCRIPTIONS,
     build_scene,
@@ -183,6 +184,32 @@ def test_not_yaml_and_overlapping_objects_are_config_errors(tmp_path: Path) -> N
     path.write_text(path.read_text().replace("east: 22.0, north: 33.0", "east: 14.0, north: 38.0"))
     with pytest.raises(ConfigError, match="red_buoy_1"):
         build_scene(1, "A", world_dir=world)
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+@pytest.mark.parametrize("task", (1, 2, 3))
+def test_distractors_leave_the_direct_approach_to_the_target_clear(task: int, layout: str) -> None:
+    # Entering a distractor's stand-off region ends an episode as wrong_target: one on the way in
+    # would fail an agent that grounded the right object.
+    for seed in range(12):
+        scene = build_scene(task, layout, "all", seed=seed)
+        target = scene.target()
+        east, north, _ = scene.start_pose
+        approach = LineString([(east, north), (target.east_m, target.north_m)]).difference(
+            target.standoff_region()
+        )
+        for obj in (o for o in scene.objects if o.role == "distractor"):
+            assert approach.distance(obj.standoff_region()) >= APPROACH_CLEARANCE_M, (seed, obj.id)
+
+
+def test_distractor_on_the_approach_is_a_config_error(tmp_path: Path) -> None:
+    world = _copy_world(tmp_path)
+    path = world / "distractors.yaml"
+    on_the_approach = path.read_text().replace("lateral_m: 12.5", "lateral_m: 7.0")
+    path.write_text(on_the_approach)
+    build_scene(3, "A", "shape", world_dir=world)  # the other distractors are unaffected
+    with pytest.raises(ConfigError, match="task 3 'colour' distractor overlaps 'the direct approach"):
+        build_scene(3, "A", "colour", world_dir=world)
 
 
 def test_edited_world_dir_is_used(tmp_path: Path) -> None:

@@ -134,13 +134,18 @@ def _trajectory_figure(name: str, by: str, jobs: Sequence[Job], store: EpisodeSt
 
 # --------------------------------------------------------------------------- markdown
 def _command_lines(meta: dict[str, Any]) -> list[str]:
-    commands = meta.get("commands") or [meta.get("command", "sgnav eval")]
-    if len(commands) == 1:
-        return [f"- command: `{commands[0]}`"]
-    return [
-        "- commands, in order (each `--resume` adds episodes to the same store):",
-        *[f"  1. `{c}`" for c in commands],
-    ]
+    from sgnav.evaluation.runner import run_invocations
+
+    invocations = run_invocations(meta) or [{"command": "sgnav eval", "commit": meta.get("commit")}]
+    if len(invocations) == 1:
+        return [f"- command: `{invocations[0]['command']}`", f"- commit: `{meta.get('commit', 'unknown')}`"]
+    lines = ["- commands, in order (each `--resume` adds the episodes its store lacks):"]
+    for entry in invocations:
+        facts = [f"at commit `{entry['commit']}`" if entry.get("commit") else "commit not recorded"]
+        if entry.get("new_episodes") is not None:
+            facts.append(f"{entry['new_episodes']} new episodes")
+        lines.append(f"  1. `{entry['command']}` ({', '.join(facts)})")
+    return lines
 
 
 def render_markdown(
@@ -155,7 +160,6 @@ def render_markdown(
         "metric column shows this project's value and, beside it, the paper's.",
         "",
         *_command_lines(meta),
-        f"- commit: `{meta.get('commit', 'unknown')}`",
         f"- episodes per seed and setting: {config.get('episodes')}; policy seeds: "
         f"{', '.join(map(str, config.get('seeds', [])))}; grounding backend: {config.get('backend')}",
         f"- wall time: {meta.get('wall_time_s', 0.0) / 60:.1f} min; finished {meta.get('finished', '')}",

@@ -337,6 +337,19 @@ def _commit() -> str:
     return out.stdout.strip() + (" (with uncommitted changes)" if dirty.stdout.strip() else "")
 
 
+def run_invocations(meta: dict) -> list[dict]:
+    """The ``commands`` of an earlier run.json as ``{"command", "commit", "new_episodes"}`` entries
+    (older files list bare command strings; the last of them ran at the file's ``commit``)."""
+    entries = meta.get("commands") or ([meta["command"]] if "command" in meta else [])
+    out = []
+    for index, entry in enumerate(entries):
+        if isinstance(entry, str):
+            last = index == len(entries) - 1
+            entry = {"command": entry, "commit": meta.get("commit") if last else None, "new_episodes": None}
+        out.append(entry)
+    return out
+
+
 #: Accumulated wall time of a run and its resumptions (seconds).
 WALL_TIME_FILE = "wall_time.json"
 
@@ -369,18 +382,18 @@ def _write_meta(
 
     path = config.out / "run.json"
     command = command or "sgnav eval"
-    # A resumed run keeps the commands that made its earlier episodes.
-    earlier = (
-        json.loads(path.read_text(encoding="utf-8")).get("commands", [])
-        if config.resume and path.is_file()
-        else []
-    )
+    commit = _commit()
+    # A resumed run keeps the commands (and commits) that made its earlier episodes.
+    earlier = []
+    if config.resume and path.is_file():
+        earlier = run_invocations(json.loads(path.read_text(encoding="utf-8")))
+    this = {"command": command, "commit": commit, "new_episodes": result.new_episodes}
     meta = {
         "config": config.model_dump(mode="json"),
         "experiments": sorted(result.rows),
         "command": command,
-        "commands": [*earlier, command] if not earlier or earlier[-1] != command else earlier,
-        "commit": _commit(),
+        "commands": [*earlier, this],
+        "commit": commit,
         "finished": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "wall_time_s": totals["seconds"],
         "episodes": episodes,
