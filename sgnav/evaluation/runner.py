@@ -334,7 +334,11 @@ def _commit() -> str:
         )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
-    return out.stdout.strip() + (" (with uncommitted changes)" if dirty.stdout.strip() else "")
+    changed = sorted({line[3:].split("/")[0] for line in dirty.stdout.splitlines() if line.strip()})
+    if not changed:
+        return out.stdout.strip()
+    # Name where the changes are: a run's own --docs output left from an earlier command is not code.
+    return f"{out.stdout.strip()} (with uncommitted changes in {', '.join(changed)})"
 
 
 def run_invocations(meta: dict) -> list[dict]:
