@@ -195,3 +195,27 @@ def test_reduced_exp1_with_the_shipped_checkpoints(tmp_path):
         next(p.parent.name for p in (tmp_path / EPISODES_DIR).glob("sgnav-t1-*/*.json")), 0, 0
     )
     assert record.checkpoint.startswith("sha256:")  # the episode names the policy file it ran
+
+
+def test_cell_keys_follow_the_scene_files_they_are_built_from(tmp_path):
+    import shutil
+
+    from sgnav.evaluation.episode_loop import EpisodeRunner
+    from sim_service.world_data import DATA_DIR
+
+    original, edited = tmp_path / "original", tmp_path / "edited"
+    shutil.copytree(DATA_DIR, original)
+    shutil.copytree(DATA_DIR, edited)
+    path = edited / "distractors.yaml"
+    path.write_text(path.read_text().replace("lateral_m: 12.5", "lateral_m: 13.0"))
+    runners = []
+    for world in (original, edited):
+        runner = EpisodeRunner(policy_factory=SCRIPTED)
+        runner.env_overrides["world_dir"] = world
+        runners.append(runner)
+    # A resumed run must not mix episodes of two worlds: only cells with distractors saw the edit.
+    assert runners[0].world_label("A", "none") == runners[1].world_label("A", "none")
+    assert runners[0].world_label("A", "all") != runners[1].world_label("A", "all")
+    assert runners[0].world_label("A", "none") != runners[0].world_label("B", "none")
+    packaged = EpisodeRunner().world_label("A", "none")
+    assert runners[0].world_label("A", "none") == packaged

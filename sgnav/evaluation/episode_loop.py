@@ -224,6 +224,18 @@ class EpisodeRunner:
             self._grounders[variant] = RecordingGrounder(Grounder(self.grounding(variant)))
         return self._grounders[variant]
 
+    def world_label(self, layout: str, distractors: str) -> str:
+        """What identifies the scene files a cell's episodes are built from (``sha256:<16 hex>``):
+        the layout, tasks and appearance files, and the distractor file when the cell has distractors.
+        A resumed run whose scene data changed starts those cells again instead of mixing worlds."""
+        from sim_service.world_data import DATA_DIR
+
+        root = Path(self.env_overrides.get("world_dir") or DATA_DIR)
+        files = [root / "layouts" / f"{layout}.yaml", root / "tasks.yaml", root / "appearance.yaml"]
+        if distractors != "none":
+            files.append(root / "distractors.yaml")
+        return "sha256:" + hashlib.sha256("".join(_file_label(f) for f in files).encode()).hexdigest()[:16]
+
     def policy(self, method: str, seed: int) -> Any:
         if (method, seed) not in self._policies:
             factory = load_factory(self.policy_factory)

@@ -104,6 +104,7 @@ def plan(config: EvalConfig, runner: EpisodeRunner) -> tuple[dict[str, list[Job]
                     weights=runner.weights_label(cell.variant) if cell.uses_grounding else None,
                     factory=config.policy_factory,
                     env=runner.env_overrides,
+                    world=runner.world_label(cell.layout, cell.distractors),
                 )
                 folder = (
                     f"{cell.method_id}-t{cell.task}-{cell.layout}-{cell.distractors}-"
