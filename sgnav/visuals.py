@@ -68,6 +68,18 @@ def draw_scene(ax, scene, label_target: bool = False) -> None:
     ax.set_ylabel("north (m)")
 
 
+def save_figure(fig, path: Path, dpi: float | None = None) -> Path:
+    """Write a matplotlib figure to ``path`` atomically (format from the suffix) and close it."""
+    import matplotlib.pyplot as plt
+
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=dpi if dpi is not None else "figure", bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    return Path(path)
+
+
 def save_topdown_plot(
     scene,
     trajectories: Sequence[np.ndarray],
@@ -96,12 +108,7 @@ def save_topdown_plot(
             ax.plot(trajectory[:, 0], trajectory[:, 1], linewidth=1.8, zorder=5, label=label)
     ax.set_title(title, fontsize=10)
     ax.legend(loc="lower right", fontsize=8)
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, bbox_inches="tight")
-    finally:
-        plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path)
 
 
 def draw_onboard_overlay(frame: np.ndarray, result, z_t: Sequence[float], step: int) -> np.ndarray:

@@ -352,6 +352,8 @@ def _distractors(
     placed: list[SceneObject], seed: int,
 ) -> list[SceneObject]:
     names = SINGLE_DISTRACTOR_SETS if which == "all" else ((which,) if which != "none" else ())
+    if not names:  # every episode without distractors builds its scene here: skip the geometry
+        return []
     sight = math.atan2(target.north_m - layout.start.north, target.east_m - layout.start.east)
     fwd = np.array([math.cos(sight), math.sin(sight)])
     right = np.array([math.sin(sight), -math.cos(sight)])

@@ -10,10 +10,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from services.files import atomic_path
 from sgnav.evaluation.experiments import INSTRUCTION_TYPES, METHOD_LABELS
 from sgnav.evaluation.paper import PaperKey, PaperValue
-from sgnav.visuals import draw_scene
+from sgnav.visuals import draw_scene, save_figure
 
 if TYPE_CHECKING:
     from sgnav.evaluation.episodes import EpisodeRecord
@@ -47,15 +46,6 @@ def _pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def _save(fig: Any, path: Path) -> Path:
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=DPI, bbox_inches="tight")
-    finally:
-        _pyplot().close(fig)
-    return path
 
 
 def rate_bars(
@@ -106,7 +96,7 @@ def rate_bars(
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=7, ncols=3, loc="upper center", bbox_to_anchor=(0.5, -0.12))
     ax.grid(axis="y", alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path, DPI)
 
 
 def instruction_bars(rows: Sequence[Row], paper: dict[PaperKey, PaperValue], path: Path) -> Path:
@@ -153,7 +143,7 @@ def instruction_bars(rows: Sequence[Row], paper: dict[PaperKey, PaperValue], pat
         ax.set_ylim(0, 105)
         ax.grid(axis="y", alpha=0.3)
     axes[0].legend(fontsize=7, loc="lower left")
-    return _save(fig, path)
+    return save_figure(fig, path, DPI)
 
 
 def trajectories(panels: Sequence[tuple[str, Any, Sequence[EpisodeRecord]]], path: Path, title: str) -> Path:
@@ -185,4 +175,4 @@ def trajectories(panels: Sequence[tuple[str, Any, Sequence[EpisodeRecord]]], pat
         ax.set_title(label, fontsize=9)
         ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2)
     fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path, DPI)
