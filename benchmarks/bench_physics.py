@@ -86,10 +86,14 @@ def main() -> None:
     rows: list[tuple[str, Callable[[int], float]]] = [
         ("ASVDynamics.step (physics only)", time_dynamics),
         ("HarbourEnv.step, no source", lambda n: time_env(n, lambda: HarbourEnv(config))),
-        ("gymnasium.make env.step, no source",
-         lambda n: time_env(n, lambda: gymnasium.make(sim_service.ENV_ID, config=config))),
-        ("HarbourEnv.step, truth-only source (K=5)",
-         lambda n: time_env(n, lambda: HarbourEnv(config, target_source=TruthOnlySource()))),
+        (
+            "gymnasium.make env.step, no source",
+            lambda n: time_env(n, lambda: gymnasium.make(sim_service.ENV_ID, config=config)),
+        ),
+        (
+            "HarbourEnv.step, truth-only source (K=5)",
+            lambda n: time_env(n, lambda: HarbourEnv(config, target_source=TruthOnlySource())),
+        ),
     ]
     table = Table(title=f"Physics without rendering ({args.steps} steps x {args.repeats}, median)")
     for column in ("path", "steps/s", "us/step", "goal >= 3000/s"):

@@ -35,12 +35,15 @@ def approach(scene: Scene, frames: int) -> list[Pose]:
     te, tn = scene.target().position()
     length = math.hypot(te - e0, tn - n0) - 6.0
     heading = math.atan2(tn - n0, te - e0)
-    return [(e0 + s * math.cos(heading), n0 + s * math.sin(heading), heading + 0.15 * math.sin(s / 4))
-            for s in np.linspace(0.0, length, frames)]
+    return [
+        (e0 + s * math.cos(heading), n0 + s * math.sin(heading), heading + 0.15 * math.sin(s / 4))
+        for s in np.linspace(0.0, length, frames)
+    ]
 
 
-def measure(width: int, height: int, frames: int, repeats: int, truth_only: bool
-            ) -> tuple[list[float], list[float]]:
+def measure(
+    width: int, height: int, frames: int, repeats: int, truth_only: bool
+) -> tuple[list[float], list[float]]:
     """Wall times (s) of every call, and each frame's fastest call.
 
     As in an episode, one scene's frames are rendered in sequence; each scene's approach path is
@@ -78,10 +81,18 @@ def main() -> None:
     for width, height in RESOLUTIONS:
         for truth_only in (False, True):
             every, best = measure(width, height, args.frames, args.repeats, truth_only)
-            ms = [1000 * np.median(every), 1000 * np.percentile(every, 90),
-                  1000 * np.median(best), 1000 * np.percentile(best, 90)]
-            table.add_row(f"{width}x{height}", "truth_only" if truth_only else "render",
-                          *(f"{v:.2f}" for v in ms), "" if truth_only else goals.get((width, height), ""))
+            ms = [
+                1000 * np.median(every),
+                1000 * np.percentile(every, 90),
+                1000 * np.median(best),
+                1000 * np.percentile(best, 90),
+            ]
+            table.add_row(
+                f"{width}x{height}",
+                "truth_only" if truth_only else "render",
+                *(f"{v:.2f}" for v in ms),
+                "" if truth_only else goals.get((width, height), ""),
+            )
     Console(width=120).print(table)
 
 

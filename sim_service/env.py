@@ -202,9 +202,7 @@ class HarbourEnv(gym.Env):
         self._field = self._obstacle_field(scene)
         self._target = scene.target()
         self._target_index = self._field.index(self._target.id)
-        self._candidates = [
-            (self._field.index(c), scene.get(c).standoff_m, c) for c in scene.candidate_ids
-        ]
+        self._candidates = [(self._field.index(c), scene.get(c).standoff_m, c) for c in scene.candidate_ids]
         self._not_target = np.ones(len(self._field.owners), dtype=bool)
         self._not_target[self._target_index] = False
         self._limit = cfg.max_episode_steps
@@ -367,8 +365,14 @@ class HarbourEnv(gym.Env):
         s = self.dynamics.state
         v = self.config.dynamics.vessel
         return build_o_env(
-            s.surge_mps, s.sway_mps, s.yaw_rate_rps, self._previous_action, self._probe.ranges_m,
-            v.max_speed_mps, v.max_yaw_rate_rps, self.config.sensor.max_range_m,
+            s.surge_mps,
+            s.sway_mps,
+            s.yaw_rate_rps,
+            self._previous_action,
+            self._probe.ranges_m,
+            v.max_speed_mps,
+            v.max_yaw_rate_rps,
+            self.config.sensor.max_range_m,
         )
 
     def _observation(self) -> Any:

@@ -57,8 +57,12 @@ def free_space(
 
 def _vertices(geometry: BaseGeometry) -> np.ndarray:
     parts = getattr(geometry, "geoms", [geometry])
-    coords = [np.asarray(ring.coords)[:-1, :2] for p in parts if not p.is_empty
-              for ring in (p.exterior, *p.interiors)]
+    coords = [
+        np.asarray(ring.coords)[:-1, :2]
+        for p in parts
+        if not p.is_empty
+        for ring in (p.exterior, *p.interiors)
+    ]
     return np.concatenate(coords) if coords else np.zeros((0, 2))
 
 
@@ -70,9 +74,7 @@ def _goal_samples(goal: BaseGeometry) -> np.ndarray:
     return shapely.get_coordinates(points)
 
 
-def shortest_path_length(
-    free: BaseGeometry, start: tuple[float, float], goal_region: BaseGeometry
-) -> float:
+def shortest_path_length(free: BaseGeometry, start: tuple[float, float], goal_region: BaseGeometry) -> float:
     """Length (m) of the shortest path from ``start`` to ``goal_region`` inside ``free``.
 
     A start outside ``free`` (hugging a quay) first moves to the nearest free point; the detour is
@@ -96,7 +98,7 @@ def shortest_path_length(
     samples = _goal_samples(goal.buffer(-NODE_OFFSET_M, quad_segs=QUAD_SEGMENTS) if goal.area > 1.0 else goal)
     nodes = np.concatenate([[start_pt.coords[0]], corners, samples])
     is_goal = np.zeros(len(nodes), dtype=bool)
-    is_goal[len(nodes) - len(samples):] = True
+    is_goal[len(nodes) - len(samples) :] = True
     heuristic = shapely.distance(goal, shapely.points(nodes))
     best = np.full(len(nodes), math.inf)
     best[0] = 0.0
@@ -149,9 +151,17 @@ def shortest_path_m(
     """Shortest feasible path (m) from ``start`` (default: the scene's start) to the target's
     stand-off region, cached per scene content and start."""
     start_xy = (float(scene.start_pose[0]), float(scene.start_pose[1])) if start is None else start
-    key = (scene.task, scene.layout, scene.distractors, scene.seed, scene.target_id,
-           round(start_xy[0], 3), round(start_xy[1], 3), clearance_m,
-           tuple((o.id, round(o.east_m, 3), round(o.north_m, 3)) for o in scene.objects))
+    key = (
+        scene.task,
+        scene.layout,
+        scene.distractors,
+        scene.seed,
+        scene.target_id,
+        round(start_xy[0], 3),
+        round(start_xy[1], 3),
+        clearance_m,
+        tuple((o.id, round(o.east_m, 3), round(o.north_m, 3)) for o in scene.objects),
+    )
     if key in _cache:
         _cache.move_to_end(key)
         return _cache[key]

@@ -92,8 +92,9 @@ class Renderer:
         if self._cache is not None and self._cache.scene is scene:
             return self._cache
         if len(scene.objects) > MAX_OBJECTS:
-            raise ConfigError(f"scene has {len(scene.objects)} objects: the renderer draws at most "
-                              f"{MAX_OBJECTS}")
+            raise ConfigError(
+                f"scene has {len(scene.objects)} objects: the renderer draws at most {MAX_OBJECTS}"
+            )
         sky = SeaSky(self.camera, scene.appearance)
         palette = {k: np.asarray(v, dtype=float) for k, v in scene.palette.items()}
         sun = sky.sun_direction()
@@ -103,8 +104,12 @@ class Renderer:
         wall_colours = [palette[scene.structures[i].colour] for i in structures.wall_structure]
         structures.wall_rgb = np.array(wall_colours, dtype=float).reshape(-1, 3) * shade[:, None]
         self._cache = _SceneCache(
-            scene=scene, sky=sky, objects=ObjectBatch(scene, models, self.camera, palette, sun, sky.haze_rgb),
-            structures=structures, palette=palette, sun=sun,
+            scene=scene,
+            sky=sky,
+            objects=ObjectBatch(scene, models, self.camera, palette, sun, sky.haze_rgb),
+            structures=structures,
+            palette=palette,
+            sun=sun,
             footprints=_footprint_edges(scene),
         )
         return self._cache
@@ -114,8 +119,9 @@ class Renderer:
         pts = clip_polygon(points_cam, self.config.near_m)
         return np.rint(self.camera.project(pts)).astype(np.int32) if len(pts) >= 3 else None
 
-    def _structures(self, cache: _SceneCache, rot: np.ndarray, origin: np.ndarray,
-                    colour: bool) -> list[_Wall]:
+    def _structures(
+        self, cache: _SceneCache, rot: np.ndarray, origin: np.ndarray, colour: bool
+    ) -> list[_Wall]:
         mesh, batch, cam = cache.structures, cache.objects, self.camera
         out: list[_Wall] = []
         near, half = self.config.near_m, cam.cx / cam.fx
@@ -126,13 +132,20 @@ class Renderer:
             dist = np.hypot(*(a + s[:, None] * ab).T)
             pc = (walls.reshape(-1, 3) @ rot.T).reshape(-1, 4, 3)
             x, z = pc[:, :, 0], pc[:, :, 2]
-            keep = ((mesh.wall_normals * (a + 0.5 * ab)).sum(axis=1) < 0) & (z.max(axis=1) > near) \
-                & (dist < self.config.max_range_m) \
-                & ~(x > half * z + 1e-6).all(axis=1) & ~(x < -half * z - 1e-6).all(axis=1)
+            keep = (
+                ((mesh.wall_normals * (a + 0.5 * ab)).sum(axis=1) < 0)
+                & (z.max(axis=1) > near)
+                & (dist < self.config.max_range_m)
+                & ~(x > half * z + 1e-6).all(axis=1)
+                & ~(x < -half * z - 1e-6).all(axis=1)
+            )
             index = np.flatnonzero(keep)
             if len(index):
-                clip = ((z[index] < near) | (np.abs(x[index]) > GUARD * z[index])
-                        | (np.abs(pc[index, :, 1]) > GUARD * z[index])).any(axis=1)
+                clip = (
+                    (z[index] < near)
+                    | (np.abs(x[index]) > GUARD * z[index])
+                    | (np.abs(pc[index, :, 1]) > GUARD * z[index])
+                ).any(axis=1)
                 zc = np.maximum(z[index], 1e-6)
                 uv = np.stack([cam.cx + cam.fx * x[index] / zc, cam.cy + cam.fy * pc[index, :, 1] / zc], -1)
                 uvi = np.rint(np.clip(uv, -1e6, 1e6)).astype(np.int32)
@@ -146,8 +159,16 @@ class Renderer:
                     if poly is None:
                         continue
                     rgb = tuple(rgbs[k]) if rgbs is not None else None
-                    out.append(_Wall(poly, rgb, float(np.hypot(*(a[w] + 0.5 * ab[w]))),
-                                     int(mesh.wall_structure[w]), mesh.walls[w, 0, :2], mesh.wall_normals[w]))
+                    out.append(
+                        _Wall(
+                            poly,
+                            rgb,
+                            float(np.hypot(*(a[w] + 0.5 * ab[w]))),
+                            int(mesh.wall_structure[w]),
+                            mesh.walls[w, 0, :2],
+                            mesh.wall_normals[w],
+                        )
+                    )
         for index, top in enumerate(mesh.tops):
             structure = mesh.structures[index]
             if structure.height_m >= self.config.mount_height_m:
@@ -163,8 +184,9 @@ class Renderer:
             out.append(_Wall(poly, rgb, near_m, index))
         return out
 
-    def _order(self, cache: _SceneCache, drawn: list[DrawnObject], walls: list[_Wall]
-               ) -> dict[int, list[_Wall]]:
+    def _order(
+        self, cache: _SceneCache, drawn: list[DrawnObject], walls: list[_Wall]
+    ) -> dict[int, list[_Wall]]:
         """Insertion rank of each structure face among the far-to-near objects."""
         if not walls:
             return {}
@@ -187,8 +209,9 @@ class Renderer:
         return layers
 
     # ------------------------------------------------------------------ frame
-    def _draw(self, scene: Scene, pose: Pose, t: float, colour: bool
-              ) -> tuple[np.ndarray | None, np.ndarray, list[DrawnObject]]:
+    def _draw(
+        self, scene: Scene, pose: Pose, t: float, colour: bool
+    ) -> tuple[np.ndarray | None, np.ndarray, list[DrawnObject]]:
         """Draw a frame. With ``colour``, into RGBA whose alpha channel is the id mask (one fill
         paints colour and id together); without, into the id mask alone, with the same fills."""
         cache = self._prepare(scene)
@@ -236,8 +259,9 @@ class Renderer:
         return float(np.count_nonzero(mask[y0:y1, x0:x1] == d.index + 1))
 
     # ------------------------------------------------------------------ truth
-    def _truth(self, scene: Scene, pose: Pose, t: float, mask: np.ndarray,
-               drawn: list[DrawnObject]) -> FrameTruth:
+    def _truth(
+        self, scene: Scene, pose: Pose, t: float, mask: np.ndarray, drawn: list[DrawnObject]
+    ) -> FrameTruth:
         h, w = mask.shape
         found: dict[int, tuple[tuple[int, int, int, int], float]] = {}
         for d in drawn:
@@ -256,10 +280,17 @@ class Renderer:
         objects = []
         for i, obj in enumerate(scene.objects):
             box, fraction = found.get(i, (None, 0.0))
-            objects.append(ObjectTruth(
-                id=obj.id, category=obj.category, colour=obj.colour, size_m=obj.size_m, box=box,
-                visible_fraction=fraction, distance_m=distances[i],
-            ))
+            objects.append(
+                ObjectTruth(
+                    id=obj.id,
+                    category=obj.category,
+                    colour=obj.colour,
+                    size_m=obj.size_m,
+                    box=box,
+                    visible_fraction=fraction,
+                    distance_m=distances[i],
+                )
+            )
         return FrameTruth(width=w, height=h, target_id=scene.target_id, objects=objects)
 
 
@@ -289,14 +320,22 @@ def _footprint_edges(scene: Scene) -> dict:
     sizes = [len(o) for o in outlines]
     starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
     movers = [(i, int(starts[i]), int(starts[i]) + sizes[i]) for i, o in enumerate(scene.objects) if o.moving]
-    return {"a": np.concatenate(outlines), "b": np.concatenate([np.roll(o, -1, axis=0) for o in outlines]),
-            "starts": starts, "movers": movers}
+    return {
+        "a": np.concatenate(outlines),
+        "b": np.concatenate([np.roll(o, -1, axis=0) for o in outlines]),
+        "starts": starts,
+        "movers": movers,
+    }
 
 
 def _roi(bbox: np.ndarray, width: int, height: int) -> tuple[int, int, int, int]:
     """Integer image region (x0, y0, x1, y1), clipped to the image, holding pixel bbox ``bbox``."""
-    return (max(int(math.floor(bbox[0])), 0), max(int(math.floor(bbox[1])), 0),
-            min(int(math.ceil(bbox[2])) + 1, width), min(int(math.ceil(bbox[3])) + 1, height))
+    return (
+        max(int(math.floor(bbox[0])), 0),
+        max(int(math.floor(bbox[1])), 0),
+        min(int(math.ceil(bbox[2])) + 1, width),
+        min(int(math.ceil(bbox[3])) + 1, height),
+    )
 
 
 def _silhouette_pixels(drawn: DrawnObject) -> float:

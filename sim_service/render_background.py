@@ -36,7 +36,7 @@ def _sun_sprite(fx: float) -> np.ndarray:
     """Additive RGBA glow (A = 0) of the sun for focal length ``fx`` (pixels), cached."""
     if fx not in _SPRITES:
         radius = int(math.ceil(SUN_HALO_RAD * 2.2 * fx))
-        yy, xx = np.mgrid[-radius:radius + 1, -radius:radius + 1]
+        yy, xx = np.mgrid[-radius : radius + 1, -radius : radius + 1]
         theta = np.hypot(xx, yy) / fx
         glow = 150 * np.exp(-((theta / SUN_CORE_RAD) ** 2)) + 45 * np.exp(-((theta / SUN_HALO_RAD) ** 2))
         glow[theta < 0.006] = 255
@@ -81,15 +81,23 @@ class SeaSky:
         self.grid_w = max(w // 2, 1)
         self.grid_x = camera.column_offsets(self.grid_w)
         self.forward, self.lateral = camera.sea_row_geometry(self.grid_rows)
-        footprint = np.maximum(2 * self.forward**2 / (camera.fy * camera.config.mount_height_m),
-                               2 * self.lateral / camera.fx)
+        footprint = np.maximum(
+            2 * self.forward**2 / (camera.fy * camera.config.mount_height_m), 2 * self.lateral / camera.fx
+        )
         self.trains = []
         for wavelength, offset, weight in WAVE_TRAINS:
             k = 2 * math.pi / wavelength
             direction = appearance.wave_direction_rad + offset
             fade = np.clip(1 - 2.5 * footprint / wavelength, 0, 1) * np.exp(-self.forward / 90)
-            self.trains.append((k * math.cos(direction), k * math.sin(direction), math.sqrt(GRAVITY * k),
-                                rng.uniform(0, 2 * math.pi), (weight * fade).astype(np.float32)))
+            self.trains.append(
+                (
+                    k * math.cos(direction),
+                    k * math.sin(direction),
+                    math.sqrt(GRAVITY * k),
+                    rng.uniform(0, 2 * math.pi),
+                    (weight * fade).astype(np.float32),
+                )
+            )
         self._forward32 = self.forward.astype(np.float32)
         self._lateral32 = self.lateral.astype(np.float32)
         self._x32 = self.grid_x.astype(np.float32)
@@ -119,7 +127,7 @@ class SeaSky:
         if fx1 <= fx0 or fy1 <= fy0:
             return
         roi = frame[fy0:fy1, fx0:fx1]
-        cv2.add(roi, self._sun_sprite[fy0 - y0:fy1 - y0, fx0 - x0:fx1 - x0], dst=roi)
+        cv2.add(roi, self._sun_sprite[fy0 - y0 : fy1 - y0, fx0 - x0 : fx1 - x0], dst=roi)
 
     # ------------------------------------------------------------------ per frame
     def draw_base(self, frame: np.ndarray, pose: Pose) -> None:
@@ -145,10 +153,11 @@ class SeaSky:
             wave += phase_grid
         azimuth = pose[2] - np.arctan(self.grid_x)
         rel = (azimuth - self.appearance.sun_azimuth_rad + math.pi) % (2 * math.pi) - math.pi
-        glint = (np.exp(-((rel / self.glint_width) ** 2)).astype(np.float32)[None, :]
-                 * self.glint_rows[:, None])
+        glint = (
+            np.exp(-((rel / self.glint_width) ** 2)).astype(np.float32)[None, :] * self.glint_rows[:, None]
+        )
         delta = self.contrast * wave + glint * (55.0 + 260.0 * np.maximum(wave - 0.45, 0.0))
-        sea = frame[self.sea_top:]
+        sea = frame[self.sea_top :]
         size = (sea.shape[1], sea.shape[0])
         # brighten and darken in 8 bits (saturating); the alpha (id) channel gets nothing
         for part, op in ((np.clip(delta, 0, 255), cv2.add), (np.clip(-delta, 0, 255), cv2.subtract)):

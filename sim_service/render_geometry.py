@@ -48,8 +48,9 @@ class CompiledModel:
     face_rgb: np.ndarray  # (F, 3) unlit palette colour of each face
 
 
-def _flatten(faces: list[np.ndarray], normals: list[np.ndarray], colours: list[str],
-             part: list[int], piece: list[int]) -> FlatMesh:
+def _flatten(
+    faces: list[np.ndarray], normals: list[np.ndarray], colours: list[str], part: list[int], piece: list[int]
+) -> FlatMesh:
     sizes = [len(f) for f in faces]
     return FlatMesh(
         piece=np.asarray(piece, dtype=np.int64),
@@ -69,8 +70,15 @@ MODEL_CACHE_SIZE = 512
 
 def compile_model(obj: SceneObject, palette: dict[str, tuple[int, int, int]]) -> CompiledModel:
     """Build and flatten the model of ``obj`` (cached); ``palette`` maps colour names to RGB."""
-    key = (obj.category, obj.colour, obj.size_m, obj.width_m, obj.height_m,
-           obj.id if obj.category == "container_ship" else "", tuple(sorted(palette.items())))
+    key = (
+        obj.category,
+        obj.colour,
+        obj.size_m,
+        obj.width_m,
+        obj.height_m,
+        obj.id if obj.category == "container_ship" else "",
+        tuple(sorted(palette.items())),
+    )
     cached = _MODEL_CACHE.get(key)
     if cached is None:
         if len(_MODEL_CACHE) >= MODEL_CACHE_SIZE:
@@ -98,11 +106,14 @@ def _compile(obj: SceneObject, palette: dict[str, tuple[int, int, int]]) -> Comp
         part_of += [index] * len(part.faces)
     mesh = _flatten(faces, normals, colours, part_of, piece) if faces else None
     return CompiledModel(
-        mesh=mesh, spheres=spheres,
+        mesh=mesh,
+        spheres=spheres,
         parts_on_deck=np.array([p.on_deck for p in model.parts], dtype=bool),
-        n_parts=len(model.parts), deck_m=model.deck_m,
+        n_parts=len(model.parts),
+        deck_m=model.deck_m,
         radius_m=0.5 * float(np.hypot(obj.size_m, obj.width_m)) + 0.1,
-        face_rgb=np.asarray([palette[c] for c in mesh.colours], float).reshape(-1, 3) if mesh
+        face_rgb=np.asarray([palette[c] for c in mesh.colours], float).reshape(-1, 3)
+        if mesh
         else np.zeros((0, 3)),
     )
 
@@ -138,15 +149,19 @@ def compile_structures(structures: list[Structure]) -> StructureMesh:
         walls=np.asarray(walls, dtype=float).reshape(-1, 4, 3),
         wall_normals=np.asarray(normals, dtype=float).reshape(-1, 2),
         wall_structure=np.asarray(owner, dtype=np.int64),
-        tops=tops, structures=list(structures),
+        tops=tops,
+        structures=list(structures),
     )
 
 
 def needs_clip(points_cam: np.ndarray, near: float) -> bool:
     """True when a camera-frame polygon leaves the near plane or the lateral guard band."""
     z = points_cam[:, 2]
-    return bool((z < near).any() or (np.abs(points_cam[:, 0]) > GUARD * z).any()
-                or (np.abs(points_cam[:, 1]) > GUARD * z).any())
+    return bool(
+        (z < near).any()
+        or (np.abs(points_cam[:, 0]) > GUARD * z).any()
+        or (np.abs(points_cam[:, 1]) > GUARD * z).any()
+    )
 
 
 def clip_polygon(points_cam: np.ndarray, near: float) -> np.ndarray:
@@ -157,8 +172,13 @@ def clip_polygon(points_cam: np.ndarray, near: float) -> np.ndarray:
     """
     poly = points_cam.tolist()
     # planes as (a, b, c, d): a x + b y + c z + d >= 0 is kept
-    for a, b, c, d in ((0.0, 0.0, 1.0, -near), (-1.0, 0.0, GUARD, 0.0), (1.0, 0.0, GUARD, 0.0),
-                       (0.0, -1.0, GUARD, 0.0), (0.0, 1.0, GUARD, 0.0)):
+    for a, b, c, d in (
+        (0.0, 0.0, 1.0, -near),
+        (-1.0, 0.0, GUARD, 0.0),
+        (1.0, 0.0, GUARD, 0.0),
+        (0.0, -1.0, GUARD, 0.0),
+        (0.0, 1.0, GUARD, 0.0),
+    ):
         if not poly:
             break
         dist = [a * p[0] + b * p[1] + c * p[2] + d for p in poly]

@@ -48,9 +48,17 @@ class Model:
     deck_m: float = 0.0  # deck height of vessels (0 for navigation aids)
 
 
-def prism(outline: np.ndarray, z0: float, z1: float, colour: str | list[str], top: bool = True,
-          bottom: bool = True, cap_colour: str | None = None, on_deck: bool = False,
-          top_outline: np.ndarray | None = None) -> Part:
+def prism(
+    outline: np.ndarray,
+    z0: float,
+    z1: float,
+    colour: str | list[str],
+    top: bool = True,
+    bottom: bool = True,
+    cap_colour: str | None = None,
+    on_deck: bool = False,
+    top_outline: np.ndarray | None = None,
+) -> Part:
     """A vertical prism (or frustum, with ``top_outline``) over a CCW ``outline`` (N, 2)."""
     upper = outline if top_outline is None else top_outline
     n = len(outline)
@@ -58,9 +66,14 @@ def prism(outline: np.ndarray, z0: float, z1: float, colour: str | list[str], to
     part = Part(on_deck=on_deck)
     for i in range(n):
         j = (i + 1) % n
-        quad = np.array([
-            [*outline[i], z0], [*outline[j], z0], [*upper[j], z1], [*upper[i], z1],
-        ])
+        quad = np.array(
+            [
+                [*outline[i], z0],
+                [*outline[j], z0],
+                [*upper[j], z1],
+                [*upper[i], z1],
+            ]
+        )
         normal = np.cross(quad[1] - quad[0], quad[3] - quad[0])
         if np.linalg.norm(normal) < 1e-12:  # degenerate bottom edge (cone tip at the base)
             normal = np.cross(quad[2] - quad[3], quad[0] - quad[3])
@@ -79,15 +92,29 @@ def prism(outline: np.ndarray, z0: float, z1: float, colour: str | list[str], to
     return part
 
 
-def box(x0: float, x1: float, half_width: float, z0: float, z1: float, colour: str,
-        on_deck: bool = True, y: float = 0.0) -> Part:
-    outline = np.array([[x0, y - half_width], [x1, y - half_width], [x1, y + half_width],
-                        [x0, y + half_width]])
+def box(
+    x0: float,
+    x1: float,
+    half_width: float,
+    z0: float,
+    z1: float,
+    colour: str,
+    on_deck: bool = True,
+    y: float = 0.0,
+) -> Part:
+    outline = np.array(
+        [[x0, y - half_width], [x1, y - half_width], [x1, y + half_width], [x0, y + half_width]]
+    )
     return prism(outline, z0, z1, colour, on_deck=on_deck)
 
 
-def banded_prism(outline: np.ndarray, levels: list[float], colours: list[str],
-                 on_deck: bool = False, top_colour: str | None = None) -> Part:
+def banded_prism(
+    outline: np.ndarray,
+    levels: list[float],
+    colours: list[str],
+    on_deck: bool = False,
+    top_colour: str | None = None,
+) -> Part:
     """A vertical prism whose sides are split into horizontal colour bands (still one convex part).
 
     ``levels`` are the band boundaries (z, ascending), ``colours`` one per band.
@@ -112,10 +139,10 @@ def lathe(radii: list[float], heights: list[float], colour: str | list[str]) -> 
     """
     part = Part()
     unit = circle_outline(2.0, ROUND_SIDES)
-    for (r0, z0), (r1, z1) in zip(zip(radii[:-1], heights[:-1], strict=True),
-                                  zip(radii[1:], heights[1:], strict=True), strict=True):
-        ring = prism(unit * r0, z0, z1, colour, top=False, bottom=False,
-                     top_outline=unit * max(r1, 1e-4))
+    for (r0, z0), (r1, z1) in zip(
+        zip(radii[:-1], heights[:-1], strict=True), zip(radii[1:], heights[1:], strict=True), strict=True
+    ):
+        ring = prism(unit * r0, z0, z1, colour, top=False, bottom=False, top_outline=unit * max(r1, 1e-4))
         part.faces += ring.faces
         part.normals += ring.normals
         part.colours += ring.colours
@@ -126,8 +153,16 @@ def lathe(radii: list[float], heights: list[float], colour: str | list[str]) -> 
     return part
 
 
-def container_block(x0: float, x1: float, half_width: float, z0: float, z1: float, bays: int,
-                    tiers: int, colour_of: list[list[str]]) -> Part:
+def container_block(
+    x0: float,
+    x1: float,
+    half_width: float,
+    z0: float,
+    z1: float,
+    bays: int,
+    tiers: int,
+    colour_of: list[list[str]],
+) -> Part:
     """Container stacks as one convex box whose faces are split into bay x tier cells."""
     part = Part(on_deck=True, solid=False)
     xs = np.linspace(x0, x1, bays + 1)
@@ -137,20 +172,28 @@ def container_block(x0: float, x1: float, half_width: float, z0: float, z1: floa
         for i in range(bays):
             for k in range(tiers):
                 a, b = (xs[i], xs[i + 1]) if side < 0 else (xs[i + 1], xs[i])
-                part.faces.append(np.array([[a, y, zs[k]], [b, y, zs[k]], [b, y, zs[k + 1]],
-                                            [a, y, zs[k + 1]]]))
+                part.faces.append(
+                    np.array([[a, y, zs[k]], [b, y, zs[k]], [b, y, zs[k + 1]], [a, y, zs[k + 1]]])
+                )
                 part.normals.append(np.array([0.0, side, 0.0]))
                 part.colours.append(colour_of[i][k])
     for end, x, i in ((1.0, x1, bays - 1), (-1.0, x0, 0)):
         for k in range(tiers):
             a, b = (-half_width, half_width) if end > 0 else (half_width, -half_width)
-            part.faces.append(np.array([[x, a, zs[k]], [x, b, zs[k]], [x, b, zs[k + 1]],
-                                        [x, a, zs[k + 1]]]))
+            part.faces.append(np.array([[x, a, zs[k]], [x, b, zs[k]], [x, b, zs[k + 1]], [x, a, zs[k + 1]]]))
             part.normals.append(np.array([end, 0.0, 0.0]))
             part.colours.append(colour_of[i][k])
     for i in range(bays):
-        part.faces.append(np.array([[xs[i], -half_width, z1], [xs[i + 1], -half_width, z1],
-                                    [xs[i + 1], half_width, z1], [xs[i], half_width, z1]]))
+        part.faces.append(
+            np.array(
+                [
+                    [xs[i], -half_width, z1],
+                    [xs[i + 1], -half_width, z1],
+                    [xs[i + 1], half_width, z1],
+                    [xs[i], half_width, z1],
+                ]
+            )
+        )
         part.normals.append(np.array([0.0, 0.0, 1.0]))
         part.colours.append(colour_of[i][-1])
     return part
@@ -167,8 +210,11 @@ def _pillar_buoy(d: float, h: float, colour: str) -> list[Part]:
     if colour == "green":  # IALA starboard-hand: cone topmark
         return [*parts, lathe([0.25 * d, 0.0], [0.8 * h, h], colour)]
     if colour == "yellow":  # special mark: X topmark
-        return [*parts, box(-0.03 * d, 0.03 * d, 0.25 * d, 0.8 * h, h, colour, on_deck=False),
-                box(-0.25 * d, 0.25 * d, 0.03 * d, 0.86 * h, 0.94 * h, colour, on_deck=False)]
+        return [
+            *parts,
+            box(-0.03 * d, 0.03 * d, 0.25 * d, 0.8 * h, h, colour, on_deck=False),
+            box(-0.25 * d, 0.25 * d, 0.03 * d, 0.86 * h, 0.94 * h, colour, on_deck=False),
+        ]
     return [*parts, lathe([0.2 * d, 0.2 * d], [0.82 * h, h], colour)]  # can topmark
 
 
@@ -196,8 +242,9 @@ def _hull(category: str, length: float, beam: float, deck: float, colour: str, b
     return banded_prism(outline, [-0.2, 0.22 * deck, deck], [boot, colour])
 
 
-def _house(x0: float, x1: float, half_width: float, levels: list[float], colours: list[str],
-           roof: str = "white") -> Part:
+def _house(
+    x0: float, x1: float, half_width: float, levels: list[float], colours: list[str], roof: str = "white"
+) -> Part:
     outline = np.array([[x0, -half_width], [x1, -half_width], [x1, half_width], [x0, half_width]])
     return banded_prism(outline, levels, colours, on_deck=True, top_colour=roof)
 
@@ -209,8 +256,14 @@ def _patrol_boat(length: float, beam: float, h: float, colour: str) -> Model:
     mast = -0.05 * length
     parts = [
         _hull("patrol_boat", length, beam, deck, colour, "black"),
-        _house(-0.2 * length, 0.12 * length, 0.31 * beam, [deck, c1 - 0.035 * length, c1],
-               [cabin, "black"], roof=cabin),  # low cabin with a glazing band
+        _house(
+            -0.2 * length,
+            0.12 * length,
+            0.31 * beam,
+            [deck, c1 - 0.035 * length, c1],
+            [cabin, "black"],
+            roof=cabin,
+        ),  # low cabin with a glazing band
         box(mast - 0.07, mast + 0.07, 0.07, c1, h, "grey"),
         box(mast - 0.05, mast + 0.05, 0.32 * beam, h - 0.25, h - 0.12, "grey"),  # radar bar
     ]
@@ -224,10 +277,21 @@ def _tugboat(length: float, beam: float, h: float, colour: str) -> Model:
     parts = [
         _hull("tugboat", length, beam, deck, colour, "black"),
         _house(-0.2 * length, 0.2 * length, 0.36 * beam, [deck, house1], ["white"]),
-        _house(-0.02 * length, 0.2 * length, 0.3 * beam, [house1, wheel1 - 0.055 * length, wheel1],
-               ["white", "black"]),  # tall wheelhouse with wide windows
-        _house(-0.17 * length, -0.07 * length, 0.12 * beam, [house1, h - 0.7, h - 0.2],
-               [colour, "black"], roof="black"),  # funnel
+        _house(
+            -0.02 * length,
+            0.2 * length,
+            0.3 * beam,
+            [house1, wheel1 - 0.055 * length, wheel1],
+            ["white", "black"],
+        ),  # tall wheelhouse with wide windows
+        _house(
+            -0.17 * length,
+            -0.07 * length,
+            0.12 * beam,
+            [house1, h - 0.7, h - 0.2],
+            [colour, "black"],
+            roof="black",
+        ),  # funnel
         box(0.08 * length - 0.06, 0.08 * length + 0.06, 0.06, wheel1, h, "grey"),  # mast
     ]
     return Model(parts, deck)
@@ -238,8 +302,9 @@ def _ship_superstructure(length: float, beam: float, deck: float, h: float) -> l
     bridge = h - 0.15 * (h - deck)
     return [
         _house(x0, x1, 0.45 * beam, [deck, bridge - 1.2, bridge], ["white", "black"]),
-        _house(x0 + 0.5, x0 + 0.09 * length, 0.14 * beam, [bridge, h - 0.6, h], ["red", "black"],
-               roof="black"),  # funnel
+        _house(
+            x0 + 0.5, x0 + 0.09 * length, 0.14 * beam, [bridge, h - 0.6, h], ["red", "black"], roof="black"
+        ),  # funnel
     ]
 
 

@@ -52,8 +52,9 @@ class DrawnObject:
 
     def extend(self, polys: list[np.ndarray]) -> None:
         pts = np.concatenate(polys)
-        self.bbox = np.concatenate([np.minimum(self.bbox[:2], pts.min(axis=0)),
-                                    np.maximum(self.bbox[2:], pts.max(axis=0))])
+        self.bbox = np.concatenate(
+            [np.minimum(self.bbox[:2], pts.min(axis=0)), np.maximum(self.bbox[2:], pts.max(axis=0))]
+        )
 
 
 def _lit(base: np.ndarray, normals: np.ndarray, sun: np.ndarray) -> np.ndarray:
@@ -64,8 +65,15 @@ def _lit(base: np.ndarray, normals: np.ndarray, sun: np.ndarray) -> np.ndarray:
 class ObjectBatch:
     """Every object of one scene as flat arrays (world frame), for one camera."""
 
-    def __init__(self, scene: Scene, models: list[CompiledModel], camera: PinholeCamera,
-                 palette: dict[str, np.ndarray], sun: np.ndarray, haze_rgb: np.ndarray) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        models: list[CompiledModel],
+        camera: PinholeCamera,
+        palette: dict[str, np.ndarray],
+        sun: np.ndarray,
+        haze_rgb: np.ndarray,
+    ) -> None:
         self.scene, self.models, self.camera = scene, models, camera
         self.palette, self.sun, self.haze_rgb = palette, sun, haze_rgb
         self._haze_list = [float(c) for c in haze_rgb]
@@ -114,19 +122,25 @@ class ObjectBatch:
         self.spheres = {i: m.spheres for i, m in enumerate(models) if m.spheres}
         self._disc_rgb = {  # unhazed colour of each shading disc, per colour name
             name: [rgb * shade if shade > 0 else 0.45 * rgb + 0.55 * 255.0 for _, _, shade in SPHERE_DISCS]
-            for name, rgb in palette.items()}
+            for name, rgb in palette.items()
+        }
         # convex single-colour runs of faces ("pieces"), drawn as hulls when small on screen
         face_piece = np.concatenate(pieces) if pieces else np.zeros(0, np.int64)
         self.piece_f0 = np.flatnonzero(np.diff(face_piece, prepend=-1)) if len(face_piece) else face_piece
         piece_f1 = np.append(self.piece_f0[1:], len(face_piece)).astype(np.int64)
-        self.piece_v = np.column_stack([self.starts[self.piece_f0], self.starts[piece_f1]]).tolist() \
-            if len(face_piece) else []
+        self.piece_v = (
+            np.column_stack([self.starts[self.piece_f0], self.starts[piece_f1]]).tolist()
+            if len(face_piece)
+            else []
+        )
         self.piece_rank = self.rank[self.piece_f0].tolist() if len(face_piece) else []
         self.piece_single = ((piece_f1 - self.piece_f0) == 1).tolist() if len(face_piece) else []
         self.bounds = self.starts.tolist()
         piece_owner = self.owner[self.piece_f0] if len(face_piece) else face_piece
-        self.piece_range = [(int(np.searchsorted(piece_owner, i)),
-                             int(np.searchsorted(piece_owner, i, "right"))) for i in range(len(objects))]
+        self.piece_range = [
+            (int(np.searchsorted(piece_owner, i)), int(np.searchsorted(piece_owner, i, "right")))
+            for i in range(len(objects))
+        ]
 
     def _place(self, i: int, pose: np.ndarray) -> None:
         """Move object ``i``'s slice of the world arrays to ``pose`` (east, north, heading)."""
@@ -154,8 +168,11 @@ class ObjectBatch:
         centre = (rel + np.column_stack([np.zeros((len(rel), 2)), 0.5 * self.heights])) @ rot.T
         reach = self.radii + self.heights
         half = cam.cx / cam.fx
-        active = ((distance - self.radii <= cfg.max_range_m) & (centre[:, 2] >= -reach)
-                  & (np.abs(centre[:, 0]) - reach <= half * (centre[:, 2] + reach)))
+        active = (
+            (distance - self.radii <= cfg.max_range_m)
+            & (centre[:, 2] >= -reach)
+            & (np.abs(centre[:, 0]) - reach <= half * (centre[:, 2] + reach))
+        )
         if not active.any():
             return []
         front = active[self.owner] & ((self.normals * (self.cents - origin)).sum(axis=1) < 0)
@@ -184,8 +201,9 @@ class ObjectBatch:
             reflect_rgb = self.body_rgb * 0.8 * trans + self.haze_rgb * (1 - trans)
         sun_cam = rot @ self.sun
         light = sun_cam[:2] / (np.linalg.norm(sun_cam[:2]) + 1e-9)
-        discs = np.concatenate([scale * self.unit_circle + offset * light
-                                for scale, offset, _ in SPHERE_DISCS])
+        discs = np.concatenate(
+            [scale * self.unit_circle + offset * light for scale, offset, _ in SPHERE_DISCS]
+        )
         bounds = self.bounds
         has_verts = np.array([v1 > v0 for v0, v1 in self.vert_range])
         vstarts = np.array([v0 for v0, _ in self.vert_range])[has_verts]
@@ -214,8 +232,13 @@ class ObjectBatch:
             f0, f1 = self.face_range[i]
             faces = f0 + np.flatnonzero(front[f0:f1])
             parts: dict[int, tuple[list, dict]] = {}
-            for f, rank, clip, key in zip(faces.tolist(), self.rank[faces].tolist(),
-                                          face_bad[faces].tolist(), keys[faces].tolist(), strict=True):
+            for f, rank, clip, key in zip(
+                faces.tolist(),
+                self.rank[faces].tolist(),
+                face_bad[faces].tolist(),
+                keys[faces].tolist(),
+                strict=True,
+            ):
                 a, b = bounds[f], bounds[f + 1]
                 if clip:
                     pts = clip_polygon(vc[a:b], cfg.near_m)
@@ -237,13 +260,15 @@ class ObjectBatch:
             if drawn.parts:
                 if colour:
                     v0, v1 = self.vert_range[i]
-                    self._reflect(drawn, water_rows[i], reflect_rgb[i],
-                                  None if any_bad[i] or v1 == v0 else uvi[v0:v1])
+                    self._reflect(
+                        drawn, water_rows[i], reflect_rgb[i], None if any_bad[i] or v1 == v0 else uvi[v0:v1]
+                    )
                 out.append(drawn)
         return out
 
-    def _hull_parts(self, drawn: DrawnObject, i: int, piece_visible: list[bool], uvi: np.ndarray,
-                    rgb: list[list[int]]) -> None:
+    def _hull_parts(
+        self, drawn: DrawnObject, i: int, piece_visible: list[bool], uvi: np.ndarray, rgb: list[list[int]]
+    ) -> None:
         """Small on screen: every visible piece is one convex fill (a single face as it is);
         ``rgb`` holds every piece's colour."""
         p0, p1 = self.piece_range[i]
@@ -259,8 +284,9 @@ class ObjectBatch:
             fills = parts[rank]
             drawn.parts.append(DrawnPart([f[1][0] for f in fills], fills))
 
-    def _spheres(self, drawn: DrawnObject, i: int, rot: np.ndarray, rel: np.ndarray,
-                 discs: np.ndarray, distance: float) -> None:
+    def _spheres(
+        self, drawn: DrawnObject, i: int, rot: np.ndarray, rel: np.ndarray, discs: np.ndarray, distance: float
+    ) -> None:
         """Shaded discs of each sphere of object ``i``, cut at the waterline; ``discs`` are the
         unit disc outlines (len(SPHERE_DISCS) * SPHERE_VERTICES, 2) offset towards the light."""
         cam = self.camera
@@ -288,8 +314,9 @@ class ObjectBatch:
             drawn.parts.insert(min(part, len(drawn.parts)), DrawnPart([polys[0]], fills))
             drawn.extend([polys[0]])
 
-    def _reflect(self, drawn: DrawnObject, water: float, colour: np.ndarray,
-                 points: np.ndarray | None) -> None:
+    def _reflect(
+        self, drawn: DrawnObject, water: float, colour: np.ndarray, points: np.ndarray | None
+    ) -> None:
         """Mirror the object's outline about its waterline row (calm-water reflection).
 
         ``points``: its projected vertices when all project, else None (the drawn polygons).
@@ -307,5 +334,7 @@ class ObjectBatch:
         """``rgb`` seen through ``distance`` metres of haze."""
         trans = math.exp(-self.scene.appearance.haze_density_per_m * distance)
         haze = self._haze_list
-        return tuple(int(min(max(float(c) * trans + h * (1 - trans), 0.0), 255.0))  # type: ignore[return-value]
-                     for c, h in zip(rgb, haze, strict=True))
+        return tuple(
+            int(min(max(float(c) * trans + h * (1 - trans), 0.0), 255.0))  # type: ignore[return-value]
+            for c, h in zip(rgb, haze, strict=True)
+        )

@@ -60,8 +60,13 @@ log = logging.getLogger("sgnav.sim")
 POLL_S = 0.2
 #: Episode-end info fields copied into the ``done`` EpisodeEvent.
 END_INFO_FIELDS: tuple[str, ...] = (
-    "target_id", "wrong_target_id", "collision_id", "path_length_m", "shortest_path_m",
-    "completion_time_s", "steps",
+    "target_id",
+    "wrong_target_id",
+    "collision_id",
+    "path_length_m",
+    "shortest_path_m",
+    "completion_time_s",
+    "steps",
 )
 
 
@@ -125,8 +130,11 @@ class SimService:
         self.env = HarbourEnv(env_config)
         # Fail on an unknown layout or a broken scene file before joining the bus.
         build_scene(config.task, config.layout, config.distractors, config.seed, env_config.world_dir)
-        self._reset_args: dict[str, Any] = {"task": config.task, "layout": config.layout,
-                                            "distractors": config.distractors}
+        self._reset_args: dict[str, Any] = {
+            "task": config.task,
+            "layout": config.layout,
+            "distractors": config.distractors,
+        }
 
     # ----------------------------------------------------------------- control
     def stop(self) -> None:
@@ -245,8 +253,13 @@ class SimService:
     def _start_episode(self, seed: int, request: ResetRequest | None = None) -> EpisodeEvent:
         options = dict(self._reset_args)
         if request is not None:
-            options.update({k: v for k, v in request.model_dump().items()
-                            if v is not None and k in ("task", "layout", "distractors", "description")})
+            options.update(
+                {
+                    k: v
+                    for k, v in request.model_dump().items()
+                    if v is not None and k in ("task", "layout", "distractors", "description")
+                }
+            )
             if request.seed is not None:
                 seed = request.seed
         self.env.reset(seed=seed, options=options)
@@ -256,8 +269,13 @@ class SimService:
         scene = self.env.scene
         assert scene is not None
         event = EpisodeEvent(
-            vehicle=self.config.vehicle, event="reset", task=scene.task, layout=scene.layout, seed=seed,
-            description=self.env.description, step=0,
+            vehicle=self.config.vehicle,
+            event="reset",
+            task=scene.task,
+            layout=scene.layout,
+            seed=seed,
+            description=self.env.description,
+            step=0,
             info={"target_id": scene.target_id, "distractors": scene.distractors, "state_seq": self._seq},
         )
         self._pub_episode.put(encode_message(event))
@@ -296,9 +314,15 @@ class SimService:
         end["return"] = self._episode_return
         end = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in end.items()}
         event = EpisodeEvent(
-            vehicle=self.config.vehicle, event="done", task=info["task"], layout=self.env.scene.layout,
-            seed=self._episode_seed, description=info["description"], step=info["steps"],
-            outcome=info["outcome"], info=end,
+            vehicle=self.config.vehicle,
+            event="done",
+            task=info["task"],
+            layout=self.env.scene.layout,
+            seed=self._episode_seed,
+            description=info["description"],
+            step=info["steps"],
+            outcome=info["outcome"],
+            info=end,
         )
         self._pub_episode.put(encode_message(event))
         log.info("episode %d ended: %s after %d steps", self._episode_index, info["outcome"], info["steps"])
@@ -314,15 +338,27 @@ class SimService:
         s = env.dynamics.state
         frame, _ = env.render_camera(cfg.camera_width, cfg.camera_height)
         header = FrameHeader(
-            vehicle=cfg.vehicle, seq=self._seq, stamp_s=s.time_s, width=cfg.camera_width,
-            height=cfg.camera_height, encoding=cfg.encoding,
+            vehicle=cfg.vehicle,
+            seq=self._seq,
+            stamp_s=s.time_s,
+            width=cfg.camera_width,
+            height=cfg.camera_height,
+            encoding=cfg.encoding,
         )
         self._pub_frame.put(encode_frame(header, frame, jpeg_quality=cfg.jpeg_quality))
         self.stats.frames += 1
         state = VehicleState(
-            vehicle=cfg.vehicle, seq=self._seq, stamp_s=s.time_s, east_m=s.east_m, north_m=s.north_m,
-            heading_rad=s.heading_rad, surge_mps=s.surge_mps, sway_mps=s.sway_mps,
-            yaw_rate_rps=s.yaw_rate_rps, o_env=env.o_env().tolist(), episode_step=env.elapsed_steps,
+            vehicle=cfg.vehicle,
+            seq=self._seq,
+            stamp_s=s.time_s,
+            east_m=s.east_m,
+            north_m=s.north_m,
+            heading_rad=s.heading_rad,
+            surge_mps=s.surge_mps,
+            sway_mps=s.sway_mps,
+            yaw_rate_rps=s.yaw_rate_rps,
+            o_env=env.o_env().tolist(),
+            episode_step=env.elapsed_steps,
             done=done,
         )
         self._pub_state.put(encode_message(state))

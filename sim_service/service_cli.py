@@ -66,9 +66,17 @@ def register(app: typer.Typer) -> None:
 
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
         overrides: dict[str, Any] = {
-            "vehicle": vehicle, "task": task, "layout": layout, "distractors": distractors, "seed": seed,
-            "mode": mode, "rate_hz": rate_hz, "camera_width": camera_width, "camera_height": camera_height,
-            "encoding": encoding, "episodes": episodes,
+            "vehicle": vehicle,
+            "task": task,
+            "layout": layout,
+            "distractors": distractors,
+            "seed": seed,
+            "mode": mode,
+            "rate_hz": rate_hz,
+            "camera_width": camera_width,
+            "camera_height": camera_height,
+            "encoding": encoding,
+            "episodes": episodes,
             "listen": parse_endpoints(listen) if listen is not None else None,
             "connect": parse_endpoints(connect) if connect is not None else None,
         }

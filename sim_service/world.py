@@ -66,8 +66,11 @@ def hull_outline(category: str, length_m: float, beam_m: float) -> np.ndarray:
     mid = shoulder + 0.55 * taper * length_m
     stern = -half_l
     pts = [
-        (half_l, tip * half_b), (mid, 0.78 * half_b), (shoulder, half_b),
-        (stern + 0.04 * length_m, half_b), (stern, 0.85 * half_b),
+        (half_l, tip * half_b),
+        (mid, 0.78 * half_b),
+        (shoulder, half_b),
+        (stern + 0.04 * length_m, half_b),
+        (stern, 0.85 * half_b),
     ]
     right = [(x, -y) for x, y in reversed(pts)]
     outline = pts + right
@@ -262,18 +265,30 @@ def seeded_rng(seed: int, *stream: str) -> np.random.Generator:
 
 
 def _make_object(
-    world: WorldFiles, spec: ObjectSpec | DistractorSpec, object_id: str, east: float, north: float,
-    role: str, heading_rad: float | None = None, **extra: object,
+    world: WorldFiles,
+    spec: ObjectSpec | DistractorSpec,
+    object_id: str,
+    east: float,
+    north: float,
+    role: str,
+    heading_rad: float | None = None,
+    **extra: object,
 ) -> SceneObject:
     defaults = world.appearance.categories[spec.category]
     size = spec.size_m or defaults.size_m
     return SceneObject(
-        id=object_id, category=spec.category, colour=spec.colour, size_m=size,
+        id=object_id,
+        category=spec.category,
+        colour=spec.colour,
+        size_m=size,
         width_m=spec.width_m or defaults.width_m or size,
-        height_m=spec.height_m or defaults.height_m, east_m=east, north_m=north,
+        height_m=spec.height_m or defaults.height_m,
+        east_m=east,
+        north_m=north,
         heading_rad=math.radians(spec.heading_deg) if heading_rad is None else heading_rad,
         standoff_m=spec.standoff_m or defaults.standoff_m,
-        role=role, **extra,  # type: ignore[arg-type]
+        role=role,
+        **extra,  # type: ignore[arg-type]
     )
 
 
@@ -348,8 +363,13 @@ def _appearance(world: WorldFiles, seed: int) -> Appearance:
 
 
 def _distractors(
-    world: WorldFiles, layout: LayoutFile, task: int, which: str, target: SceneObject,
-    placed: list[SceneObject], seed: int,
+    world: WorldFiles,
+    layout: LayoutFile,
+    task: int,
+    which: str,
+    target: SceneObject,
+    placed: list[SceneObject],
+    seed: int,
 ) -> list[SceneObject]:
     names = SINGLE_DISTRACTOR_SETS if which == "all" else ((which,) if which != "none" else ())
     if not names:  # every episode without distractors builds its scene here: skip the geometry
@@ -392,7 +412,10 @@ def _distractors(
 
 
 def build_scene(
-    task: int, layout: str = "A", distractors: str = "none", seed: int = 0,
+    task: int,
+    layout: str = "A",
+    distractors: str = "none",
+    seed: int = 0,
     world_dir: Path | None = None,
 ) -> Scene:
     """Build one episode's harbour scene from the scene files.
@@ -423,7 +446,11 @@ def build_scene(
     target = targets[task]
     extra = _distractors(world, spec, task, distractors, target, placed, seed)
     return Scene(
-        task=task, layout=layout, distractors=distractors, seed=seed, objects=placed + extra,
+        task=task,
+        layout=layout,
+        distractors=distractors,
+        seed=seed,
+        objects=placed + extra,
         structures=[Structure(**s.model_dump()) for s in spec.structures],
         water_bounds=spec.water_bounds,
         start_pose=_start_pose(spec, list(targets.values()), seed),
@@ -449,8 +476,9 @@ def _task_descriptions() -> dict[int, str]:
 TASK_DESCRIPTIONS: dict[int, str] = _task_descriptions()
 
 
-def corridor_clearance(scene: Scene, route: list[Point] | None = None, probe_m: float = 40.0,
-                       step_m: float = 0.5) -> float:
+def corridor_clearance(
+    scene: Scene, route: list[Point] | None = None, probe_m: float = 40.0, step_m: float = 0.5
+) -> float:
     """Minimum usable lateral clearance (m) along ``route`` (default: the scene's reference route).
 
     At every ``step_m`` along the route, probes go ``probe_m`` to the left and right, square to
@@ -461,7 +489,8 @@ def corridor_clearance(scene: Scene, route: list[Point] | None = None, probe_m: 
     from shapely.ops import unary_union
 
     blocked = unary_union(
-        [s.geometry for s in scene.structures] + [o.footprint() for o in scene.objects if not o.moving]
+        [s.geometry for s in scene.structures]
+        + [o.footprint() for o in scene.objects if not o.moving]
         + [scene.water_polygon.exterior]
     )
     pts = np.asarray(route or scene.reference_route, dtype=float)

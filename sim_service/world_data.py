@@ -88,7 +88,10 @@ class Randomisation(_Strict):
     traffic_speed_jitter: float = Field(default=0.15, ge=0, lt=1, description="relative +-")
 
     @field_validator(
-        "sun_azimuth_deg", "sun_elevation_deg", "wave_amplitude_m", "wave_direction_deg",
+        "sun_azimuth_deg",
+        "sun_elevation_deg",
+        "wave_amplitude_m",
+        "wave_direction_deg",
         "haze_density_per_m",
     )
     @classmethod

@@ -142,6 +142,7 @@ def field() -> ObstacleField:
         (Owner("wall", "structure"), box(20, -30, 22, 30)),
         (Owner("buoy", "object"), Point(0, 10).buffer(1.0)),
     ]
+
     def tug(t: float) -> np.ndarray:  # a 2 m x 4 m box sailing west at 1 m/s
         return np.array([[-10 - t, -2], [-8 - t, -2], [-8 - t, 2], [-10 - t, 2]])
 

@@ -19,20 +19,40 @@ NORTH: tuple[float, float, float] = (0.0, 0.0, math.pi / 2)
 
 
 def _obj(object_id: str, category: str, colour: str, east: float, north: float, **kw: float) -> SceneObject:
-    defaults = {"buoy": (1.2, 1.2, 2.6), "floating_marker": (1.2, 1.2, 1.0),
-                "cylinder_marker": (1.0, 1.0, 1.6), "patrol_boat": (10.0, 2.6, 3.8),
-                "tugboat": (10.0, 4.8, 6.2), "container_ship": (42.0, 8.0, 13.0)}[category]
+    defaults = {
+        "buoy": (1.2, 1.2, 2.6),
+        "floating_marker": (1.2, 1.2, 1.0),
+        "cylinder_marker": (1.0, 1.0, 1.6),
+        "patrol_boat": (10.0, 2.6, 3.8),
+        "tugboat": (10.0, 4.8, 6.2),
+        "container_ship": (42.0, 8.0, 13.0),
+    }[category]
     size, width, height = defaults
-    return SceneObject(id=object_id, category=category, colour=colour, size_m=kw.get("size_m", size),
-                       width_m=kw.get("width_m", width), height_m=kw.get("height_m", height),
-                       east_m=east, north_m=north, heading_rad=kw.get("heading_rad", 0.0),
-                       standoff_m=3.0, role="clutter")
+    return SceneObject(
+        id=object_id,
+        category=category,
+        colour=colour,
+        size_m=kw.get("size_m", size),
+        width_m=kw.get("width_m", width),
+        height_m=kw.get("height_m", height),
+        east_m=east,
+        north_m=north,
+        heading_rad=kw.get("heading_rad", 0.0),
+        standoff_m=3.0,
+        role="clutter",
+    )
 
 
 def _scene(objects: list[SceneObject], structures: list[Structure] | None = None, seed: int = 0) -> Scene:
     base = build_scene(1, "A", "none", seed)
-    return base.model_copy(update={"objects": objects, "structures": structures or [],
-                                   "target_id": objects[0].id, "candidate_ids": []})
+    return base.model_copy(
+        update={
+            "objects": objects,
+            "structures": structures or [],
+            "target_id": objects[0].id,
+            "candidate_ids": [],
+        }
+    )
 
 
 def test_same_seed_same_frame_bit_for_bit_and_seeds_differ() -> None:
@@ -52,21 +72,25 @@ def test_waves_move_but_the_sky_and_static_objects_do_not() -> None:
     a, truth_a = renderer.render(scene, scene.start_pose, 0.0)
     b, truth_b = renderer.render(scene, scene.start_pose, 1.0)
     horizon = math.ceil(renderer.camera.horizon_v)
-    mask = np.maximum(renderer.id_mask(scene, scene.start_pose, 0.0),
-                      renderer.id_mask(scene, scene.start_pose, 1.0))  # nothing drawn in either
-    water = (mask == 0)
+    mask = np.maximum(
+        renderer.id_mask(scene, scene.start_pose, 0.0), renderer.id_mask(scene, scene.start_pose, 1.0)
+    )  # nothing drawn in either
+    water = mask == 0
     water[:horizon] = False
     assert np.abs(a.astype(int) - b.astype(int))[water].mean() > 1.0
-    sky = mask[:horizon - 1] == 0
-    assert np.array_equal(a[:horizon - 1][sky], b[:horizon - 1][sky])
+    sky = mask[: horizon - 1] == 0
+    assert np.array_equal(a[: horizon - 1][sky], b[: horizon - 1][sky])
     static = [o.id for o in scene.objects if not o.moving]
     assert all(truth_a.get(i).box == truth_b.get(i).box for i in static)
 
 
-@pytest.mark.parametrize(("task", "layout", "distractors"),
-                         [(1, "A", "all"), (2, "B", "colour"), (3, "C", "all"), (3, "D", "semantic")])
-def test_truth_boxes_are_the_bounds_of_each_objects_drawn_pixels(task: int, layout: str,
-                                                                  distractors: str) -> None:
+@pytest.mark.parametrize(
+    ("task", "layout", "distractors"),
+    [(1, "A", "all"), (2, "B", "colour"), (3, "C", "all"), (3, "D", "semantic")],
+)
+def test_truth_boxes_are_the_bounds_of_each_objects_drawn_pixels(
+    task: int, layout: str, distractors: str
+) -> None:
     scene = build_scene(task, layout, distractors, seed=2)
     renderer = Renderer(SMALL)
     for pose in (scene.start_pose, (scene.start_pose[0], scene.start_pose[1], scene.start_pose[2] + 0.6)):
@@ -121,8 +145,13 @@ def test_a_nearer_vessel_hides_a_buoy_and_not_the_other_way_round() -> None:
 
 
 def test_structures_occlude_what_is_behind_them() -> None:
-    block = Structure(id="shed", kind="land", polygon=[(-15, 30), (15, 30), (15, 36), (-15, 36)],
-                      height_m=6.0, colour="grey")
+    block = Structure(
+        id="shed",
+        kind="land",
+        polygon=[(-15, 30), (15, 30), (15, 36), (-15, 36)],
+        height_m=6.0,
+        colour="grey",
+    )
     renderer = Renderer(SMALL)
     behind = _scene([_obj("boat", "patrol_boat", "yellow", 0.0, 50.0)], [block])
     assert renderer.truth_only(behind, NORTH).get("boat").box is None
@@ -159,7 +188,7 @@ def _upper_fill(category: str) -> float:
     """Filled share of the upper half of the object's box."""
     _, mask = _alone(_obj("a", category, "yellow", 0.0, 30.0))
     ys, xs = np.nonzero(mask)
-    top = mask[ys.min():(ys.min() + ys.max()) // 2 + 1, xs.min():xs.max() + 1]
+    top = mask[ys.min() : (ys.min() + ys.max()) // 2 + 1, xs.min() : xs.max() + 1]
     return float(top.mean())
 
 
@@ -194,9 +223,11 @@ def test_magenta_and_red_stay_apart_under_light_and_haze() -> None:
     scene = build_scene(1, "A", "colour", seed=5)
     frame, truth = renderer.render(scene, scene.start_pose, 0.0)
     mask = renderer.id_mask(scene, scene.start_pose, 0.0)
+
     def mean_rgb(object_id: str) -> np.ndarray:
         index = next(i for i, o in enumerate(scene.objects) if o.id == object_id)
         return frame[mask == index + 1].astype(float).mean(axis=0)
+
     magenta = mean_rgb("magenta_floating_marker")
     red = mean_rgb("distractor_colour_red_floating_marker")
     assert magenta[2] > 0.6 * magenta[0] and magenta[1] < 0.7 * magenta[2]
@@ -226,8 +257,11 @@ def test_truth_holds_from_any_pose_in_the_water(layout: str) -> None:
     east = [p[0] for p in scene.water_bounds]
     north = [p[1] for p in scene.water_bounds]
     for k in range(12):
-        pose = (rng.uniform(min(east), max(east)), rng.uniform(min(north), max(north)),
-                rng.uniform(-math.pi, math.pi))
+        pose = (
+            rng.uniform(min(east), max(east)),
+            rng.uniform(min(north), max(north)),
+            rng.uniform(-math.pi, math.pi),
+        )
         _, truth = renderer.render(scene, pose, 0.7 * k)
         mask = renderer.id_mask(scene, pose, 0.7 * k)
         assert truth == renderer.truth_only(scene, pose, 0.7 * k)
@@ -239,4 +273,5 @@ def test_truth_holds_from_any_pose_in_the_water(layout: str) -> None:
                 assert entry.box == (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
                 assert 0.0 < entry.visible_fraction <= 1.0
             assert entry.distance_m == pytest.approx(
-                scene.objects[i].footprint(0.7 * k).distance(Point(pose[:2])), abs=1e-6)
+                scene.objects[i].footprint(0.7 * k).distance(Point(pose[:2])), abs=1e-6
+            )

@@ -45,6 +45,7 @@ class Peer:
         self.frames: queue.Queue = queue.Queue()
         self.states: queue.Queue = queue.Queue()
         self.episodes: queue.Queue = queue.Queue()
+
         def into(box: queue.Queue):  # noqa: ANN202 - a zenoh callback that only enqueues
             return lambda sample: box.put(sample.payload.to_bytes())
 
@@ -102,8 +103,14 @@ class Peer:
 def running_service(**overrides: object) -> Iterator[tuple[SimService, Peer]]:
     """The service in a thread, listening on a free port, and a peer connected to it."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    fields = {"mode": "lockstep", "camera_width": 64, "camera_height": 48, "linger_s": 0.0,
-              "bus": BusConfig(listen=[endpoint]), "env": EnvConfig(compute_shortest_path=False)}
+    fields = {
+        "mode": "lockstep",
+        "camera_width": 64,
+        "camera_height": 48,
+        "linger_s": 0.0,
+        "bus": BusConfig(listen=[endpoint]),
+        "env": EnvConfig(compute_shortest_path=False),
+    }
     fields.update(overrides)
     service = SimService(SimServiceConfig(**fields))
     errors: list[BaseException] = []
@@ -239,9 +246,24 @@ def test_cli_rejects_bad_flags_in_one_line(flags: list[str], field: str) -> None
 def test_cli_runs_until_sigterm() -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     process = subprocess.Popen(
-        [SGNAV_EXE, "sim", "run", "--mode", "lockstep", "--camera-width", "64", "--camera-height", "48",
-         "--listen", endpoint, "--seed", "2"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            SGNAV_EXE,
+            "sim",
+            "run",
+            "--mode",
+            "lockstep",
+            "--camera-width",
+            "64",
+            "--camera-height",
+            "48",
+            "--listen",
+            endpoint,
+            "--seed",
+            "2",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         with open_session(BusConfig(connect=[endpoint], connect_timeout_ms=60000)) as session:

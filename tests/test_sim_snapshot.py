@@ -61,8 +61,22 @@ def test_snapshot_contract_for_every_task_layout_and_distractor_set(
 
 def test_cli_writes_a_full_size_snapshot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "snap"
-    main(["sim", "snapshot", "--task", "3", "--layout", "C", "--distractors", "all", "--seed", "0",
-          "--out", str(out)])
+    main(
+        [
+            "sim",
+            "snapshot",
+            "--task",
+            "3",
+            "--layout",
+            "C",
+            "--distractors",
+            "all",
+            "--seed",
+            "0",
+            "--out",
+            str(out),
+        ]
+    )
     _check_contract(out, 640, 480, 3, "C", "all")
     assert "yellow_patrol_boat" in capsys.readouterr().out
 
@@ -101,8 +115,9 @@ def test_impossible_range_names_the_option_and_writes_nothing(tmp_path: Path, ra
         (["--task", "1", "--range", "5000"], "--range"),
     ],
 )
-def test_cli_bad_input_is_one_line_and_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                              args: list[str], needle: str) -> None:
+def test_cli_bad_input_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], needle: str
+) -> None:
     out = tmp_path / "out"
     with pytest.raises(SystemExit) as info:
         main(["sim", "snapshot", *args, "--out", str(out)])

@@ -93,7 +93,7 @@ def test_no_object_overlaps_and_traffic_stays_clear(layout: str) -> None:
         scene = build_scene(3, layout, "all", seed)
         static = [(i, g) for i, g in scene.obstacle_items() if not _moving(scene, i)]
         for k, (id_a, geom_a) in enumerate(static):
-            for id_b, geom_b in static[k + 1:]:
+            for id_b, geom_b in static[k + 1 :]:
                 assert not geom_a.intersects(geom_b) or _both_structures(scene, id_a, id_b), (id_a, id_b)
         for obj in scene.objects:
             assert scene.water_polygon.contains(obj.footprint()), obj.id
@@ -216,8 +216,11 @@ def test_edited_world_dir_is_used(tmp_path: Path) -> None:
     world = _copy_world(tmp_path)
     shutil.copy(world / "layouts" / "A.yaml", world / "layouts" / "E.yaml")
     path = world / "layouts" / "E.yaml"
-    path.write_text(path.read_text().replace("name: A", "name: E").replace("east: 22.0, north: 33.0",
-                                                                            "east: 24.0, north: 30.0"))
+    path.write_text(
+        path.read_text()
+        .replace("name: A", "name: E")
+        .replace("east: 22.0, north: 33.0", "east: 24.0, north: 30.0")
+    )
     scene = build_scene(1, "E", world_dir=world, seed=0)
     assert scene.layout == "E"
     assert math.dist(scene.get("red_buoy_1").position(), (24.0, 30.0)) < 1.0
