@@ -22,9 +22,10 @@ REGISTRARS: tuple[tuple[str | None, str], ...] = (
     ("ground", "grounding_service.cli"),
     ("ground", "grounding_service.stream_cli"),
     ("models", "grounding_service.models_cli"),
-    ("models", "grounding_service.lite.train_cli"),
+    ("models", "training.lite.train_cli"),
     (None, "grounding_service.server_cli"),
     (None, "control_client.cli"),
+    (None, "training.cli"),
     (None, "sgnav.demo_cli"),
     (None, "sgnav.evaluation.cli"),
 )

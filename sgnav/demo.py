@@ -40,9 +40,10 @@ def run_demo(config: DemoConfig) -> dict:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from control_client.policies import load_policy, make_env
+    from control_client.policies import load_policy
     from sgnav.visuals import draw_onboard_overlay, save_topdown_plot, write_video
     from sim_service.world import TASK_DESCRIPTIONS
+    from training.ppo.envs import make_env
 
     torch.set_num_threads(1)
     console = Console()

@@ -17,7 +17,7 @@ from services.errors import ConfigError, ModelNotFoundError
 @pytest.fixture(scope="module")
 def ci_models(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Tiny oracle and vision_only policies (a few hundred PPO steps each), saved like shipped ones."""
-    from control_client.training import build_config, run_training
+    from training.ppo.train import build_config, run_training
 
     out = tmp_path_factory.mktemp("ci_models")
     for method in ("oracle", "vision_only"):
@@ -55,7 +55,7 @@ def test_env_config_per_method() -> None:
 
 
 def test_sources_per_method() -> None:
-    from control_client.sources import GroundedSource, OracleSource, make_source
+    from training.ppo.sources import GroundedSource, OracleSource, make_source
 
     grounded = make_source("sgnav")
     assert (
@@ -67,9 +67,9 @@ def test_sources_per_method() -> None:
 
 
 def test_oracle_z_is_the_truth_box_and_ages_like_the_cache() -> None:
-    from control_client.policies import make_env
     from grounding_service.config import GroundingConfig
     from grounding_service.state import build_target_state
+    from training.ppo.envs import make_env
 
     env = make_env("oracle", 0, tasks=(1,))
     obs, info = env.reset(seed=3)
@@ -93,8 +93,8 @@ def test_oracle_z_is_the_truth_box_and_ages_like_the_cache() -> None:
 
 
 def test_grounded_source_is_never_given_truth() -> None:
-    from control_client.policies import make_env
-    from control_client.sources import GroundedSource
+    from training.ppo.envs import make_env
+    from training.ppo.sources import GroundedSource
 
     seen: list[object] = []
 

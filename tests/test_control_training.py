@@ -14,7 +14,7 @@ TINY_PPO = {"n_steps": 128, "batch_size": 64, "n_epochs": 1}
 
 
 def _config(tmp_path: Path, method: str, **overrides):  # type: ignore[no-untyped-def]
-    from control_client.training import build_config
+    from training.ppo.train import build_config
 
     values = {
         "method": method,
@@ -39,7 +39,7 @@ def _config(tmp_path: Path, method: str, **overrides):  # type: ignore[no-untype
 )
 def test_ci_preset_trains_every_method_end_to_end(tmp_path: Path, method: str) -> None:
     from control_client.policies import load_policy
-    from control_client.training import run_training
+    from training.ppo.train import run_training
 
     record = run_training(_config(tmp_path, method, timesteps=2048, eval_episodes_per_task=1))
     out = tmp_path / "out"
@@ -58,7 +58,7 @@ def _weights(path: Path) -> bytes:
 
 
 def test_same_seed_same_policy_other_seed_other_policy(tmp_path: Path) -> None:
-    from control_client.training import run_training
+    from training.ppo.train import run_training
 
     runs = {}
     for name, seed in (("a", 0), ("b", 0), ("c", 1)):
@@ -70,8 +70,8 @@ def test_same_seed_same_policy_other_seed_other_policy(tmp_path: Path) -> None:
 
 
 def test_resume_continues_from_the_latest_checkpoint(tmp_path: Path) -> None:
-    from control_client.callbacks import latest_checkpoint
-    from control_client.training import run_training
+    from training.ppo.callbacks import latest_checkpoint
+    from training.ppo.train import run_training
 
     first = run_training(_config(tmp_path, "no_target", timesteps=256, checkpoint_every=128, ppo=TINY_PPO))
     assert first["timesteps"] == 256
@@ -84,7 +84,7 @@ def test_resume_continues_from_the_latest_checkpoint(tmp_path: Path) -> None:
 
 
 def test_episode_budget_stops_training(tmp_path: Path) -> None:
-    from control_client.training import run_training
+    from training.ppo.train import run_training
 
     # A very short step limit makes episodes end fast; the budget counts all envs together.
     record = run_training(
@@ -95,7 +95,7 @@ def test_episode_budget_stops_training(tmp_path: Path) -> None:
 
 
 def test_config_errors_name_the_field(tmp_path: Path) -> None:
-    from control_client.training import build_config
+    from training.ppo.train import build_config
 
     with pytest.raises(ConfigError, match="preset 'fast' is unknown"):
         build_config("fast")
@@ -133,7 +133,7 @@ def test_cli_rejects_bad_input_in_one_line(tmp_path: Path, capsys: pytest.Captur
 
 @pytest.mark.slow
 def test_train_all_two_at_a_time_writes_the_manifest(tmp_path: Path) -> None:
-    from control_client.train_all import MANIFEST, manifest_table, run_all
+    from training.ppo.train_all import MANIFEST, manifest_table, run_all
 
     overrides = {
         "out": tmp_path / "out",

@@ -8,9 +8,9 @@ import torch
 
 from grounding_service.lite.config import LiteConfig
 from grounding_service.lite.crops import apply_deltas
-from grounding_service.lite.dataset import IGNORE, ObjectLabel, frame_crops, label_boxes
 from grounding_service.lite.model import load_model
-from grounding_service.lite.train import TrainLiteConfig, model_classes, run
+from training.lite.dataset import IGNORE, ObjectLabel, frame_crops, label_boxes
+from training.lite.train import TrainLiteConfig, model_classes, run
 
 CATEGORIES, COLOURS = model_classes()
 

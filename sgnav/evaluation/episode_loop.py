@@ -256,7 +256,7 @@ class EpisodeRunner:
         return _file_label(checkpoint_path(method, seed, self.checkpoint_dir))
 
     def env(self, cell: Cell, seed: int) -> tuple[Any, RecordingGrounder | None]:
-        from control_client.policies import make_env
+        from training.ppo.envs import make_env
 
         key = (cell.method, seed, cell.variant)
         grounder = self.grounder(cell.variant) if cell.uses_grounding else None

@@ -9,9 +9,9 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from control_client.callbacks import write_json_atomic
 from control_client.methods import METHODS
-from control_client.training import TrainConfig, build_config, git_commit, run_training
+from training.ppo.callbacks import write_json_atomic
+from training.ppo.train import TrainConfig, build_config, git_commit, run_training
 
 #: Seeds of the paper's protocol.
 SEEDS: tuple[int, ...] = (0, 1, 2)

@@ -19,10 +19,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from control_client.callbacks import write_json_atomic
 from control_client.methods import MethodName, check_method
 from services.config import validate
 from services.errors import ConfigError
+from training.ppo.callbacks import write_json_atomic
 
 #: Total timesteps the run is given when its budget is counted in episodes (the callback stops it).
 _EPISODE_BUDGET_CEILING = 10**9
@@ -157,7 +157,7 @@ def _make_one(method: str, rank_seed: int, env: dict[str, Any], grounder: Any = 
     """One monitored env (module level, so SubprocVecEnv can pickle it)."""
     from stable_baselines3.common.monitor import Monitor
 
-    from control_client.policies import make_env
+    from training.ppo.envs import make_env
 
     return Monitor(make_env(method, rank_seed, grounder=grounder, **env))
 
@@ -217,13 +217,13 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.utils import set_random_seed
 
-    from control_client.callbacks import (
+    from control_client.policies import safe_load, strip_optimizer
+    from training.ppo.callbacks import (
         EpisodeOutcomeCallback,
         PeriodicCheckpointCallback,
         RichProgressCallback,
         latest_checkpoint,
     )
-    from control_client.policies import safe_load, strip_optimizer
 
     torch.set_num_threads(1)
     set_random_seed(config.seed)
@@ -296,7 +296,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
         "env": config.env,
     }
     if config.eval_episodes_per_task > 0:
-        from control_client.quick_eval import quick_evaluate
+        from training.ppo.quick_eval import quick_evaluate
 
         record["eval"] = quick_evaluate(
             model, config.method, config.eval_episodes_per_task, grounder=grounder

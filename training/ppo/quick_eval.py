@@ -48,7 +48,7 @@ def quick_evaluate(
     """
     from rich.progress import Progress
 
-    from control_client.policies import make_env
+    from training.ppo.envs import make_env
 
     env = make_env(method, QUICK_EVAL_SEED_BASE, grounder=grounder, **env_overrides)
     report: dict[str, Any] = {"episodes_per_task": episodes_per_task, "deterministic": True}

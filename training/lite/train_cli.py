@@ -21,8 +21,8 @@ def register(app: typer.Typer) -> None:
         epochs: Annotated[int, typer.Option(help="Passes over the training crops.")] = 18,
     ) -> None:
         """Render harbour scenes, train the crop classifier, print validation accuracy, save weights."""
-        from grounding_service.lite.train import TrainLiteConfig, run
         from services.config import validate
+        from training.lite.train import TrainLiteConfig, run
 
         config = validate(
             TrainLiteConfig,

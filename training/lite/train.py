@@ -140,10 +140,10 @@ def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=No
     """
     import zlib
 
-    from grounding_service.lite.dataset import CropSet, ObjectLabel, frame_crops
     from sim_service.camera import CameraConfig
     from sim_service.render import Renderer
     from sim_service.world import build_scene
+    from training.lite.dataset import CropSet, ObjectLabel, frame_crops
 
     categories, colours = model_classes()
     renderer = Renderer(CameraConfig())
@@ -229,8 +229,8 @@ def fit(train_set, config: TrainLiteConfig, progress=None):
     import torch
     import torch.nn.functional as F
 
-    from grounding_service.lite.dataset import IGNORE
     from grounding_service.lite.model import CropNet
+    from training.lite.dataset import IGNORE
 
     categories, colours = model_classes()
     torch.manual_seed(config.seed)
@@ -291,9 +291,9 @@ def evaluate(net, val_set) -> dict:
     import torch
 
     from grounding_service.lite.crops import crop_window
-    from grounding_service.lite.dataset import IGNORE
     from grounding_service.lite.model import to_input
     from grounding_service.lite.proposals import box_iou
+    from training.lite.dataset import IGNORE
 
     categories, _ = model_classes()
     with torch.inference_mode():

@@ -1,0 +1,1 @@
+"""The lite backend's crop model: training set from simulator renders, and its training."""

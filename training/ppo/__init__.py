@@ -1,0 +1,1 @@
+"""PPO training of the four methods: environments with their target-state sources, runs, callbacks."""
