@@ -14,8 +14,10 @@ from pathlib import Path
 import pytest
 
 from services.errors import ConfigError
+from sgnav.evaluation.config import EPISODES_DIR, EvalConfig
 from sgnav.evaluation.episodes import EpisodeStore
-from sgnav.evaluation.runner import EPISODES_DIR, EvalConfig, read_csv, run
+from sgnav.evaluation.results import read_csv
+from sgnav.evaluation.runner import run
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTED = "sgnav.evaluation.scripted:load"

@@ -9,9 +9,10 @@ import pytest
 
 from services.errors import ConfigError
 from sgnav.evaluation import paper, tables
+from sgnav.evaluation.config import EvalConfig, reductions
 from sgnav.evaluation.episodes import EpisodeRecord, EpisodeStore
 from sgnav.evaluation.experiments import EXPERIMENTS, parse_seeds, select
-from sgnav.evaluation.runner import CSV_COLUMNS, EvalConfig, Row, read_csv, reductions, write_csv
+from sgnav.evaluation.results import CSV_COLUMNS, Row, read_csv, write_csv
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared"
 

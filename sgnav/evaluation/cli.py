@@ -56,8 +56,9 @@ def eval_command(
 ) -> None:
     """Run the paper's experiments (section 4.2 protocol) and write CSVs, tables, figures and a gallery."""
     from services.config import validate
+    from sgnav.evaluation.config import EvalConfig
     from sgnav.evaluation.experiments import parse_seeds, select
-    from sgnav.evaluation.runner import EvalConfig, run
+    from sgnav.evaluation.runner import run
 
     config = validate(
         EvalConfig,

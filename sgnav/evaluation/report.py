@@ -18,11 +18,13 @@ from sgnav.evaluation import paper as paper_data
 from sgnav.evaluation import tables
 from sgnav.evaluation.experiments import EXPERIMENTS, Cell
 from sgnav.evaluation.metrics import VISIBLE_MIN_FRACTION, VISIBLE_MIN_SIDE_PX
+from sgnav.evaluation.results import read_csv
+from sgnav.evaluation.run_meta import read_meta, run_invocations
 
 if TYPE_CHECKING:
+    from sgnav.evaluation.config import EvalConfig, Job, RunResult
     from sgnav.evaluation.episodes import EpisodeRecord, EpisodeStore
     from sgnav.evaluation.results import Row
-    from sgnav.evaluation.runner import EvalConfig, Job, RunResult
 
 PLOTS_DIR = "plots"
 GALLERY_DIR = "gallery"
@@ -134,8 +136,6 @@ def _trajectory_figure(name: str, by: str, jobs: Sequence[Job], store: EpisodeSt
 
 # --------------------------------------------------------------------------- markdown
 def _command_lines(meta: dict[str, Any]) -> list[str]:
-    from sgnav.evaluation.runner import run_invocations
-
     invocations = run_invocations(meta) or [{"command": "sgnav eval", "commit": meta.get("commit")}]
     if len(invocations) == 1:
         return [f"- command: `{invocations[0]['command']}`", f"- commit: `{meta.get('commit', 'unknown')}`"]
@@ -226,18 +226,11 @@ def _write_json(path: Path, data: Any) -> None:
 
 def read_rows(out: Path) -> dict[str, list[Row]]:
     """The rows of every results CSV in ``out``."""
-    from sgnav.evaluation.results import read_csv
-
     return {
         name: read_csv(out / f"{name}.csv")
         for name in [*EXPERIMENTS, "runtime"]
         if (out / f"{name}.csv").is_file()
     }
-
-
-def read_meta(out: Path) -> dict[str, Any]:
-    path = out / "run.json"
-    return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
 
 
 def write_outputs(

@@ -8,72 +8,21 @@ file (atomically), so a killed run continues with ``resume=True`` and yields the
 
 from __future__ import annotations
 
-import json
 import multiprocessing
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass, replace
-from pathlib import Path
-from typing import Any, Literal
-
-from pydantic import BaseModel, ConfigDict, Field
+from dataclasses import replace
+from typing import Any
 
 from services.errors import ConfigError
-from services.files import atomic_write_text
 from sgnav.evaluation import metrics as M
-from sgnav.evaluation.episode_loop import DEFAULT_POLICY_FACTORY, EpisodeRunner
+from sgnav.evaluation.config import EPISODES_DIR, FULL_EPISODES, FULL_SEEDS, EvalConfig, Job, RunResult
+from sgnav.evaluation.episode_loop import EpisodeRunner
 from sgnav.evaluation.episodes import EpisodeRecord, EpisodeStore, cell_key
 from sgnav.evaluation.experiments import EXPERIMENTS, Cell, Experiment
-from sgnav.evaluation.results import CSV_COLUMNS, Row, read_csv, write_csv  # noqa: F401  (re-exported)
-
-#: Sub-folder of ``out`` holding the per-episode records.
-EPISODES_DIR = "episodes"
-
-
-class EvalConfig(BaseModel):
-    """Everything one ``sgnav eval`` run needs (CLI flags map one to one)."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    experiments: list[str] = Field(default_factory=lambda: ["exp1"])
-    episodes: int = Field(default=100, ge=1, le=10_000, description="episodes per seed and setting")
-    seeds: tuple[int, ...] = (0, 1, 2)
-    out: Path = Path("runs/eval")
-    resume: bool = False
-    checkpoint_dir: Path | None = None
-    workers: int = Field(default=1, ge=1, le=32)
-    backend: Literal["lite", "hf"] = "lite"
-    grounding_config: Path | None = None
-    policy_factory: str = DEFAULT_POLICY_FACTORY
-    #: Step limit of every episode (None: the environment's default, 600 steps = 60 s).
-    max_episode_steps: int | None = Field(default=None, ge=1)
-    runtime_frames: int = Field(default=1000, ge=1, description="refresh frames per task (Tasks 1, 3)")
-    plots: bool = True
-    gallery: bool = True
-    #: Stop after this many new episodes (the rest follows with ``resume``); None: run all.
-    limit: int | None = Field(default=None, ge=0)
-    progress: bool = True
-
-
-@dataclass(frozen=True)
-class Job:
-    """One episode to run: a cell (experiment-independent), a policy seed and an episode index."""
-
-    cell: Cell
-    seed: int
-    index: int
-    folder: str
-
-
-@dataclass
-class RunResult:
-    """What a run produced: rows per experiment, and whether every episode is present."""
-
-    rows: dict[str, list[Row]]
-    complete: bool
-    new_episodes: int
-    missing: int
-    out: Path
+from sgnav.evaluation.report import write_outputs
+from sgnav.evaluation.results import Row, write_csv
+from sgnav.evaluation.run_meta import WALL_TIME_FILE, add_wall_time, write_meta
 
 
 # --------------------------------------------------------------------------- planning
@@ -267,7 +216,7 @@ def run(config: EvalConfig, runner: EpisodeRunner | None = None, command: str | 
         new = execute(config, pending, store, runner) if pending else 0
     finally:  # a run stopped by limit, error or Ctrl-C still counts its time
         counted = time.monotonic() - started
-        _add_wall_time(config, counted, episodes=new)
+        add_wall_time(config, counted, episodes=new)
     missing = len(pending) - new
     rows: dict[str, list[Row]] = {}
     if missing == 0:
@@ -281,130 +230,9 @@ def run(config: EvalConfig, runner: EpisodeRunner | None = None, command: str | 
             write_csv(config.out / "runtime.csv", rows["runtime"])
     result = RunResult(rows, missing == 0, new, missing, config.out)
     if missing == 0:
-        totals = _add_wall_time(config, time.monotonic() - started - counted)
+        totals = add_wall_time(config, time.monotonic() - started - counted)
         protocol = {"episodes": FULL_EPISODES, "seeds": FULL_SEEDS, "experiments": list(EXPERIMENTS)}
         full = len(plan(config.model_copy(update=protocol), runner)[1])
-        _write_meta(config, result, command, totals, len(jobs), full)
-        from sgnav.evaluation.report import write_outputs
-
+        write_meta(config, result, command, totals, len(jobs), full)
         write_outputs(config, result, store, per_experiment, runner)
     return result
-
-
-#: The paper's protocol; a run that departs from it is reported as reduced.
-FULL_EPISODES = 100
-FULL_SEEDS = (0, 1, 2)
-FULL_RUNTIME_FRAMES = 1000
-
-
-def reductions(config: EvalConfig) -> str:
-    """How ``config`` departs from the paper's protocol, in words ("" for the full protocol)."""
-    notes = []
-    if config.episodes < FULL_EPISODES:
-        notes.append(f"{config.episodes} episodes per seed and setting (paper: {FULL_EPISODES})")
-    if tuple(config.seeds) != FULL_SEEDS:
-        notes.append(f"policy seeds {', '.join(map(str, config.seeds))} (paper: 3 seeds)")
-    if "runtime" in config.experiments and config.runtime_frames < FULL_RUNTIME_FRAMES:
-        notes.append(f"{config.runtime_frames} runtime frames per task (paper: {FULL_RUNTIME_FRAMES})")
-    if config.max_episode_steps is not None:
-        notes.append(f"episodes limited to {config.max_episode_steps} steps")
-    missing = [e for e in [*EXPERIMENTS, "runtime"] if e not in config.experiments]
-    if missing:
-        notes.append(f"not run: {', '.join(missing)}")
-    return "; ".join(notes)
-
-
-def _commit() -> str:
-    import subprocess
-
-    root = Path(__file__).resolve().parents[2]
-    try:
-        out = subprocess.run(
-            ["git", "-C", str(root), "rev-parse", "--short=12", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        )
-        dirty = subprocess.run(
-            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    changed = sorted({line[3:].split("/")[0] for line in dirty.stdout.splitlines() if line.strip()})
-    if not changed:
-        return out.stdout.strip()
-    # Name where the changes are: a run's own --docs output left from an earlier command is not code.
-    return f"{out.stdout.strip()} (with uncommitted changes in {', '.join(changed)})"
-
-
-def run_invocations(meta: dict) -> list[dict]:
-    """The ``commands`` of an earlier run.json as ``{"command", "commit", "new_episodes"}`` entries
-    (older files list bare command strings; the last of them ran at the file's ``commit``)."""
-    entries = meta.get("commands") or ([meta["command"]] if "command" in meta else [])
-    out = []
-    for index, entry in enumerate(entries):
-        if isinstance(entry, str):
-            last = index == len(entries) - 1
-            entry = {"command": entry, "commit": meta.get("commit") if last else None, "new_episodes": None}
-        out.append(entry)
-    return out
-
-
-#: Accumulated wall time of a run and its resumptions (seconds).
-WALL_TIME_FILE = "wall_time.json"
-
-
-def _add_wall_time(config: EvalConfig, seconds: float, episodes: int = 0) -> dict[str, float]:
-    """Add ``seconds`` (of which running ``episodes`` new episodes, if any) to the run's totals; a
-    fresh run starts from zero. Returns ``{"seconds", "episode_seconds", "episodes"}``."""
-
-    path = config.out / WALL_TIME_FILE
-    totals = {"seconds": 0.0, "episode_seconds": 0.0, "episodes": 0.0}
-    if path.is_file():
-        totals.update(json.loads(path.read_text(encoding="utf-8")))
-    totals["seconds"] += seconds
-    if episodes:
-        totals["episode_seconds"] += seconds
-        totals["episodes"] += episodes
-    atomic_write_text(path, json.dumps(totals))
-    return totals
-
-
-def _write_meta(
-    config: EvalConfig,
-    result: RunResult,
-    command: str | None,
-    totals: dict[str, float],
-    episodes: int,
-    full_protocol_episodes: int,
-) -> None:
-    import datetime
-
-    path = config.out / "run.json"
-    command = command or "sgnav eval"
-    commit = _commit()
-    # A resumed run keeps the commands (and commits) that made its earlier episodes.
-    earlier = []
-    if config.resume and path.is_file():
-        earlier = run_invocations(json.loads(path.read_text(encoding="utf-8")))
-    this = {"command": command, "commit": commit, "new_episodes": result.new_episodes}
-    meta = {
-        "config": config.model_dump(mode="json"),
-        "experiments": sorted(result.rows),
-        "command": command,
-        "commands": [*earlier, this],
-        "commit": commit,
-        "finished": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "wall_time_s": totals["seconds"],
-        "episodes": episodes,
-        "episodes_timed": int(totals["episodes"]),
-        "episode_seconds": totals["episode_seconds"],
-        "full_protocol_episodes": full_protocol_episodes,
-        "reduced": reductions(config),
-    }
-    atomic_write_text(path, json.dumps(meta, indent=2))

@@ -20,8 +20,8 @@ from sgnav.evaluation.experiments import Cell
 from sgnav.evaluation.results import Row
 
 if TYPE_CHECKING:
+    from sgnav.evaluation.config import EvalConfig
     from sgnav.evaluation.episode_loop import EpisodeRunner
-    from sgnav.evaluation.runner import EvalConfig
 
 #: Tasks whose frames are timed (paper: 1,000 frames each of Tasks 1 and 3).
 RUNTIME_TASKS: tuple[int, ...] = (1, 3)
