@@ -42,6 +42,7 @@ def run_demo(config: DemoConfig) -> dict:
 
     from control_client.policies import load_policy
     from sgnav.visuals import draw_onboard_overlay, save_topdown_plot, write_video
+    from sim_service.rollout import Step, deterministic, rollout
     from sim_service.world import TASK_DESCRIPTIONS
     from training.ppo.envs import make_env
 
@@ -51,15 +52,6 @@ def run_demo(config: DemoConfig) -> dict:
     model = load_policy("sgnav", config.policy_seed)
     env = make_env("sgnav", config.seed, layout=config.layout, distractors=config.distractors)
     source = env.target_source
-    obs, info = env.reset(
-        seed=config.seed,
-        options={
-            "task": config.task,
-            "description": description,
-            "layout": config.layout,
-            "distractors": config.distractors,
-        },
-    )
     frames: list[np.ndarray] = []
     steps: list[dict] = []
     max_steps = env.config.max_episode_steps
@@ -71,11 +63,10 @@ def run_demo(config: DemoConfig) -> dict:
         console=console,
     ) as progress:
         bar = progress.add_task(f"'{description}'", total=max_steps)
-        done = False
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, info = env.step(action)
-            done = terminated or truncated
+
+        def record_step(step: Step) -> None:
+            """The onboard frame with the grounded box and z_t, and the step's log entry."""
+            info = step.info
             frame, _truth = env.render_camera(*VIDEO_SIZE)
             frames.append(draw_onboard_overlay(frame, source.last_result, info["z_t"], info["step"]))
             steps.append(
@@ -83,8 +74,8 @@ def run_demo(config: DemoConfig) -> dict:
                     "step": int(info["step"]),
                     "sim_time_s": float(info["sim_time_s"]),
                     "pose": [float(v) for v in info["pose"]],
-                    "action": [float(v) for v in np.asarray(action).ravel()],
-                    "reward": float(reward),
+                    "action": [float(v) for v in np.asarray(step.action).ravel()],
+                    "reward": step.reward,
                     "z_t": [float(v) for v in info["z_t"]],
                     "refreshed": bool(info["refreshed"]),
                     "grounded_box": (
@@ -95,19 +86,32 @@ def run_demo(config: DemoConfig) -> dict:
                 }
             )
             progress.update(bar, completed=int(info["step"]))
+
+        summary = rollout(
+            env,
+            deterministic(model),
+            seed=config.seed,
+            options={
+                "task": config.task,
+                "description": description,
+                "layout": config.layout,
+                "distractors": config.distractors,
+            },
+            on_step=record_step,
+        )
     env.close()
 
-    path_length = float(info.get("path_length_m", 0.0))
-    shortest = float(info.get("shortest_path_m", 0.0))
-    outcome = info["outcome"]
+    info = summary.info
+    outcome = summary.outcome
     record = {
         "outcome": outcome,
-        "steps": int(info["steps"]),
+        "steps": summary.steps,
         "sim_time_s": float(info["sim_time_s"]),
-        "path_efficiency": (shortest / path_length) if outcome == "success" and path_length > 0 else None,
-        "path_length_m": path_length,
-        "shortest_path_m": shortest,
-        "wrong_target_id": info.get("wrong_target_id"),
+        # Path efficiency as the evaluation defines it (sim_service.rollout.path_efficiency).
+        "path_efficiency": summary.path_efficiency,
+        "path_length_m": summary.path_length_m,
+        "shortest_path_m": summary.shortest_path_m,
+        "wrong_target_id": summary.wrong_target_id,
         "description": description,
         "task": config.task,
         "layout": config.layout,

@@ -7,6 +7,7 @@ import subprocess
 
 import pytest
 
+from sim_service.rollout import path_efficiency
 from tests.conftest import SGNAV_EXE
 
 pytestmark = pytest.mark.slow
@@ -30,6 +31,9 @@ def test_demo_writes_trajectory_video_and_episode_log(tmp_path) -> None:
     assert episode["sim_time_s"] == pytest.approx(episode["steps"] * 0.1, rel=1e-6)
     if episode["outcome"] == "success":
         assert 0 < episode["path_efficiency"] <= 1.0
+    # The evaluation's definition of path efficiency (one rollout summary for demo and evaluation).
+    expected = path_efficiency(episode["outcome"], episode["path_length_m"], episode["shortest_path_m"])
+    assert episode["path_efficiency"] == expected
     assert (out / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     video = (out / "onboard.mp4").read_bytes()
     assert video[4:8] == b"ftyp" and len(video) > 10_000

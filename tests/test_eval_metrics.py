@@ -197,3 +197,19 @@ def test_compute_by_name_covers_every_paper_metric():
         "DRR_shape",
         "DRR_semantic",
     }
+
+
+def test_path_efficiency_is_the_mean_of_the_rollouts_per_episode_figure():
+    """PE has one definition: the metric averages sim_service.rollout.path_efficiency over episodes
+    (the figure the demo prints for its episode)."""
+    from sim_service.rollout import path_efficiency
+
+    cases = [
+        ("success", 50.0, 40.0),
+        ("success", 1e-9, 0.0),  # no travelled path
+        ("collision", 10.0, 40.0),
+        ("success", 3.0, None),  # no reference path
+    ]
+    for outcome, path, ref in cases:
+        one = metrics.path_efficiency([episode(outcome, path=path, ref=ref)]).value
+        assert one == path_efficiency(outcome, path, ref)

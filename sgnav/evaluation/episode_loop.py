@@ -29,6 +29,7 @@ from sgnav.evaluation.episodes import (
     identify,
 )
 from sgnav.evaluation.experiments import VARIANTS, Cell
+from sim_service.rollout import EpisodeSummary, deterministic, rollout
 
 #: Base of the evaluation episode seeds, far from training's seeds: episode ``i`` of policy seed
 #: ``s`` is seeded ``EVAL_SEED_BASE + EVAL_SEED_STRIDE * s + i`` for every method and task, so all
@@ -279,25 +280,35 @@ class EpisodeRunner:
         }
         if grounder is not None:
             grounder.last, grounder.capture, grounder.frames, grounder.step = None, capture, [], 0
-        obs, info = env.reset(seed=seed, options=options)
-        scene = env.unwrapped.scene
         out = EpisodeOutput(record=None)  # type: ignore[arg-type]
         refreshes: list[RefreshRecord] = []
-        self._observe(0, info, grounder, scene.target_id, refreshes, out)
-        step = 0
-        while True:
+        act = deterministic(policy)
+
+        def timed_act(obs: Any) -> Any:
             started = time.perf_counter()
-            action, _ = policy.predict(obs, deterministic=True)
+            action = act(obs)
             out.policy_ms.append((time.perf_counter() - started) * 1000.0)
-            step += 1
+            return action
+
+        def before_step(step: int, _action: Any) -> None:
             if grounder is not None:
                 grounder.last, grounder.step = None, step
-            obs, _, terminated, truncated, info = env.step(action)
-            self._observe(step, info, grounder, scene.target_id, refreshes, out)
-            if terminated or truncated:
-                break
+
+        def observe(step: int, info: dict) -> None:
+            self._observe(step, info, grounder, env.unwrapped.scene.target_id, refreshes, out)
+
+        summary = rollout(
+            env,
+            timed_act,
+            seed=seed,
+            options=options,
+            on_reset=lambda _obs, info: observe(0, info),
+            before_step=before_step,
+            on_step=lambda step: observe(step.index, step.info),
+        )
+        scene = env.unwrapped.scene
         out.record = self._record(
-            cell, policy_seed, index, seed, key, description, scene, env, info, refreshes
+            cell, policy_seed, index, seed, key, description, scene, env, summary, refreshes
         )
         if grounder is not None:
             out.frames, grounder.frames, grounder.capture = grounder.frames, [], False
@@ -331,19 +342,16 @@ class EpisodeRunner:
         description: str,
         scene: Any,
         env: Any,
-        info: dict,
+        summary: EpisodeSummary,
         refreshes: list[RefreshRecord],
     ) -> EpisodeRecord:
-        outcome = info.get("outcome")
-        if outcome is None:
+        if summary.outcome is None:
             raise ConfigError(f"episode {key}: the environment ended without info['outcome']")
-        steps = int(info.get("steps", info.get("step", 0)))
         trajectory = list(env.unwrapped.trajectory)
         stride = max(1, int(getattr(env.unwrapped.config, "refresh_interval", 5)))
         kept = trajectory[::stride] + (
             [trajectory[-1]] if trajectory and (len(trajectory) - 1) % stride else []
         )
-        shortest = info.get("shortest_path_m")
         return EpisodeRecord(
             key=key,
             experiment_cell=cell.label(),
@@ -358,12 +366,12 @@ class EpisodeRunner:
             episode_index=index,
             episode_seed=seed,
             target_id=scene.target_id,
-            outcome=outcome,
-            wrong_target_id=info.get("wrong_target_id"),
-            steps=steps,
-            completion_time_s=float(info.get("completion_time_s", info.get("sim_time_s", 0.0))),
-            path_length_m=float(info.get("path_length_m", 0.0)),
-            shortest_path_m=None if shortest is None or not np.isfinite(shortest) else float(shortest),
+            outcome=summary.outcome,
+            wrong_target_id=summary.wrong_target_id,
+            steps=summary.steps,
+            completion_time_s=summary.completion_time_s,
+            path_length_m=summary.path_length_m,
+            shortest_path_m=summary.shortest_path_m,
             distractor_refs=distractor_refs(scene),
             refreshes=refreshes,
             trajectory=[(round(float(e), 2), round(float(n), 2)) for e, n in kept],

@@ -10,19 +10,16 @@ from __future__ import annotations
 from collections import Counter
 from typing import Any
 
+from sim_service.rollout import EpisodeSummary, deterministic, rollout
+
 #: Episode seeds of the quick evaluation: ``QUICK_EVAL_SEED_BASE + 1000 * task + i``; training's episode
 #: seeds are below 1000 * 1000 + n_envs for every seed < 1000, so the two never meet.
 QUICK_EVAL_SEED_BASE = 5_000_000
 
 
-def run_episode(model: Any, env: Any, seed: int, task: int) -> dict[str, Any]:
-    """Run one deterministic episode; returns the end-of-episode info (outcome, steps, ...)."""
-    obs, info = env.reset(seed=seed, options={"task": task})
-    while True:
-        action, _ = model.predict(obs, deterministic=True)
-        obs, _, terminated, truncated, info = env.step(action)
-        if terminated or truncated:
-            return info
+def run_episode(model: Any, env: Any, seed: int, task: int) -> EpisodeSummary:
+    """Run one deterministic episode of ``task``; returns its summary (outcome, steps, ...)."""
+    return rollout(env, deterministic(model), seed=seed, options={"task": task})
 
 
 def quick_evaluate(
@@ -59,9 +56,9 @@ def quick_evaluate(
                 outcomes: Counter[str] = Counter()
                 steps: list[int] = []
                 for i in range(episodes_per_task):
-                    info = run_episode(model, env, QUICK_EVAL_SEED_BASE + 1000 * task + i, task)
-                    outcomes[str(info.get("outcome", "timeout"))] += 1
-                    steps.append(int(info.get("steps", info.get("step", 0))))
+                    summary = run_episode(model, env, QUICK_EVAL_SEED_BASE + 1000 * task + i, task)
+                    outcomes[summary.outcome or "timeout"] += 1
+                    steps.append(summary.steps)
                     progress.advance(bar)
                 report[f"task{task}"] = {
                     "success_rate": round(outcomes["success"] / max(1, episodes_per_task), 4),
