@@ -35,6 +35,8 @@ from rich.console import Console
 from rich.progress import track
 from rich.table import Table
 
+from services.geometry import iou
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 SHARED = ROOT / ".." / "shared"
@@ -65,14 +67,6 @@ ABSENT_DESCRIPTIONS = (
 #: Real-photo descriptions -> YOLO class index (classes.txt of floating-buoys).
 REAL_QUERIES = {"the red buoy": 0, "the green buoy": 1, "the white buoy": 2, "the black buoy": 5}
 console = Console(width=150)
-
-
-def iou(a: tuple | list, b: tuple | list) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
 
 
 @dataclass

@@ -26,8 +26,7 @@ from grounding_service.backends.base import Detection
 from grounding_service.config import ColourRange, GeometryLimits, Thresholds
 from grounding_service.parse import TargetSpec, parse_phrase
 from grounding_service.vocabulary import PARENTS
-
-Box = tuple[float, float, float, float]
+from services.geometry import Box, iou
 
 #: The horizon search ignores this fraction of rows at the top and bottom (sky glare, own bow).
 _HORIZON_MARGIN = 0.04
@@ -73,15 +72,6 @@ class Candidate:
     @property
     def kept(self) -> bool:
         return self.rejected_by is None
-
-
-def iou(a: Box, b: Box) -> float:
-    """Intersection over union of two ``(x1, y1, x2, y2)`` boxes."""
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
 
 
 def estimate_horizon(image: np.ndarray) -> float | None:

@@ -12,19 +12,11 @@ from grounding_service.filtering import (
     estimate_horizon,
     filter_candidates,
     geometry_ok,
-    iou,
 )
 from grounding_service.parse import parse_description
 from tests.grounding_synth import RGB, Obj, draw_scene
 
 TH = Thresholds()
-
-
-def test_iou() -> None:
-    assert iou((0, 0, 10, 10), (0, 0, 10, 10)) == 1.0
-    assert iou((0, 0, 10, 10), (5, 0, 15, 10)) == pytest.approx(50 / 150)
-    assert iou((0, 0, 1, 1), (2, 2, 3, 3)) == 0.0
-    assert iou((0, 0, 0, 0), (0, 0, 0, 0)) == 0.0
 
 
 def test_horizon_found_on_sea_and_sky_and_absent_on_flat_image() -> None:

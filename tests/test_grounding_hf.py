@@ -22,6 +22,7 @@ from grounding_service.backends.hf_config import HFBackendConfig  # noqa: E402
 from grounding_service.backends.hf_detect import build_phrases, normalize_phrase  # noqa: E402
 from grounding_service.backends.hf_verify import crop_window  # noqa: E402
 from services.errors import InputError, ModelNotFoundError  # noqa: E402
+from services.geometry import iou  # noqa: E402
 from tests.hf_tiny import build_tiny_clip, build_tiny_grounding_dino, build_tiny_owlv2  # noqa: E402
 
 POSITIVE = ["Yellow patrol boat", "patrol boat."]
@@ -152,14 +153,7 @@ def test_nms_keeps_one_of_overlapping_boxes_of_a_phrase(model_dirs, image) -> No
         for i, a in enumerate(group):
             for b in group[i + 1 :]:
                 if a.phrase == b.phrase:
-                    assert _iou(a.box, b.box) <= 0.3 + 1e-9
-
-
-def _iou(a, b) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+                    assert iou(a.box, b.box) <= 0.3 + 1e-9
 
 
 def test_long_prompt_sets_split_into_chunks_under_the_token_limit(model_dirs, image) -> None:

@@ -12,9 +12,10 @@ from grounding_service.lite.colour import FAMILY_NAMES, hue_family_map
 from grounding_service.lite.config import ProposalConfig
 from grounding_service.lite.crops import CROP_CHANNELS, CROP_SIZE, extract_crops
 from grounding_service.lite.model import CropNet, load_model, save_model, to_input
-from grounding_service.lite.proposals import box_iou, propose
+from grounding_service.lite.proposals import propose
 from grounding_service.vocabulary import CATEGORIES, COLOUR_CLASSES
 from services.errors import ModelNotFoundError
+from services.geometry import iou
 
 HORIZON = 200
 
@@ -47,7 +48,7 @@ def test_proposals_find_each_drawn_object_and_the_horizon() -> None:
     result = propose(image)
     assert abs(result.horizon_y - HORIZON) <= 6
     for obj in objects:
-        assert max(box_iou(p.box, obj) for p in result.proposals) >= 0.7, obj
+        assert max(iou(p.box, obj) for p in result.proposals) >= 0.7, obj
 
 
 def test_plain_sea_gives_no_proposals() -> None:
@@ -60,7 +61,7 @@ def test_objects_in_the_sky_are_dropped_but_kept_on_the_water() -> None:
     cv2.circle(image, (320, 300), 10, (250, 120, 0), -1)  # an orange float on the water
     boxes = [p.box for p in propose(image).proposals]
     assert boxes and all(box[1] > HORIZON for box in boxes)
-    assert max(box_iou(box, (310, 290, 331, 311)) for box in boxes) > 0.8
+    assert max(iou(box, (310, 290, 331, 311)) for box in boxes) > 0.8
 
 
 def test_touching_objects_of_different_hue_are_split() -> None:
@@ -68,9 +69,9 @@ def test_touching_objects_of_different_hue_are_split() -> None:
     cv2.rectangle(image, (200, 260), (219, 280), (220, 20, 20), -1)  # red
     cv2.rectangle(image, (220, 260), (239, 280), (220, 20, 200), -1)  # magenta, touching
     boxes = [(p.box, p.source) for p in propose(image).proposals]
-    assert any(src == "contrast" and box_iou(b, (200, 260, 240, 281)) > 0.6 for b, src in boxes), boxes
-    assert any(src == "colour:red" and box_iou(b, (200, 260, 220, 281)) > 0.7 for b, src in boxes)
-    assert any(src == "colour:magenta" and box_iou(b, (220, 260, 240, 281)) > 0.7 for b, src in boxes)
+    assert any(src == "contrast" and iou(b, (200, 260, 240, 281)) > 0.6 for b, src in boxes), boxes
+    assert any(src == "colour:red" and iou(b, (200, 260, 220, 281)) > 0.7 for b, src in boxes)
+    assert any(src == "colour:magenta" and iou(b, (220, 260, 240, 281)) > 0.7 for b, src in boxes)
 
 
 def test_proposal_budget_is_respected() -> None:

@@ -12,9 +12,9 @@ import torch
 
 from grounding_service.lite.backend import LiteBackend
 from grounding_service.lite.config import DEFAULT_WEIGHTS, LiteConfig
-from grounding_service.lite.proposals import box_iou
 from grounding_service.vocabulary import CATEGORIES
 from services.errors import InputError
+from services.geometry import iou
 
 #: Scene seeds for these tests; training draws its scene seeds from 10_000 upwards.
 SEEDS = (3, 4)
@@ -115,7 +115,7 @@ def test_detect_finds_each_task_target_and_assigns_every_box_to_one_phrase(backe
         target = labels.get(TASK_TARGETS[task]).box
         # Found and framed (the benchmark's 0.5 is met on most views; start-pose views are among
         # the most cluttered, with look-alikes touching the target).
-        assert max(box_iou(d.box, target) for d in b_plus) >= 0.4, (task, target, b_plus)
+        assert max(iou(d.box, target) for d in b_plus) >= 0.4, (task, target, b_plus)
 
 
 def test_verify_prefers_the_description_of_the_object(backend, renders) -> None:

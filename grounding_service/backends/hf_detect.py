@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from services.geometry import iou_matrix
+
 #: Characters GroundingDINO treats as phrase delimiters; inside a phrase they would split it.
 _DELIMITERS = re.compile(r"[.?]")
 _SPACES = re.compile(r"\s+")
@@ -218,18 +220,6 @@ def decode_owlv2(logits: Any, pred_boxes: Any, image_size: tuple[int, int], thre
     ]
 
 
-def _iou_one_to_many(box: np.ndarray, others: np.ndarray) -> np.ndarray:
-    """IoU of one xyxy box with each row of ``others``."""
-    x1 = np.maximum(box[0], others[:, 0])
-    y1 = np.maximum(box[1], others[:, 1])
-    x2 = np.minimum(box[2], others[:, 2])
-    y2 = np.minimum(box[3], others[:, 3])
-    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
-    area = (box[2] - box[0]) * (box[3] - box[1])
-    areas = (others[:, 2] - others[:, 0]) * (others[:, 3] - others[:, 1])
-    return inter / np.maximum(area + areas - inter, 1e-9)
-
-
 def suppress(raw: list[RawBox], iou_threshold: float, max_boxes: int, min_side: float) -> list[RawBox]:
     """Per-phrase greedy NMS, then the ``max_boxes`` best overall.
 
@@ -247,7 +237,7 @@ def suppress(raw: list[RawBox], iou_threshold: float, max_boxes: int, min_side: 
     for candidate in raw:
         box = np.asarray(candidate.box)
         previous = by_phrase.setdefault(candidate.phrase, [])
-        if previous and float(_iou_one_to_many(box, np.stack(previous)).max()) > iou_threshold:
+        if previous and float(iou_matrix(box[None], np.stack(previous)).max()) > iou_threshold:
             continue
         previous.append(box)
         kept.append(candidate)

@@ -19,15 +19,14 @@ from grounding_service.backends.base import Detection
 from grounding_service.lite import concept
 from grounding_service.lite.config import LiteConfig
 from grounding_service.lite.crops import CropOutputs, apply_deltas, extract_crops
-from grounding_service.lite.proposals import iou_matrix, paired_iou, propose
+from grounding_service.lite.proposals import propose
 from grounding_service.vocabulary import PARENT_CATEGORIES
 from services.errors import InputError
+from services.geometry import Box, area, clip_box_min_size, iou_matrix, paired_iou
 
 if TYPE_CHECKING:
     from grounding_service.config import GroundingConfig
     from grounding_service.lite.model import LoadedModel
-
-Box = tuple[float, float, float, float]
 #: When assigning a box to one phrase, a phrase that leaves the category at parent level ("boat")
 #: or names no colour is multiplied by this per missing attribute, so the most specific true
 #: description wins ("yellow patrol boat" over "yellow boat" for a yellow patrol boat).
@@ -78,13 +77,6 @@ def _check_image(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def _clip(box: tuple[float, ...], width: int, height: int) -> Box:
-    """A box clipped to the image, at least one pixel wide and tall."""
-    x1, x2 = min(max(box[0], 0.0), width - 1.0), min(max(box[2], 1.0), float(width))
-    y1, y2 = min(max(box[1], 0.0), height - 1.0), min(max(box[3], 1.0), float(height))
-    return (x1, y1, max(x2, x1 + 1.0), max(y2, y1 + 1.0))
-
-
 def _nms(
     indices: list[int], boxes: list[Box], scores: np.ndarray, labels: np.ndarray, iou: float, contain: float
 ) -> list[int]:
@@ -99,7 +91,7 @@ def _nms(
     order = sorted(indices, key=lambda k: -scores[k])
     ordered = np.asarray([boxes[k] for k in order], np.float64)
     overlaps = iou_matrix(ordered, ordered)
-    areas = (ordered[:, 2] - ordered[:, 0]) * (ordered[:, 3] - ordered[:, 1])
+    areas = area(ordered)
     inter = overlaps * (areas[:, None] + areas[None, :]) / (1.0 + overlaps)
     inside = inter / np.maximum(np.minimum(areas[:, None], areas[None, :]), 1e-9)
     same = labels[order][:, None] == labels[order][None, :]
@@ -219,7 +211,7 @@ class LiteBackend:
             ]
             origins = np.asarray([all_boxes[latest[row]] for row in rows], np.float64).reshape(-1, 4)
             moved = [
-                _clip(
+                clip_box_min_size(
                     apply_deltas(tuple(origin), outputs.deltas[row], self.settings.crop_context),
                     width,
                     height,

@@ -21,8 +21,8 @@ import numpy as np
 
 from grounding_service.lite.colour import FAMILY_NAMES, hue_family_map
 from grounding_service.lite.config import ProposalConfig
+from services.geometry import Box, iou_matrix
 
-Box = tuple[float, float, float, float]
 #: Sampled rows (every other row of the reduced image) either side of a row-colour step.
 _HORIZON_HALF_WINDOW = 1
 #: A row-colour step at least this share of the strongest counts as a sky boundary.
@@ -80,35 +80,6 @@ def estimate_horizon(rgb: np.ndarray, column_step: int) -> int:
     step = rows[2 * k :] - rows[: -2 * k]
     magnitude = np.sqrt(np.einsum("hc,hc->h", step, step))
     return 2 * (int(np.flatnonzero(magnitude >= _HORIZON_SHARE * magnitude.max())[0]) + k)
-
-
-def box_iou(a: Box, b: Box) -> float:
-    """Intersection over union of two ``(x1, y1, x2, y2)`` boxes (0 when disjoint or degenerate)."""
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
-
-
-def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU of (N, 4) and (M, 4) box arrays, (N, M)."""
-    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
-    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = ix * iy
-    area_a = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
-    area_b = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
-    union = area_a[:, None] + area_b[None, :] - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
-
-
-def paired_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU of each box in (N, 4) ``a`` with the box in the same row of ``b``, (N,)."""
-    ix = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
-    iy = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
-    inter = ix * iy
-    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
 def _regions(

@@ -28,9 +28,10 @@ import numpy as np
 
 from grounding_service.lite.config import LiteConfig
 from grounding_service.lite.crops import crop_window, extract_crops, regression_targets
-from grounding_service.lite.proposals import box_iou, propose
+from grounding_service.lite.proposals import propose
+from services import geometry
+from services.geometry import Box
 
-Box = tuple[float, float, float, float]
 #: A crop whose best IoU reaches this is a positive of that object.
 POSITIVE_IOU = 0.5
 #: A crop whose best IoU is below this is background (unless it is a part).
@@ -189,7 +190,7 @@ def label_boxes(
     background = len(categories) - 1
     category, colour, iou, deltas = [], [], [], []
     for box in boxes:
-        overlaps = [box_iou(box, label.box) for label in labels]
+        overlaps = [geometry.iou(box, label.box) for label in labels]
         best = int(np.argmax(overlaps)) if overlaps else -1
         best_iou = overlaps[best] if overlaps else 0.0
         part = best >= 0 and best_iou >= PART_IOU and _inside_fraction(box, labels[best].box) >= PART_INSIDE

@@ -292,7 +292,7 @@ def evaluate(net, val_set) -> dict:
 
     from grounding_service.lite.crops import crop_window
     from grounding_service.lite.model import to_input
-    from grounding_service.lite.proposals import box_iou
+    from services import geometry
     from training.lite.dataset import IGNORE
 
     categories, _ = model_classes()
@@ -309,13 +309,13 @@ def evaluate(net, val_set) -> dict:
     refined = val_set.boxes + delta_predicted * sides
     before = np.array(
         [
-            box_iou(tuple(a), tuple(b))
+            geometry.iou(tuple(a), tuple(b))
             for a, b in zip(val_set.boxes[with_target], truth_boxes[with_target], strict=True)
         ]
     )
     after = np.array(
         [
-            box_iou(tuple(a), tuple(b))
+            geometry.iou(tuple(a), tuple(b))
             for a, b in zip(refined[with_target], truth_boxes[with_target], strict=True)
         ]
     )
