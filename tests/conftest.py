@@ -1,9 +1,11 @@
-"""Shared test fixtures: repository paths, ../shared, free ports, the sgnav executable."""
+"""Shared test fixtures: repository paths, ../shared, free ports, the sgnav executable, polling."""
 
 from __future__ import annotations
 
 import socket
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -18,6 +20,27 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
+
+
+def wait_until(
+    predicate: Callable[[], object],
+    timeout_s: float,
+    what: str,
+    poll_s: float = 0.02,
+    detail: Callable[[], object] | None = None,
+) -> None:
+    """Poll ``predicate`` until it is true; fail naming ``what`` after ``timeout_s`` seconds.
+
+    The one way tests wait for a condition (never a bare sleep to synchronise). An exception from
+    ``predicate`` (say, an assertion that a process is still alive) ends the wait at once. ``detail``
+    adds context to the failure (a log tail, the last outcomes).
+    """
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            extra = f": {detail()}" if detail is not None else ""
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}{extra}")
+        time.sleep(poll_s)
 
 
 @pytest.fixture

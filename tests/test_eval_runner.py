@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -18,6 +17,7 @@ from sgnav.evaluation.config import EPISODES_DIR, EvalConfig
 from sgnav.evaluation.episodes import EpisodeStore
 from sgnav.evaluation.results import read_csv
 from sgnav.evaluation.runner import run
+from tests.conftest import wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTED = "sgnav.evaluation.scripted:load"
@@ -80,10 +80,12 @@ def test_killed_run_resumes_to_the_same_tables(tmp_path):
     command += ["--max-episode-steps", str(STEPS), "--no-plots", "--no-gallery", "--no-progress"]
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     store = EpisodeStore(killed / EPISODES_DIR)
-    deadline = time.monotonic() + 120
-    while store.count() < 1 and process.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)  # polling the store for the condition, not sleeping to synchronise
-    process.kill()
+    try:
+        wait_until(
+            lambda: store.count() >= 1 or process.poll() is not None, 120, "the first episode", poll_s=0.05
+        )
+    finally:
+        process.kill()
     _, stderr = process.communicate(timeout=30)
     written = store.count()
     assert 1 <= written < total, stderr.decode()[-2000:]

@@ -12,6 +12,7 @@ import pytest
 
 from grounding_service.server.settings import ConcurrencyConfig, LimitsConfig, ServerConfig
 from services.contract import GroundingResult
+from tests.conftest import wait_until
 from tests.test_server_support import GatedBackend, encode, harbour_frame, png_bomb, serve, synth_backend
 
 DESCRIPTION = "the yellow patrol boat"
@@ -387,8 +388,12 @@ def test_overload_answers_503_with_retry_after_and_the_event_loop_stays_free():
         with concurrent.futures.ThreadPoolExecutor(2) as pool:
             held = [pool.submit(ground_multipart, http, frame, description=DESCRIPTION) for _ in range(2)]
             assert gated.detect_entered.acquire(timeout=30)  # one is in the model, the other queued
-            while running.service.admission.admitted < 2:
+
+            def both_admitted() -> bool:
                 assert not held[0].done() and not held[1].done()
+                return running.service.admission.admitted >= 2
+
+            wait_until(both_admitted, 30, "both held requests to be admitted", poll_s=0.001)
             refused = ground_multipart(http, frame, description=DESCRIPTION)
             assert refused.status_code == 503 and refused.headers["retry-after"] == "2"
             assert refused.json()["error"]["code"] == "overloaded"

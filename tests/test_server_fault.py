@@ -20,7 +20,7 @@ import httpx
 import pytest
 
 from services.contract import GroundingResult
-from tests.conftest import SGNAV_EXE, free_port
+from tests.conftest import SGNAV_EXE, free_port, wait_until
 from tests.test_server_support import encode, harbour_frame
 
 DESCRIPTION = "the yellow patrol boat"
@@ -50,16 +50,15 @@ def start_server(port: int, log_file: IO[bytes]) -> subprocess.Popen:
 
 def wait_ready(url: str, process: subprocess.Popen, log_path: Path) -> None:
     """Poll /readyz as a deployment's health check would, until 200 (or the process dies)."""
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while time.monotonic() < deadline:
+
+    def ready() -> bool:
         assert process.poll() is None, log_path.read_text()[-2000:]
         try:
-            if httpx.get(f"{url}/readyz", timeout=1).status_code == 200:
-                return
+            return httpx.get(f"{url}/readyz", timeout=1).status_code == 200
         except httpx.TransportError:
-            pass
-        time.sleep(0.1)
-    raise AssertionError("server did not become ready")
+            return False
+
+    wait_until(ready, START_TIMEOUT_S, "the server to become ready", poll_s=0.1)
 
 
 @dataclass
@@ -98,10 +97,7 @@ class Client:
         return self.outcomes.count(outcome)
 
     def wait_for(self, predicate, timeout: float = START_TIMEOUT_S) -> None:
-        deadline = time.monotonic() + timeout
-        while not predicate():
-            assert time.monotonic() < deadline, self.outcomes[-20:]
-            time.sleep(0.02)
+        wait_until(predicate, timeout, "the client's outcomes", detail=lambda: self.outcomes[-20:])
 
 
 @pytest.mark.slow

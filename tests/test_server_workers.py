@@ -5,13 +5,12 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 
 import httpx
 import psutil
 import pytest
 
-from tests.conftest import REPO_ROOT, free_port
+from tests.conftest import REPO_ROOT, free_port, wait_until
 from tests.test_server_support import encode, harbour_frame
 
 SERVE = """
@@ -31,15 +30,18 @@ def test_two_worker_processes_serve_one_port_and_stop_cleanly():
     )
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 60
         ready = 0
-        while ready < 6:  # consecutive 200s on fresh connections: both workers are warm
-            assert time.monotonic() < deadline and process.poll() is None, process.stderr.read().decode()
+
+        def warm() -> bool:  # consecutive 200s on fresh connections: both workers are warm
+            nonlocal ready
+            assert process.poll() is None, process.stderr.read().decode()
             try:
                 ready = ready + 1 if httpx.get(f"{url}/readyz", timeout=2).status_code == 200 else 0
             except httpx.TransportError:
                 ready = 0
-                time.sleep(0.1)
+            return ready >= 6
+
+        wait_until(warm, 60, "both workers to answer /readyz", poll_s=0.05)
         children = psutil.Process(process.pid).children()
         workers = [c for c in children if any("spawn_main" in part for part in c.cmdline())]
         assert len(workers) == 2  # (the other child is multiprocessing's resource tracker)

@@ -25,7 +25,7 @@ from services.contract import (
     grounding_key,
     grounding_liveliness_key,
 )
-from tests.conftest import free_port
+from tests.conftest import free_port, wait_until
 from tests.test_server_support import GatedBackend, harbour_frame, serve, synth_backend
 
 zenoh = pytest.importorskip("zenoh")
@@ -135,8 +135,7 @@ def test_only_the_newest_frame_per_vehicle_is_grounded():
             vehicle.send(seq)
         got_first = gated.detect_entered.acquire(timeout=WAIT_S)  # one frame is inside the model
         assert got_first
-        while stream.stats.frames_received < 21:
-            threading.Event().wait(0.01)
+        wait_until(lambda: stream.stats.frames_received >= 21, WAIT_S, "the whole burst", poll_s=0.01)
         gated.detect_gate.set()
         seqs = []
         while not seqs or seqs[-1] != 20:
