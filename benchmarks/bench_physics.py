@@ -18,7 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from services.contract import null_target_state
+from services.target_state import null_target_state
 
 
 class TruthOnlySource:

@@ -3,7 +3,7 @@
 Grounding runs beside the loop, never in it: every ``refresh_every`` control steps the newest frame goes
 to the grounding link (HTTP or in-process) if no request is in flight; whenever a result lands it
 replaces the cached z_t, aged by the control steps since its frame was taken. Every step the cache ages
-by one step (``grounding_service.state.age_state``): a slow, erroring or dead grounding server thus
+by one step (``services.target_state.age_state``): a slow, erroring or dead grounding server thus
 ages z_t out to the null state while the policy keeps running. After ``safe_stop_after_s`` without a
 valid target the client commands zero speed and says so; it resumes as soon as a target is grounded.
 

@@ -2,7 +2,7 @@
 
 Results land whenever the grounding link answers; each replaces the cached z_t aged by the control steps
 since its frame was taken, and every control step ages the cache by one more
-(``grounding_service.state.age_state``), so a slow or dead grounding server ages z_t out to null.
+(``services.target_state.age_state``), so a slow or dead grounding server ages z_t out to null.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from control_client.grounding_link import GroundingLink
-from services.contract import null_target_state
+from services.target_state import TargetState, age_state
 
 log = logging.getLogger("sgnav.control")
 #: Extra wait (s) beyond the request timeout before a lockstep refresh gives up on its answer.
@@ -49,21 +49,26 @@ class GroundedTarget:
         self.ground_size = ground_size
         self.timeout_s = timeout_s
         self.stats = stats
-        self.z = null_target_state()
+        self.state = TargetState.null()
         self._pending: Future | None = None
         self._pending_step = 0
         self._pending_t = 0.0
         self._last_error = ""
 
     @property
+    def z(self) -> np.ndarray:
+        """The current z_t as the policy's float32 vector."""
+        return self.state.to_vector()
+
+    @property
     def valid(self) -> bool:
         """True while z_t holds a target (chi = 1)."""
-        return bool(self.z[0] >= 0.5)
+        return self.state.is_valid
 
     def reset(self, wait: bool = False) -> None:
         """New episode or description: null z_t, drop the request in flight, clear the grounder's session
         (``wait``: until it is cleared, bounded by the timeout)."""
-        self.z = null_target_state()
+        self.state = TargetState.null()
         self._pending = None
         done = self.link.reset_session(self.session)
         if wait and done is not None:
@@ -74,9 +79,7 @@ class GroundedTarget:
 
     def age(self, steps: int = 1) -> None:
         """Age the cached z_t by ``steps`` control steps."""
-        from grounding_service.state import age_state
-
-        self.z = age_state(self.z, steps, self.max_age_steps)
+        self.state = age_state(self.state, steps, self.max_age_steps)
 
     def submit(self, image: np.ndarray, description: str, step: int) -> None:
         """Send ``image`` (taken at control step ``step``) unless a request is still in flight."""
@@ -113,8 +116,6 @@ class GroundedTarget:
         return cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
 
     def _take(self, future: Future, steps_old: int) -> None:
-        from grounding_service.state import age_state
-
         if not future.done():
             future.cancel()
         try:
@@ -130,4 +131,4 @@ class GroundedTarget:
             log.info("control %s: grounding answers again", self.session)
             self._last_error = ""
         self.stats["grounded"] += 1
-        self.z = age_state(np.asarray(result.z_t, dtype=np.float32), max(0, steps_old), self.max_age_steps)
+        self.state = age_state(TargetState.from_vector(result.z_t), max(0, steps_old), self.max_age_steps)

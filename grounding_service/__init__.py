@@ -12,14 +12,10 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from grounding_service.config import GroundingConfig
     from grounding_service.pipeline import Grounder, load_backend
-    from grounding_service.state import TargetStateCache, age_state, build_target_state
 
 __all__ = [
     "Grounder",
     "GroundingConfig",
-    "TargetStateCache",
-    "age_state",
-    "build_target_state",
     "load_backend",
 ]
 
@@ -27,9 +23,6 @@ _HOMES = {
     "Grounder": "grounding_service.pipeline",
     "load_backend": "grounding_service.pipeline",
     "GroundingConfig": "grounding_service.config",
-    "TargetStateCache": "grounding_service.state",
-    "age_state": "grounding_service.state",
-    "build_target_state": "grounding_service.state",
 }
 
 

@@ -18,17 +18,11 @@ from grounding_service.config import GroundingConfig, Thresholds
 from grounding_service.filtering import Candidate, estimate_horizon, filter_candidates
 from grounding_service.parse import parse_description
 from grounding_service.prompts import PromptBuilder
-from grounding_service.state import TargetStateCache, build_target_state
 from grounding_service.verification import select_target
-from services.contract import (
-    CandidateOut,
-    GroundingResult,
-    ImageSize,
-    PromptsOut,
-    TargetOut,
-    null_target_state,
-)
+from services.contract import CandidateOut, GroundingResult, ImageSize, PromptsOut, TargetOut
 from services.errors import ConfigError, InputError
+from services.geometry import Box, normalise_box
+from services.target_state import TargetState, TargetStateCache, build_target_state
 
 STAGES: tuple[str, ...] = ("prompts", "detect", "filter", "verify", "state", "total")
 
@@ -113,8 +107,8 @@ class _Session:
     last_used: float = field(default_factory=time.monotonic)
 
 
-def _box_norm(box: tuple[float, float, float, float], width: int, height: int) -> list[float]:
-    return [box[0] / width, box[1] / height, box[2] / width, box[3] / height]
+def _box_norm(box: Box, width: int, height: int) -> list[float]:
+    return list(normalise_box(box, width, height))
 
 
 class Grounder:
@@ -248,7 +242,7 @@ class Grounder:
                 self.thresholds.beta,
             )
         if session is None:
-            z = z_obs if z_obs is not None else null_target_state()
+            z = z_obs if z_obs is not None else TargetState.null()
         else:
             entry = self._session(session)
             with entry.lock:
@@ -268,13 +262,13 @@ class Grounder:
             target = TargetOut(
                 box=list(chosen.box),
                 box_norm=_box_norm(chosen.box, width, height),
-                score=float(z_obs[6]),
+                score=z_obs.q,
                 phrase=chosen.phrase,
             )
         return GroundingResult(
             description=description,
             target=target,
-            z_t=[float(v) for v in z],
+            z_t=z.to_vector().tolist(),
             candidates=[
                 CandidateOut(
                     box=list(c.box),

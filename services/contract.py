@@ -32,18 +32,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from services.errors import ContractError
-
-# --------------------------------------------------------------------------- z_t layout
-Z_FIELDS: tuple[str, ...] = ("chi", "x", "y", "w", "h", "rho", "q", "eta")
-Z_DIM = len(Z_FIELDS)
-#: The null target state: no target observed, no valid cache (age saturated).
-NULL_TARGET_STATE: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
-
-
-def null_target_state() -> np.ndarray:
-    """A fresh float32 copy of the null z_t."""
-    return np.asarray(NULL_TARGET_STATE, dtype=np.float32)
-
+from services.target_state import NULL_TARGET_STATE, Z_DIM, Z_FIELDS, null_target_state  # noqa: F401
 
 # --------------------------------------------------------------------------- key expressions
 ROOT = "sgnav"

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from services.files import atomic_path
+from services.target_state import Z_FIELDS, is_valid
 
 #: Structure fills by kind (objects are filled with the simulator palette's colour, as rendered).
 STRUCTURE_COLOURS = {
@@ -121,7 +122,7 @@ def draw_onboard_overlay(frame: np.ndarray, result, z_t: Sequence[float], step: 
 
     canvas = cv2.cvtColor(np.ascontiguousarray(frame), cv2.COLOR_RGB2BGR)
     height, width = canvas.shape[:2]
-    if result is not None and result.target is not None and z_t[0] > 0.5:
+    if result is not None and result.target is not None and is_valid(z_t):
         scale_x = width / result.image.width
         scale_y = height / result.image.height
         x1, y1, x2, y2 = result.target.box
@@ -140,8 +141,7 @@ def draw_onboard_overlay(frame: np.ndarray, result, z_t: Sequence[float], step: 
             -1,
         )
         cv2.putText(canvas, label, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.5, OVERLAY_BOX_BGR, 1, cv2.LINE_AA)
-    names = ("chi", "x", "y", "w", "h", "rho", "q", "eta")
-    text = "z_t " + " ".join(f"{n}={v:.2f}" for n, v in zip(names, z_t, strict=True))
+    text = "z_t " + " ".join(f"{n}={v:.2f}" for n, v in zip(Z_FIELDS, z_t, strict=True))
     cv2.rectangle(canvas, (0, height - 22), (width, height), (0, 0, 0), -1)
     cv2.putText(
         canvas,

@@ -63,8 +63,8 @@ import numpy as np
 from gymnasium import spaces
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from services.contract import Z_DIM, null_target_state
 from services.errors import ConfigError, InputError
+from services.target_state import DEFAULT_REFRESH_INTERVAL_STEPS, Z_DIM, null_target_state
 from sim_service import ENV_ID, REGISTERED_MAX_EPISODE_STEPS  # noqa: F401  (re-exported)
 from sim_service.camera import CameraConfig
 from sim_service.dynamics import ASVDynamics, DynamicsConfig, validate_action, wrap_angle
@@ -94,7 +94,9 @@ class EnvConfig(BaseModel):
     layout: str = "A"
     tasks: tuple[int, ...] = Field((1, 2, 3), min_length=1, description="Sampled uniformly per episode")
     distractors: str = "none"
-    refresh_interval: int = Field(5, ge=1, le=1000, description="Steps between target-state refreshes")
+    refresh_interval: int = Field(
+        DEFAULT_REFRESH_INTERVAL_STEPS, ge=1, le=1000, description="Steps between target-state refreshes"
+    )
     max_episode_steps: int = Field(DEFAULT_MAX_EPISODE_STEPS, ge=1)
     observation: Literal["vector", "image"] = "vector"
     image_size: tuple[int, int] = Field((84, 84), description="(width, height) px of image observations")

@@ -67,8 +67,10 @@ def test_sources_per_method() -> None:
 
 
 def test_oracle_z_is_the_truth_box_and_ages_like_the_cache() -> None:
+    import dataclasses
+
     from grounding_service.config import GroundingConfig
-    from grounding_service.state import build_target_state
+    from services.target_state import Z_DIM, TargetState, build_target_state
     from training.ppo.envs import make_env
 
     env = make_env("oracle", 0, tasks=(1,))
@@ -85,11 +87,12 @@ def test_oracle_z_is_the_truth_box_and_ages_like_the_cache() -> None:
         t.alpha,
         t.beta,
     )
-    np.testing.assert_allclose(obs[-8:], expected, atol=1e-6)
+    assert TargetState.from_vector(obs[-Z_DIM:]) == expected
     for k in range(1, 5):  # between refreshes z_t keeps the box and ages by 1/max_age per step
         obs, *_ = env.step(np.zeros(2, np.float32))
-        np.testing.assert_allclose(obs[-8:-1], expected[:-1], atol=1e-6)
-        assert obs[-1] == pytest.approx(k / 10)
+        state = TargetState.from_vector(obs[-Z_DIM:])
+        assert state == dataclasses.replace(expected, eta=state.eta)
+        assert state.eta == pytest.approx(k / 10)
 
 
 def test_grounded_source_is_never_given_truth() -> None:

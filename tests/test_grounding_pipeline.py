@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 
 import numpy as np
 import pytest
 
 from grounding_service.config import GroundingConfig
-from grounding_service.filtering import iou
 from grounding_service.pipeline import STAGES, Grounder, load_backend, prepare_image
 from services.contract import NULL_TARGET_STATE, GroundingResult
 from services.errors import ConfigError, InputError
+from services.geometry import iou
+from services.target_state import TargetState
 from tests.grounding_synth import Obj, SynthBackend, draw_scene
 
 OBJECTS = [
@@ -69,22 +71,22 @@ def test_result_contract(grounder: Grounder) -> None:
     assert result.timings_ms["total"] >= result.timings_ms["detect"]
     x1, y1, x2, y2 = result.target.box
     assert result.target.box_norm == pytest.approx([x1 / 320, y1 / 240, x2 / 320, y2 / 240])
-    z = result.z_t
-    assert (
-        z[0] == 1 and z[1] == pytest.approx((x1 + x2) / 640) and z[5] == pytest.approx(z[3] * z[4], rel=1e-5)
-    )
-    assert z[6] == pytest.approx(result.target.score) and z[7] == 0
+    z = TargetState.from_vector(result.z_t)
+    assert z.chi == 1 and z.x == pytest.approx((x1 + x2) / 640)
+    assert z.rho == pytest.approx(z.w * z.h, rel=1e-5)
+    assert z.q == pytest.approx(result.target.score) and z.eta == 0 and z.is_fresh
     assert result.prompts.positive[0] == "yellow patrol boat" and "tugboat" in result.prompts.negative
     assert result.image.width == 320 and result.backend == "synth"
 
 
 def test_sessions_cache_then_expire(grounder: Grounder) -> None:
     empty = np.array(draw_scene([])[0])
-    first = grounder.ground(IMG, "the magenta ball", session="asv0")
-    assert first.z_t[7] == 0
+    first = TargetState.from_vector(grounder.ground(IMG, "the magenta ball", session="asv0").z_t)
+    assert first.is_fresh
     cached = grounder.ground(empty, "the magenta ball", session="asv0")
-    assert cached.target is None and cached.z_t[0] == 1 and cached.z_t[7] == pytest.approx(0.5)
-    assert cached.z_t[1:7] == pytest.approx(first.z_t[1:7])
+    state = TargetState.from_vector(cached.z_t)
+    assert cached.target is None and state.is_valid and state.eta == pytest.approx(0.5)
+    assert state == dataclasses.replace(first, eta=state.eta)  # same box and confidence, older
     assert tuple(grounder.ground(empty, "the magenta ball", session="other").z_t) == NULL_TARGET_STATE
     grounder.reset_session("asv0")
     assert tuple(grounder.ground(empty, "the magenta ball", session="asv0").z_t) == NULL_TARGET_STATE
@@ -116,9 +118,8 @@ def test_verification_ablation_uses_detector_score() -> None:
     assert backend.calls["verify"] == 0
     assert all(c.similarity is None for c in result.candidates)
     best = max(result.candidates, key=lambda c: c.det_score)
-    assert result.target.box == best.box and result.z_t[6] == pytest.approx(
-        1 / (1 + np.exp(-2.0 * best.det_score))
-    )
+    assert result.target.box == best.box
+    assert TargetState.from_vector(result.z_t).q == pytest.approx(1 / (1 + np.exp(-2.0 * best.det_score)))
 
 
 def test_backend_threshold_defaults_apply_unless_set() -> None:

@@ -6,9 +6,10 @@ import math
 
 import pytest
 
-from grounding_service.filtering import iou
 from grounding_service.pipeline import Grounder
 from services.contract import NULL_TARGET_STATE
+from services.geometry import iou
+from services.target_state import TargetState
 from sim_service.camera import CameraConfig
 from sim_service.render import Renderer
 from sim_service.world import build_scene
@@ -38,7 +39,8 @@ def test_large_green_buoy_is_grounded_among_small_ones(grounder: Grounder, frame
     assert result.target is not None
     assert iou(tuple(result.target.box), truth.target().box) >= 0.5
     assert "size" in {c.rejected_by for c in result.candidates}  # the small green buoys lost on size
-    assert result.z_t[0] == 1.0 and 0 < result.z_t[6] <= 1
+    state = TargetState.from_vector(result.z_t)
+    assert state.is_fresh and 0 < state.q <= 1
 
 
 def test_absent_object_is_not_grounded(grounder: Grounder, frame) -> None:

@@ -23,9 +23,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from services.errors import ConfigError
 from services.files import atomic_write_text
+from services.geometry import Box, iou
+from services.target_state import TargetState
 
 #: A box ``(x1, y1, x2, y2)`` in pixels of the frame the ground truth was taken at.
-BoxPx = tuple[float, float, float, float]
+BoxPx = Box
 
 Outcome = Literal["success", "collision", "wrong_target", "out_of_bounds", "timeout"]
 OUTCOMES: tuple[str, ...] = ("success", "collision", "wrong_target", "out_of_bounds", "timeout")
@@ -103,17 +105,6 @@ class EpisodeRecord(_Record):
 
 
 # --------------------------------------------------------------------------- box geometry
-def iou(a: BoxPx | Sequence[float], b: BoxPx | Sequence[float]) -> float:
-    """Intersection over union of two ``(x1, y1, x2, y2)`` boxes; 0 for empty boxes."""
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    area_a = max(0.0, a[2] - a[0]) * max(0.0, a[3] - a[1])
-    area_b = max(0.0, b[2] - b[0]) * max(0.0, b[3] - b[1])
-    union = area_a + area_b - inter
-    return inter / union if union > 0.0 else 0.0
-
-
 def identify(box: BoxPx | None, object_boxes: dict[str, BoxPx | None], target_id: str) -> str | None:
     """The object a grounded box corresponds to: the instructed target if IoU >= :data:`IOU_MATCH`,
     else the best-overlapping other object above that IoU, else None."""
@@ -151,15 +142,8 @@ def selected_object(record: EpisodeRecord) -> str | None:
 
 def box_from_z(z_t: Sequence[float], width: int, height: int) -> BoxPx | None:
     """The box a fresh z_t encodes (chi=1, age 0), in pixels of a ``width`` x ``height`` frame."""
-    chi, cx, cy, w, h = (float(v) for v in z_t[:5])
-    if chi < 0.5 or float(z_t[7]) > 0.0:
-        return None
-    return (
-        (cx - w / 2.0) * width,
-        (cy - h / 2.0) * height,
-        (cx + w / 2.0) * width,
-        (cy + h / 2.0) * height,
-    )
+    state = TargetState.from_vector(z_t)
+    return state.box(width, height) if state.is_fresh else None
 
 
 # --------------------------------------------------------------------------- keys and store

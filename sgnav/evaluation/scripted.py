@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from services.contract import Z_DIM
+from services.target_state import Z_DIM, TargetState
 
 #: Yaw command per unit of horizontal image offset of the box centre (offset in [-0.5, 0.5]).
 STEER_GAIN = 2.5
@@ -32,13 +32,13 @@ class ScriptedPolicy:
 
     def predict(self, observation: Any, deterministic: bool = True) -> tuple[np.ndarray, None]:
         if isinstance(observation, dict):  # image observation: no z_t, search only
-            z = np.zeros(Z_DIM, dtype=np.float32)
+            state = TargetState.null()
         else:
-            z = np.asarray(observation, dtype=np.float32)[-Z_DIM:]
-        chi, x, area = float(z[0]), float(z[1]), float(z[5])
-        if chi >= 0.5:
-            delta = float(np.clip(-STEER_GAIN * (x - 0.5), -1.0, 1.0))  # box right of centre: turn starboard
-            speed = CRUISE * (1.0 - min(0.6, 4.0 * area))
+            state = TargetState.from_vector(np.asarray(observation, dtype=np.float32)[-Z_DIM:])
+        if state.is_valid:
+            # box right of centre: turn starboard
+            delta = float(np.clip(-STEER_GAIN * (state.x - 0.5), -1.0, 1.0))
+            speed = CRUISE * (1.0 - min(0.6, 4.0 * state.rho))
             return np.array([delta, speed], dtype=np.float32), None
         return np.array([SEARCH_TURN, SEARCH_SPEED], dtype=np.float32), None
 

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from control_client.methods import GROUNDING_FRAME_SIZE, spec_for
-from services.contract import null_target_state
+from services.target_state import TargetState, TargetStateCache, age_state, build_target_state
 
 if TYPE_CHECKING:
     from grounding_service.config import GroundingConfig
@@ -62,14 +62,14 @@ class GroundedSource:
         self.max_age_steps = int(grounder.config.max_age_steps)
         self.description = ""
         self.last_result: GroundingResult | None = None
-        self._z = null_target_state()
+        self._state = TargetState.null()
 
     def reset(self, description: str, seed: int) -> None:
         """New episode: remember the description and clear the grounder's cache for this session."""
         self.description = description
         self.grounder.reset_session(self.session)
         self.last_result = None
-        self._z = null_target_state()
+        self._state = TargetState.null()
 
     def refresh(self, frame: np.ndarray | None, truth: FrameTruth | None = None) -> np.ndarray:
         """Ground ``frame`` (HxWx3 uint8 RGB); ``truth`` is ignored by design (always None here)."""
@@ -77,15 +77,13 @@ class GroundedSource:
             return self.tick()
         result = self.grounder.ground(frame, self.description, session=self.session)
         self.last_result = result
-        self._z = np.asarray(result.z_t, dtype=np.float32)
-        return self._z.copy()
+        self._state = TargetState.from_vector(result.z_t)
+        return self._state.to_vector()
 
     def tick(self) -> np.ndarray:
         """Between refreshes: the cached z_t aged by one control step (null once too old)."""
-        from grounding_service.state import age_state
-
-        self._z = age_state(self._z, 1, self.max_age_steps)
-        return self._z.copy()
+        self._state = age_state(self._state, 1, self.max_age_steps)
+        return self._state.to_vector()
 
 
 class OracleSource:
@@ -106,22 +104,19 @@ class OracleSource:
 
     def __init__(self, grounding: GroundingConfig | None = None) -> None:
         from grounding_service.config import GroundingConfig
-        from grounding_service.state import TargetStateCache
 
         self.config = grounding or GroundingConfig()
         self.max_age_steps = int(self.config.max_age_steps)
         self._cache = TargetStateCache(self.max_age_steps, int(self.config.steps_per_refresh))
-        self._z = null_target_state()
+        self._state = TargetState.null()
 
     def reset(self, description: str, seed: int) -> None:
         """New episode: clear the cache (the description is not needed: truth names the target)."""
         self._cache.reset()
-        self._z = null_target_state()
+        self._state = TargetState.null()
 
-    def observe(self, truth: FrameTruth | None) -> np.ndarray | None:
+    def observe(self, truth: FrameTruth | None) -> TargetState | None:
         """The fresh z_t observation of the target in ``truth``, or None when it is not (enough) visible."""
-        from grounding_service.state import build_target_state
-
         if truth is None:
             return None
         target = truth.get(truth.target_id)
@@ -135,15 +130,13 @@ class OracleSource:
 
     def refresh(self, frame: np.ndarray | None, truth: FrameTruth | None) -> np.ndarray:
         """A refresh step: observe the target in ``truth`` and update the cache."""
-        self._z = np.asarray(self._cache.observe(self.observe(truth)), dtype=np.float32)
-        return self._z.copy()
+        self._state = self._cache.observe(self.observe(truth))
+        return self._state.to_vector()
 
     def tick(self) -> np.ndarray:
         """Between refreshes: the cached z_t aged by one control step."""
-        from grounding_service.state import age_state
-
-        self._z = age_state(self._z, 1, self.max_age_steps)
-        return self._z.copy()
+        self._state = age_state(self._state, 1, self.max_age_steps)
+        return self._state.to_vector()
 
 
 def make_source(
