@@ -7,7 +7,6 @@ repeats), else a readable summary. Sub-commands (``stream``) are registered on t
 from __future__ import annotations
 
 import json
-import struct
 from collections.abc import Callable
 from enum import StrEnum
 from pathlib import Path
@@ -24,88 +23,32 @@ if TYPE_CHECKING:
     from grounding_service.config import GroundingConfig
     from services.contract import GroundingResult
 
-#: Images above this many pixels are refused before they are decoded.
-MAX_IMAGE_PIXELS = 40_000_000
-_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-_JPEG_MAGIC = b"\xff\xd8"
-_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
-
 
 class BackendChoice(StrEnum):
     lite = "lite"
     hf = "hf"
 
 
-def _jpeg_size(data: bytes) -> tuple[int, int] | None:
-    """(width, height) from a JPEG's SOF marker, or None if none is found."""
-    i = 2
-    while i + 9 < len(data):
-        if data[i] != 0xFF:
-            i += 1
-            continue
-        marker = data[i + 1]
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
-            i += 1 if marker == 0xFF else 2
-            continue
-        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
-        if marker in _JPEG_SOF:
-            height, width = struct.unpack(">HH", data[i + 5 : i + 9])
-            return width, height
-        i += 2 + length
-    return None
+def decode_image(path: Path) -> np.ndarray:
+    """Read a PNG/JPEG file as RGB (grayscale, alpha and 16-bit pixels kept for the pipeline to convert).
 
-
-def image_header(data: bytes, source: str) -> tuple[str, int, int]:
-    """Format ("png" | "jpeg") and size (width, height) read from a file's header and checked.
+    The file's size, and the image size its header declares, are checked against the project's limits
+    (``services.images``) before any pixel is decoded.
 
     Raises:
-        InputError: not PNG/JPEG, truncated, zero-size or larger than ``MAX_IMAGE_PIXELS``.
+        InputError: no such file; not PNG/JPEG; truncated or corrupt; over the limits.
     """
-    if data.startswith(_PNG_MAGIC):
-        if len(data) < 33 or data[12:16] != b"IHDR":
-            raise InputError(f"{source}: PNG header is truncated")
-        width, height = struct.unpack(">II", data[16:24])
-        if b"IEND" not in data[-16:]:
-            raise InputError(f"{source}: PNG file is truncated (no IEND chunk)")
-        kind = "png"
-    elif data.startswith(_JPEG_MAGIC):
-        size = _jpeg_size(data)
-        if size is None:
-            raise InputError(f"{source}: JPEG has no frame header (truncated or corrupt)")
-        width, height = size
-        if not data.rstrip(b"\x00\r\n ").endswith(b"\xff\xd9"):
-            raise InputError(f"{source}: JPEG file is truncated (no end-of-image marker)")
-        kind = "jpeg"
-    else:
-        raise InputError(f"{source}: not a PNG or JPEG file")
-    if width == 0 or height == 0:
-        raise InputError(f"{source}: image has zero size ({width}x{height})")
-    if width * height > MAX_IMAGE_PIXELS:
-        raise InputError(
-            f"{source}: image is {width}x{height} = {width * height / 1e6:.1f} MP; "
-            f"the limit is {MAX_IMAGE_PIXELS / 1e6:.0f} MP"
-        )
-    return kind, width, height
-
-
-def decode_image(path: Path) -> np.ndarray:
-    """Read a PNG/JPEG file as RGB (grayscale, alpha and 16-bit pixels kept for the pipeline to convert)."""
-    import cv2
-    import numpy as np
+    from services import images
 
     path = Path(path)
     if not path.is_file():
         raise InputError(f"--image {path}: no such file")
-    data = path.read_bytes()
-    image_header(data, str(path))
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise InputError(f"{path}: the image could not be decoded (corrupt PNG/JPEG)")
-    if image.ndim == 3 and image.shape[2] == 3:
-        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-    if image.ndim == 3 and image.shape[2] == 4:
-        return cv2.cvtColor(image, cv2.COLOR_BGRA2RGBA)
-    return np.ascontiguousarray(image)
+    size = path.stat().st_size
+    if size > images.MAX_IMAGE_FILE_BYTES:
+        raise images.ImageTooLargeError(
+            f"{path} is {size} bytes; the limit is {images.MAX_IMAGE_FILE_BYTES} bytes per image file"
+        )
+    return images.decode(path.read_bytes(), source=str(path))
 
 
 def build_config(config_file: Path | None = None, backend: str | None = None) -> GroundingConfig:

@@ -31,7 +31,11 @@ from typing import Annotated, Literal, TypeVar
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from services.errors import ContractError
+from services.errors import ContractError, InputError
+from services.images import MAX_IMAGE_PIXELS
+from services.images import check_size as check_image_size
+from services.images import decode_rgb8 as decode_image_rgb8
+from services.images import probe as probe_image
 from services.target_state import NULL_TARGET_STATE, Z_DIM, Z_FIELDS, null_target_state  # noqa: F401
 
 # --------------------------------------------------------------------------- key expressions
@@ -263,6 +267,11 @@ def decode_message(model: type[MessageT], payload: bytes | bytearray | memoryvie
 
 FRAME_MAGIC = b"SGF1"
 _FRAME_PREFIX = struct.Struct("<4sI")  # magic, header length
+#: Largest frame header (its JSON); a real one is about 120 bytes.
+MAX_FRAME_HEADER_BYTES = 4096
+#: Largest frame payload: a raw rgb8 frame of the largest image (``services.images.MAX_IMAGE_PIXELS``)
+#: plus its header. A ``jpeg`` frame's file is held to ``services.images.MAX_IMAGE_FILE_BYTES`` as well.
+MAX_FRAME_BYTES = MAX_IMAGE_PIXELS * 3 + _FRAME_PREFIX.size + MAX_FRAME_HEADER_BYTES
 
 
 def encode_frame(header: FrameHeader, image: np.ndarray, jpeg_quality: int = 90) -> bytes:
@@ -292,28 +301,65 @@ def encode_frame(header: FrameHeader, image: np.ndarray, jpeg_quality: int = 90)
     return _FRAME_PREFIX.pack(FRAME_MAGIC, len(head)) + head + pixels
 
 
-def decode_frame(payload: bytes | bytearray | memoryview) -> tuple[FrameHeader, np.ndarray]:
-    """Inverse of :func:`encode_frame`; returns the header and an HxWx3 uint8 RGB array."""
+def decode_frame_header(payload: bytes | bytearray | memoryview) -> tuple[FrameHeader, bytes]:
+    """The validated header of a frame and its still-encoded pixel bytes; nothing is decoded.
+
+    Checks everything that can be checked without decoding: the magic, the header's length and fields,
+    the declared size against ``services.images.MAX_IMAGE_PIXELS``/``MAX_IMAGE_SIDE``, the payload
+    against :data:`MAX_FRAME_BYTES`, the byte count of an ``rgb8`` frame, and, for a ``jpeg`` frame,
+    that the JPEG's own header (SOF) declares the frame header's size.
+
+    Raises:
+        ContractError: anything wrong, named.
+    """
     data = bytes(payload)
     if len(data) < _FRAME_PREFIX.size or data[:4] != FRAME_MAGIC:
         raise ContractError("frame payload does not start with the SGF1 header")
+    if len(data) > MAX_FRAME_BYTES:
+        raise ContractError(f"frame payload is {len(data)} bytes; the limit is {MAX_FRAME_BYTES}")
     _, head_len = _FRAME_PREFIX.unpack_from(data)
     start = _FRAME_PREFIX.size
+    if head_len > MAX_FRAME_HEADER_BYTES or start + head_len > len(data):
+        raise ContractError(
+            f"frame header length {head_len} is beyond the payload ({len(data)} bytes) or the "
+            f"{MAX_FRAME_HEADER_BYTES}-byte limit"
+        )
     header = decode_message(FrameHeader, data[start : start + head_len])
     pixels = data[start + head_len :]
-    if header.encoding == "jpeg":
-        import cv2
+    try:
+        check_image_size(header.width, header.height, source="frame")
+        if header.encoding == "jpeg":
+            probed = probe_image(pixels, source="jpeg frame")
+            if probed.kind != "jpeg":
+                raise ContractError(f"a 'jpeg' frame carries a {probed.kind.upper()} file")
+            if (probed.width, probed.height) != (header.width, header.height):
+                raise ContractError(
+                    f"the JPEG header says {probed.width}x{probed.height} but the frame header says "
+                    f"{header.width}x{header.height}"
+                )
+    except ContractError:
+        raise
+    except InputError as error:
+        raise ContractError(str(error)) from None
+    if header.encoding == "rgb8":
+        expected = header.width * header.height * 3
+        if len(pixels) != expected:
+            raise ContractError(f"rgb8 frame has {len(pixels)} bytes, header implies {expected}")
+    return header, pixels
 
-        decoded = cv2.imdecode(np.frombuffer(pixels, np.uint8), cv2.IMREAD_COLOR)
-        if decoded is None:
-            raise ContractError("frame payload is not a decodable JPEG")
-        if (decoded.shape[1], decoded.shape[0]) != (header.width, header.height):
-            raise ContractError("JPEG size does not match the frame header")
-        # cvtColor, not a [..., ::-1] view: copying that view costs ~3 ms for a 640x480 frame.
-        return header, cv2.cvtColor(decoded, cv2.COLOR_BGR2RGB)
-    expected = header.width * header.height * 3
-    if len(pixels) != expected:
-        raise ContractError(f"rgb8 frame has {len(pixels)} bytes, header implies {expected}")
+
+def decode_frame(payload: bytes | bytearray | memoryview) -> tuple[FrameHeader, np.ndarray]:
+    """Inverse of :func:`encode_frame`; returns the header and an HxWx3 uint8 RGB array.
+
+    Every size is checked before decoding (:func:`decode_frame_header`); a JPEG that still fails to
+    decode, or decodes to another size, is a ``ContractError`` too (never a ``cv2.error``).
+    """
+    header, pixels = decode_frame_header(payload)
+    if header.encoding == "jpeg":
+        try:
+            return header, decode_image_rgb8(pixels, source="jpeg frame")
+        except InputError as error:
+            raise ContractError(str(error)) from None
     return header, np.frombuffer(pixels, np.uint8).reshape(header.height, header.width, 3)
 
 

@@ -15,15 +15,14 @@ from grounding_service.config import GroundingConfig
 from services.bus import BusConfig
 from services.config import load_file, validate
 from services.errors import ConfigError
+from services.images import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
 #: Largest request body accepted, in bytes (a 640x480 PNG is ~0.3-0.9 MB; base64 adds a third).
 MAX_BODY_BYTES = 16 * 1024 * 1024
-#: Largest decoded image, in pixels (width * height); checked from the PNG/JPEG header before decoding.
-MAX_IMAGE_PIXELS = 4096 * 4096
-#: Largest image side, in pixels (the wire contract's frame header allows the same).
-MAX_IMAGE_SIDE = 8192
+# MAX_IMAGE_PIXELS and MAX_IMAGE_SIDE are the project's one image limit (services.images): a server may
+# lower them in its config, never raise them.
 #: Frames in one ``POST /ground/batch`` call.
 MAX_BATCH_ITEMS = 16
 #: Model calls running at once (threads); further admitted requests wait in a bounded queue. One per
@@ -39,6 +38,25 @@ MAX_SESSIONS = 4096
 SESSION_SWEEP_S = 10.0
 #: Instance name of the liveliness token ``sgnav/alive/grounding/{instance}``.
 DEFAULT_INSTANCE = "grounding0"
+#: Seconds a client may take to send a request's head (request line and headers); then it is disconnected.
+HEADER_TIMEOUT_S = 10.0
+#: Seconds a client may take to send a request's body once the app starts reading it; then 408.
+BODY_TIMEOUT_S = 30.0
+#: Seconds an idle keep-alive connection stays open.
+KEEP_ALIVE_TIMEOUT_S = 5
+#: Open connections (and requests in progress) per process; beyond this uvicorn answers 503.
+MAX_CONNECTIONS = 256
+#: Largest request head (request line and headers), bytes; beyond this 431 and the connection is closed.
+MAX_HEADER_BYTES = 64 * 1024
+#: Stream workers beat at least this often (s); the supervisor checks them as often.
+HEARTBEAT_S = 0.5
+#: A stream worker busy on one frame for longer than this (s) counts as stuck: it is replaced, and the
+#: liveliness token is withdrawn until a worker beats again. Far above the slowest backend's frame (hf on a
+#: CPU: ~30 s).
+STUCK_AFTER_S = 120.0
+#: Vehicles with a frame waiting in the stream's scheduler at most (newest frame each); beyond this a new
+#: vehicle's frame is dropped (one that was grounded before displaces one that never was).
+MAX_PENDING_VEHICLES = 64
 
 
 class LimitsConfig(BaseModel):
@@ -48,10 +66,24 @@ class LimitsConfig(BaseModel):
 
     max_body_bytes: int = Field(default=MAX_BODY_BYTES, gt=0, description="Largest request body (bytes)")
     max_image_pixels: int = Field(
-        default=MAX_IMAGE_PIXELS, gt=0, le=MAX_IMAGE_SIDE**2, description="Largest decoded image (pixels)"
+        default=MAX_IMAGE_PIXELS, gt=0, le=MAX_IMAGE_PIXELS, description="Largest decoded image (pixels)"
     )
-    max_image_side: int = Field(default=MAX_IMAGE_SIDE, gt=0, description="Largest image side (pixels)")
+    max_image_side: int = Field(
+        default=MAX_IMAGE_SIDE, gt=0, le=MAX_IMAGE_SIDE, description="Largest image side (pixels)"
+    )
     max_batch_items: int = Field(default=MAX_BATCH_ITEMS, gt=0, le=256)
+
+
+class HttpConfig(BaseModel):
+    """Connection limits and read deadlines of the HTTP server (uvicorn plus the app's middleware)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    header_timeout_s: float = Field(default=HEADER_TIMEOUT_S, gt=0, le=3600)
+    body_timeout_s: float = Field(default=BODY_TIMEOUT_S, gt=0, le=3600)
+    keep_alive_timeout_s: int = Field(default=KEEP_ALIVE_TIMEOUT_S, ge=1, le=3600)
+    max_connections: int = Field(default=MAX_CONNECTIONS, ge=1, le=100_000)
+    max_header_bytes: int = Field(default=MAX_HEADER_BYTES, ge=1024, le=16 * 1024 * 1024)
 
 
 class ConcurrencyConfig(BaseModel):
@@ -62,6 +94,9 @@ class ConcurrencyConfig(BaseModel):
     max_concurrency: int = Field(default=MAX_CONCURRENCY, ge=1, le=256)
     max_queue: int = Field(default=MAX_QUEUE, ge=0, le=100_000)
     retry_after_s: int = Field(default=RETRY_AFTER_S, ge=1, le=3600)
+    stuck_after_s: float = Field(
+        default=STUCK_AFTER_S, gt=0, description="A model call running longer makes /readyz answer 503"
+    )
 
 
 class StreamConfig(BaseModel):
@@ -72,6 +107,9 @@ class StreamConfig(BaseModel):
     bus: BusConfig = Field(default_factory=BusConfig)
     instance: str = Field(default=DEFAULT_INSTANCE, pattern=r"^[A-Za-z0-9_-]{1,64}$")
     workers: int = Field(default=1, ge=1, le=64, description="Threads grounding frames (one vehicle each)")
+    heartbeat_s: float = Field(default=HEARTBEAT_S, gt=0, le=60)
+    stuck_after_s: float = Field(default=STUCK_AFTER_S, gt=0)
+    max_pending_vehicles: int = Field(default=MAX_PENDING_VEHICLES, ge=1, le=100_000)
 
 
 class ServerConfig(BaseModel):
@@ -85,10 +123,14 @@ class ServerConfig(BaseModel):
     grounding: GroundingConfig = Field(default_factory=GroundingConfig)
     limits: LimitsConfig = Field(default_factory=LimitsConfig)
     concurrency: ConcurrencyConfig = Field(default_factory=ConcurrencyConfig)
+    http: HttpConfig = Field(default_factory=HttpConfig)
     max_sessions: int = Field(default=MAX_SESSIONS, ge=1)
     session_sweep_s: float = Field(default=SESSION_SWEEP_S, gt=0)
     token: SecretStr | None = Field(
         default=None, description="Bearer token required on /ground, /sessions, /metrics"
+    )
+    public_docs: bool = Field(
+        default=True, description="/docs, /redoc and /openapi.json answer without the token (False: with it)"
     )
     zenoh: bool = Field(default=False, description="Also run the Zenoh grounding stream in this process")
     stream: StreamConfig = Field(default_factory=StreamConfig)
