@@ -28,6 +28,7 @@ REGISTRARS: tuple[tuple[str | None, str], ...] = (
     (None, "training.cli"),
     (None, "sgnav.demo_cli"),
     (None, "sgnav.evaluation.cli"),
+    (None, "sgnav.view_cli"),
 )
 
 GROUP_HELP = {

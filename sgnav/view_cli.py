@@ -1,0 +1,63 @@
+"""``sgnav view``: relay a running loop from the Zenoh bus to Foxglove (light module)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+from typer import Option as Opt
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``view`` at the top level."""
+
+    @app.command("view")
+    def view_command(
+        connect: Annotated[
+            str, Opt(help="Comma-separated Zenoh endpoints to connect to (the simulator or a router)")
+        ] = "tcp/127.0.0.1:7447",
+        vehicle: Annotated[str, Opt(help="Vehicle id whose keys are relayed")] = "asv0",
+        port: Annotated[int, Opt(min=0, max=65535, help="Foxglove WebSocket port (0: any free port)")] = 8765,
+        host: Annotated[str, Opt(help="Address the Foxglove server binds")] = "127.0.0.1",
+    ) -> None:
+        """Serve a running loop live to Foxglove: camera with grounded boxes, odometry, commands, z_t, map.
+
+        In Foxglove: Open connection -> Foxglove WebSocket -> ws://HOST:PORT.
+        """
+        import logging
+        import signal
+        import threading
+
+        from rich.console import Console
+
+        from services.bus import BusConfig, parse_endpoints
+        from services.config import validate
+        from sgnav.view import LiveView, ViewConfig
+
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+        endpoints = parse_endpoints(connect)
+        config = validate(
+            ViewConfig,
+            {
+                "vehicle": vehicle,
+                "host": host,
+                "port": port,
+                "bus": BusConfig(mode="peer", connect=endpoints, connect_timeout_ms=-1).model_dump(),
+            },
+            "sgnav view",
+        )
+        console = Console(stderr=True, soft_wrap=True)
+        view = LiveView(config)
+        with view:
+            console.print(
+                f"view {config.vehicle}: bus {', '.join(endpoints) or '-'} -> "
+                f"Foxglove ws://{config.host}:{view.port} (Ctrl-C stops)"
+            )
+            stop = threading.Event()
+            signal.signal(signal.SIGTERM, lambda *_: stop.set())
+            try:
+                while not stop.wait(0.2):
+                    pass
+            except KeyboardInterrupt:
+                pass
+        console.print(f"view {config.vehicle} stopped: relayed {sum(view.relayed.values())} messages")
