@@ -17,6 +17,7 @@ Two modes:
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import signal
@@ -31,6 +32,7 @@ from control_client.grounding_link import GroundingLink, make_link
 from control_client.methods import VISION_IMAGE_SIZE
 from control_client.target import GroundedTarget
 from services import contract as c
+from services.bus import open_session
 
 log = logging.getLogger("sgnav.control")
 #: Sleep between polls while waiting for the next simulator state in lockstep (s).
@@ -120,8 +122,9 @@ class ControlClient:
         import zenoh
 
         restore = self._install_signals()
+        bus = contextlib.ExitStack()
         try:
-            session = self._open_bus(zenoh)
+            session = self._open_bus(bus)
             if session is None:
                 return self.stats
             self._session = session
@@ -149,7 +152,7 @@ class ControlClient:
                     self.config.vehicle,
                     self.stats["commands"],
                 )
-                session.close()
+                bus.close()  # closes the session
         finally:
             if self.link is not None:
                 self.link.close()
@@ -157,11 +160,12 @@ class ControlClient:
         return self.stats
 
     # ------------------------------------------------------------------ bus
-    def _open_bus(self, zenoh: Any) -> Any:
-        """Open the Zenoh session, retrying every second until it opens or the client is stopped."""
+    def _open_bus(self, bus: contextlib.ExitStack) -> Any:
+        """Open the Zenoh session on ``bus`` (``services.bus.open_session``), retrying every second until
+        it opens or the client is stopped."""
         while not self._stop.is_set():
             try:
-                return zenoh.open(self.config.bus.to_zenoh())
+                return bus.enter_context(open_session(self.config.bus))
             except Exception as error:  # noqa: BLE001 - zenoh raises its own ZError
                 log.warning(
                     "control %s: cannot open the Zenoh session (%s); retrying", self.config.vehicle, error

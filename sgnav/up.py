@@ -7,15 +7,19 @@ ready, follows the episode on the bus, and stops everything cleanly, reporting e
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
+import queue
 import signal
 import subprocess
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from services.errors import ServiceUnavailableError
+from services.errors import ContractError, ServiceUnavailableError
 from sgnav.loop import ROLES, LoopConfig, loopback_endpoints, process_commands
 
 #: Seconds to wait for a process to become ready (the grounding server loads and warms its models).
@@ -23,6 +27,8 @@ READY_TIMEOUT_S = 120.0
 #: Seconds a process gets to exit after SIGINT/SIGTERM before it is killed.
 STOP_GRACE_S = 10.0
 READY_POLL_S = 0.2
+
+log = logging.getLogger("sgnav.up")
 
 
 @dataclass
@@ -77,10 +83,15 @@ class LoopSupervisor:
             if role in roles
         }
         self._session = None
+        self._bus_stack = contextlib.ExitStack()
         self._episode_done = threading.Event()
         self._outcome: EpisodeOutcome | None = None
         self._subscribers: list = []
-        self.last_state_step = 0
+        # Bus callbacks only hand payloads over: episode events queue up, of the states only the newest
+        # is kept; the supervisor's own thread decodes them (``_receive``).
+        self._episode_payloads: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self._state_payloads: deque[bytes] = deque(maxlen=1)
+        self._last_state_step = 0
 
     # ------------------------------------------------------------------ processes
     def start(self, role: str) -> None:
@@ -177,26 +188,19 @@ class LoopSupervisor:
     # ------------------------------------------------------------------ the bus
     def _bus(self):
         if self._session is None:
-            import zenoh
-
-            from services.bus import BusConfig
-            from services.contract import EpisodeEvent, VehicleState, decode_message, episode_key, state_key
+            from services.bus import BusConfig, open_session
+            from services.contract import episode_key, state_key
 
             bus = BusConfig(mode="peer", connect=[self.endpoints.connect_zenoh], connect_timeout_ms=-1)
-            self._session = zenoh.open(bus.to_zenoh())
-
-            def on_episode(sample) -> None:
-                event = decode_message(EpisodeEvent, sample.payload.to_bytes())
-                if event.event == "done":
-                    self._outcome = EpisodeOutcome(event.outcome, event.step, event.info)
-                    self._episode_done.set()
-
-            def on_state(sample) -> None:
-                self.last_state_step = decode_message(VehicleState, sample.payload.to_bytes()).episode_step
-
+            self._session = self._bus_stack.enter_context(open_session(bus))
+            episodes, states = self._episode_payloads, self._state_payloads
             self._subscribers = [
-                self._session.declare_subscriber(episode_key(self.config.vehicle), on_episode),
-                self._session.declare_subscriber(state_key(self.config.vehicle), on_state),
+                self._session.declare_subscriber(
+                    episode_key(self.config.vehicle), lambda sample: episodes.put(sample.payload.to_bytes())
+                ),
+                self._session.declare_subscriber(
+                    state_key(self.config.vehicle), lambda sample: states.append(sample.payload.to_bytes())
+                ),
             ]
         return self._session
 
@@ -205,8 +209,46 @@ class LoopSupervisor:
             for subscriber in self._subscribers:
                 subscriber.undeclare()
             self._subscribers = []
-            self._session.close()
+            self._bus_stack.close()  # closes the session
             self._session = None
+
+    def _receive(self, timeout_s: float = 0.0) -> bool:
+        """Decode what the bus has delivered, waiting up to ``timeout_s`` for an episode event while
+        the episode runs; returns whether the simulator has reported the episode's end."""
+        from services.contract import EpisodeEvent, VehicleState, decode_message
+
+        deadline = time.monotonic() + timeout_s
+        while not self._episode_done.is_set():
+            try:
+                payload = self._episode_payloads.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                break
+            try:
+                event = decode_message(EpisodeEvent, payload)
+            except ContractError as error:
+                log.warning("up: dropped a bad episode event: %s", error)
+                continue
+            if event.event == "done":
+                self._outcome = EpisodeOutcome(event.outcome, event.step, event.info)
+                self._episode_done.set()
+        with contextlib.suppress(IndexError):
+            payload = self._state_payloads.pop()
+            try:
+                self._last_state_step = decode_message(VehicleState, payload).episode_step
+            except ContractError as error:
+                log.warning("up: dropped a bad state message: %s", error)
+        return self._episode_done.is_set()
+
+    @property
+    def last_state_step(self) -> int:
+        """The episode step of the newest vehicle state on the bus."""
+        self._receive()
+        return self._last_state_step
+
+    @property
+    def episode_done(self) -> bool:
+        """Whether the simulator has reported the episode's end."""
+        return self._receive()
 
     # ------------------------------------------------------------------ the loop
     def bring_up(self) -> None:
@@ -225,13 +267,13 @@ class LoopSupervisor:
     def wait_episode(self, timeout_s: float | None = None) -> EpisodeOutcome | None:
         """Block until the simulator reports the episode's end (or a process dies, or timeout)."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while not self._episode_done.wait(0.2):
+        while not self._receive(0.2):
             if deadline is not None and time.monotonic() > deadline:
                 return None
             sim = self.processes.get("sim")
             if sim is not None and sim.process is not None and sim.process.poll() is not None:
                 # The simulator may exit right after publishing "done": give the event a moment.
-                self._episode_done.wait(1.0)
+                self._receive(1.0)
                 break
         return self._outcome
 
@@ -239,7 +281,7 @@ class LoopSupervisor:
         """Block until the vehicle's episode step reaches ``step``."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if self.last_state_step >= step or self._episode_done.is_set():
+            if self.episode_done or self._last_state_step >= step:
                 return True
             time.sleep(0.05)
         return False
@@ -283,7 +325,7 @@ def run_up(
                 deadline = None if timeout_s is None else time.monotonic() + timeout_s
                 while outcome is None and not stop_requested.is_set():
                     outcome = supervisor.wait_episode(timeout_s=1.0)
-                    if outcome is None and supervisor._episode_done.is_set():
+                    if outcome is None and supervisor.episode_done:
                         break
                     if deadline is not None and time.monotonic() > deadline:
                         break

@@ -3,38 +3,24 @@ grounding server process (``sgnav serve``) that the tests kill and restart."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from services import contract as c
-from services.bus import BusConfig
+from services.bus import BusConfig, open_session
+from tests.conftest import free_port, wait_until
 
 DESCRIPTION = "Go to the magenta target point."
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _wait(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    """Poll ``condition`` until it holds; fail naming ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
-        time.sleep(0.02)
 
 
 class Sim:
@@ -61,25 +47,33 @@ class Sim:
 
 
 class Commands:
-    """Every Command published on the bus for ``asv0``, with its arrival time."""
+    """Every Command published on the bus for ``asv0``, with its arrival time.
+
+    The bus callback only stores the payload and its arrival time; ``items`` decodes (in the test's thread).
+    """
 
     def __init__(self, endpoint: str) -> None:
-        import zenoh
-
-        self.items: list[tuple[float, c.Command]] = []
-        self.session = zenoh.open(BusConfig(connect=[endpoint]).to_zenoh())
-        self.session.declare_subscriber(
-            c.command_key("asv0"),
-            lambda s: self.items.append(
-                (time.monotonic(), c.decode_message(c.Command, s.payload.to_bytes()))
-            ),
+        self._received: list[tuple[float, bytes]] = []
+        self._decoded: list[tuple[float, c.Command]] = []
+        self._bus = contextlib.ExitStack()
+        session = self._bus.enter_context(open_session(BusConfig(connect=[endpoint])))
+        received = self._received
+        session.declare_subscriber(
+            c.command_key("asv0"), lambda s: received.append((time.monotonic(), s.payload.to_bytes()))
         )
+
+    @property
+    def items(self) -> list[tuple[float, c.Command]]:
+        """(arrival time, command) of every command so far, in arrival order."""
+        new = self._received[len(self._decoded) :]
+        self._decoded.extend((t, c.decode_message(c.Command, payload)) for t, payload in new)
+        return list(self._decoded)
 
     def sources(self) -> list[str]:
         return [command.source for _, command in self.items]
 
     def close(self) -> None:
-        self.session.close()
+        self._bus.close()
 
 
 def _client(endpoint: str, model: Any, **overrides: Any) -> Any:
@@ -117,12 +111,12 @@ def test_lockstep_answers_each_state_once_and_is_deterministic(policy: Any, grou
 
     runs = []
     for _ in range(2):
-        endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
         sim = Sim(endpoint, "lockstep")
         commands = Commands(endpoint)
         client = _client(endpoint, policy, lockstep=True, max_steps=25, link=InprocGrounding(grounder))
         client.run()
-        _wait(lambda commands=commands: len(commands.items) >= 26, 5, "the final command")
+        wait_until(lambda commands=commands: len(commands.items) >= 26, 5, "the final command")
         sim.stop()
         commands.close()
         answered = [cmd for _, cmd in commands.items if cmd.source == "policy"]
@@ -145,7 +139,7 @@ def grounding_server(tmp_path: Path) -> Iterator[Any]:
 
     class Server:
         def __init__(self) -> None:
-            self.port = _free_port()
+            self.port = free_port()
             self.url = f"http://127.0.0.1:{self.port}"
             self.process: subprocess.Popen | None = None
 
@@ -178,7 +172,7 @@ def grounding_server(tmp_path: Path) -> Iterator[Any]:
                 except httpx.HTTPError:
                     return False
 
-            _wait(ready, 60, "sgnav serve to be ready")
+            wait_until(ready, 60, "sgnav serve to be ready")
 
         def kill(self) -> None:
             assert self.process is not None
@@ -194,7 +188,7 @@ def grounding_server(tmp_path: Path) -> Iterator[Any]:
 
 @pytest.mark.slow
 def test_grounding_server_killed_ages_out_safe_stops_and_resumes(policy: Any, grounding_server: Any) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     sim = Sim(endpoint, "realtime")
     commands = Commands(endpoint)
     client = _client(
@@ -202,21 +196,21 @@ def test_grounding_server_killed_ages_out_safe_stops_and_resumes(policy: Any, gr
     )
     thread = _start(client)
     try:
-        _wait(lambda: client.stats["grounded"] >= 3 and client.target.valid, 30, "a grounded target")
+        wait_until(lambda: client.stats["grounded"] >= 3 and client.target.valid, 30, "a grounded target")
         grounding_server.kill()
         killed = time.monotonic()
-        _wait(lambda: "safe_stop" in commands.sources(), 10, "a safe stop")
+        wait_until(lambda: "safe_stop" in commands.sources(), 10, "a safe stop")
         first_stop = next(t for t, cmd in commands.items if cmd.source == "safe_stop")
         assert first_stop - killed >= 1.0  # the cached target first ages out, then 1 s without one
         assert client.stats["grounding_errors"] >= 1 and client.stats["safe_stops"] == 1
         assert all(cmd.v_cmd == 0.0 for _, cmd in commands.items if cmd.source == "safe_stop")
         # Until the server is back the client keeps commanding zero speed at the control rate.
         stopped = len(commands.items)
-        _wait(lambda: len(commands.items) >= stopped + 5, 5, "safe-stop commands at control rate")
+        wait_until(lambda: len(commands.items) >= stopped + 5, 5, "safe-stop commands at control rate")
         assert commands.items[-1][1].source == "safe_stop"
         grounding_server.start()
         restarted = len(commands.items)
-        _wait(
+        wait_until(
             lambda: any(cmd.source == "policy" for _, cmd in commands.items[restarted:]),
             30,
             "policy resuming",
@@ -231,15 +225,15 @@ def test_grounding_server_killed_ages_out_safe_stops_and_resumes(policy: Any, gr
 
 
 def test_reconnects_when_the_simulator_peer_restarts(policy: Any) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     sim = Sim(endpoint, "lockstep")
     client = _client(endpoint, policy, lockstep=True, grounding="http://127.0.0.1:9", grounding_timeout_s=0.2)
     thread = _start(client)
     try:
-        _wait(lambda: sim.service.stats.steps >= 5, 20, "the first simulator to be driven")
+        wait_until(lambda: sim.service.stats.steps >= 5, 20, "the first simulator to be driven")
         sim.stop()
         sim = Sim(endpoint, "lockstep", seed=4)
-        _wait(lambda: sim.service.stats.steps >= 5, 20, "the restarted simulator to be driven")
+        wait_until(lambda: sim.service.stats.steps >= 5, 20, "the restarted simulator to be driven")
     finally:
         client.stop()
         thread.join(10)
@@ -250,7 +244,7 @@ def test_reconnects_when_the_simulator_peer_restarts(policy: Any) -> None:
 def test_sigterm_sends_a_final_zero_command_and_exits_cleanly(tmp_path: Path) -> None:
     from control_client.policies import CHECKPOINT_DIR
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     sim = Sim(endpoint, "lockstep")
     commands = Commands(endpoint)
     process = subprocess.Popen(
@@ -278,14 +272,14 @@ def test_sigterm_sends_a_final_zero_command_and_exits_cleanly(tmp_path: Path) ->
         env={**os.environ, "COLUMNS": "200"},
     )
     try:
-        _wait(lambda: len(commands.items) >= 10, 60, "the client's commands")
+        wait_until(lambda: len(commands.items) >= 10, 60, "the client's commands")
         process.send_signal(signal.SIGTERM)
         out, err = process.communicate(timeout=20)
     finally:
         if process.poll() is None:
             process.kill()
         sim.stop()
-    _wait(lambda: commands.items[-1][1].source == "shutdown", 5, "the final command")
+    wait_until(lambda: commands.items[-1][1].source == "shutdown", 5, "the final command")
     commands.close()
     assert process.returncode == 0, err
     last = commands.items[-1][1]
