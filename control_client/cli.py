@@ -1,4 +1,8 @@
-"""``sgnav control run`` (heavy imports happen inside the command)."""
+"""``sgnav control run`` (heavy imports happen inside the command).
+
+Option defaults are :class:`ControlConfig`'s and :class:`BusConfig`'s, and the config checks live on those
+models; this module only maps options onto them.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,11 @@ from typing import Annotated
 
 import typer
 
-from services.errors import ConfigError
+from control_client.config import ControlConfig
+from services.bus import BusConfig
+
+#: ``ControlConfig``'s field defaults: the options' defaults.
+DEFAULTS = {name: field.default for name, field in ControlConfig.model_fields.items()}
 
 
 def setup_logging() -> None:
@@ -33,37 +41,44 @@ control_app = typer.Typer(
 @control_app.command("run")
 def control_run(
     description: Annotated[str, typer.Option(help="The operator's target description")],
-    vehicle: Annotated[str, typer.Option(help="Vehicle id on the bus")] = "asv0",
-    grounding: Annotated[str, typer.Option(help="'inproc' or the grounding server URL")] = "inproc",
-    rate_hz: Annotated[float, typer.Option(help="Control rate (Hz)")] = 10.0,
-    refresh_every: Annotated[int, typer.Option(min=1, help="Control steps between grounding requests")] = 5,
+    vehicle: Annotated[str, typer.Option(help="Vehicle id on the bus")] = DEFAULTS["vehicle"],
+    grounding: Annotated[str, typer.Option(help="'inproc' or the grounding server URL")] = DEFAULTS[
+        "grounding"
+    ],
+    rate_hz: Annotated[float, typer.Option(help="Control rate (Hz)")] = DEFAULTS["rate_hz"],
+    refresh_every: Annotated[
+        int, typer.Option(min=1, help="Control steps between grounding requests")
+    ] = DEFAULTS["refresh_every"],
     safe_stop_after_s: Annotated[
         float, typer.Option(help="Seconds without a valid target before a safe stop")
-    ] = 3.0,
-    method: Annotated[str, typer.Option(help="sgnav | no_target | vision_only")] = "sgnav",
-    seed: Annotated[int, typer.Option(min=0, help="Policy seed (which checkpoint)")] = 0,
-    checkpoint_dir: Annotated[Path | None, typer.Option(help="Directory of {method}_seed{seed}.zip")] = None,
+    ] = DEFAULTS["safe_stop_after_s"],
+    method: Annotated[str, typer.Option(help="sgnav | no_target | vision_only")] = DEFAULTS["method"],
+    seed: Annotated[int, typer.Option(min=0, help="Policy seed (which checkpoint)")] = DEFAULTS["seed"],
+    checkpoint_dir: Annotated[
+        Path | None, typer.Option(help="Directory of {method}_seed{seed}.zip")
+    ] = DEFAULTS["checkpoint_dir"],
     lockstep: Annotated[
         bool, typer.Option(help="One command per simulator state (deterministic episodes)")
-    ] = False,
-    grounding_timeout_s: Annotated[float, typer.Option(help="Per-request grounding timeout (s)")] = 2.0,
-    max_steps: Annotated[int | None, typer.Option(min=1, help="Stop after this many commands")] = None,
+    ] = DEFAULTS["lockstep"],
+    grounding_timeout_s: Annotated[float, typer.Option(help="Per-request grounding timeout (s)")] = DEFAULTS[
+        "grounding_timeout_s"
+    ],
+    max_steps: Annotated[int | None, typer.Option(min=1, help="Stop after this many commands")] = DEFAULTS[
+        "max_steps"
+    ],
     listen: Annotated[str | None, typer.Option(help="Zenoh endpoints to listen on, comma-separated")] = None,
     connect: Annotated[
         str | None, typer.Option(help="Zenoh endpoints to connect to, comma-separated")
     ] = None,
-    mode: Annotated[str, typer.Option(help="Zenoh mode: peer | client")] = "peer",
+    mode: Annotated[str, typer.Option(help="Zenoh mode: peer | client")] = BusConfig.model_fields[
+        "mode"
+    ].default,
 ) -> None:
     """Drive a vehicle: camera and state from Zenoh in, commands out."""
-    from control_client.client import ControlConfig, run_control
-    from services.bus import BusConfig, parse_endpoints
+    from control_client.client import run_control
+    from services.bus import parse_endpoints
     from services.config import validate
 
-    if method == "oracle":
-        raise ConfigError(
-            "method 'oracle' needs simulator ground truth, which the control client never has: "
-            "use sgnav, no_target or vision_only"
-        )
     bus = {"mode": mode, "listen": parse_endpoints(listen), "connect": parse_endpoints(connect)}
     cfg = validate(
         ControlConfig,
@@ -84,10 +99,6 @@ def control_run(
         },
         "control run",
     )
-    if not (grounding == "inproc" or grounding.startswith(("http://", "https://"))):
-        raise ConfigError(
-            f"--grounding {grounding!r} is invalid: use 'inproc' or a URL such as http://127.0.0.1:8000"
-        )
     setup_logging()
     stats = run_control(cfg)
     typer.echo(

@@ -5,11 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from control_client.methods import GROUNDING_FRAME_SIZE
 from services import contract as c
 from services.bus import BusConfig
+from services.target_state import DEFAULT_CACHE_MAX_AGE_STEPS, DEFAULT_REFRESH_INTERVAL_STEPS
 
 
 class ControlConfig(BaseModel):
@@ -25,8 +26,12 @@ class ControlConfig(BaseModel):
     rate_hz: float = Field(
         10.0, gt=0, le=200, description="Control rate (Hz); lockstep answers at most this many states/s"
     )
-    refresh_every: int = Field(5, ge=1, description="Control steps between grounding requests")
-    max_age_steps: int = Field(10, ge=1, description="Cache age (control steps) after which z_t is null")
+    refresh_every: int = Field(
+        DEFAULT_REFRESH_INTERVAL_STEPS, ge=1, description="Control steps between grounding requests"
+    )
+    max_age_steps: int = Field(
+        DEFAULT_CACHE_MAX_AGE_STEPS, ge=1, description="Cache age (control steps) after which z_t is null"
+    )
     safe_stop_after_s: float = Field(
         3.0, gt=0, description="Time without a valid target before a safe stop (s)"
     )
@@ -41,3 +46,20 @@ class ControlConfig(BaseModel):
     state_timeout_s: float = Field(1.0, gt=0, description="Real time: state older than this is stale (s)")
     max_steps: int | None = Field(None, ge=1, description="Stop after this many commands (tests, benchmarks)")
     bus: BusConfig = Field(default_factory=BusConfig)
+
+    @field_validator("grounding")
+    @classmethod
+    def _grounding(cls, value: str) -> str:
+        if not (value == "inproc" or value.startswith(("http://", "https://"))):
+            raise ValueError("use 'inproc' or a URL such as http://127.0.0.1:8000")
+        return value
+
+    @field_validator("method", mode="before")
+    @classmethod
+    def _method(cls, value: object) -> object:
+        if value == "oracle":
+            raise ValueError(
+                "method 'oracle' needs simulator ground truth, which the control client never has: "
+                "use sgnav, no_target or vision_only"
+            )
+        return value

@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from grounding_service.backends.hf_config import HFBackendConfig
 from grounding_service.lite.config import LiteConfig
 from grounding_service.vocabulary import CATEGORIES, COLOUR_CLASSES, PARENT_CATEGORIES
+from services.target_state import DEFAULT_CACHE_MAX_AGE_STEPS, DEFAULT_REFRESH_INTERVAL_STEPS
 
 
 class _Strict(BaseModel):
@@ -181,8 +182,8 @@ class GroundingConfig(_Strict):
     thresholds: Thresholds = Field(default_factory=Thresholds)
     filtering: bool = True
     semantic_verification: bool = True
-    max_age_steps: int = Field(10, ge=1)
-    steps_per_refresh: int = Field(5, ge=1)
+    max_age_steps: int = Field(DEFAULT_CACHE_MAX_AGE_STEPS, ge=1)
+    steps_per_refresh: int = Field(DEFAULT_REFRESH_INTERVAL_STEPS, ge=1)
     session_ttl_s: float = Field(300.0, gt=0.0)
     prompt_cache_size: int = Field(256, ge=1, le=100_000)
     max_image_pixels: int = Field(40_000_000, ge=1)

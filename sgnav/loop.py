@@ -11,7 +11,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from control_client.config import ControlConfig
 from services.config import load_file
+from services.contract import DEFAULT_VEHICLE, VEHICLE_ID_PATTERN
+from services.target_state import DEFAULT_REFRESH_INTERVAL_STEPS
 
 #: The loop configuration shipped with the project (also mounted by docker-compose.yml).
 DEFAULT_LOOP_CONFIG = Path(__file__).resolve().parent.parent / "services" / "deploy" / "loop.yaml"
@@ -23,7 +26,7 @@ class LoopConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    vehicle: str = Field(default="asv0", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    vehicle: str = Field(default=DEFAULT_VEHICLE, pattern=VEHICLE_ID_PATTERN)
     task: int = Field(default=1, ge=1, le=3)
     layout: Literal["A", "B", "C", "D"] = "A"
     distractors: Literal["none", "colour", "shape", "semantic", "all"] = "none"
@@ -37,8 +40,8 @@ class LoopConfig(BaseModel):
     camera_width: int = Field(default=640, gt=0, le=4096)
     camera_height: int = Field(default=480, gt=0, le=4096)
     encoding: Literal["rgb8", "jpeg"] = "rgb8"
-    refresh_every: int = Field(default=5, ge=1)
-    safe_stop_after_s: float = Field(default=3.0, gt=0)
+    refresh_every: int = Field(default=DEFAULT_REFRESH_INTERVAL_STEPS, ge=1)
+    safe_stop_after_s: float = Field(default=ControlConfig.model_fields["safe_stop_after_s"].default, gt=0)
     grounding_port: int = Field(default=8000, ge=1, le=65535)
     zenoh_port: int = Field(default=7447, ge=1, le=65535)
     episodes: int = Field(default=1, ge=1)

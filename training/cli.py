@@ -1,4 +1,8 @@
-"""``sgnav train`` (heavy imports happen inside the command)."""
+"""``sgnav train`` (heavy imports happen inside the command).
+
+The defaults of ``--method``, ``--seed`` and ``--preset`` are :class:`TrainConfig`'s; the options left at
+None take their values from the preset, then the ``--config`` file (``training.ppo.config.build_config``).
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,10 @@ import typer
 
 from control_client.cli import setup_logging
 from services.errors import ConfigError
+from training.ppo.config import TrainConfig
+
+#: ``TrainConfig``'s field defaults: the options' defaults.
+DEFAULTS = {name: field.default for name, field in TrainConfig.model_fields.items()}
 
 
 def _read_yaml(path: Path | None) -> dict[str, Any]:
@@ -31,11 +39,13 @@ def _read_yaml(path: Path | None) -> dict[str, Any]:
 
 
 def train(
-    method: Annotated[str, typer.Option(help="sgnav | oracle | no_target | vision_only")] = "sgnav",
-    seed: Annotated[int, typer.Option(min=0, help="Random seed of the run")] = 0,
+    method: Annotated[str, typer.Option(help="sgnav | oracle | no_target | vision_only")] = DEFAULTS[
+        "method"
+    ],
+    seed: Annotated[int, typer.Option(min=0, help="Random seed of the run")] = DEFAULTS["seed"],
     preset: Annotated[
         str, typer.Option(help="Budget preset: paper (9,000 episodes) | quick (shipped) | ci")
-    ] = "paper",
+    ] = DEFAULTS["preset"],
     timesteps: Annotated[
         int | None, typer.Option(min=1, help="Budget in environment steps (overrides the preset)")
     ] = None,
@@ -59,7 +69,8 @@ def train(
     parallel: Annotated[int, typer.Option(min=1, max=8, help="With --all: runs side by side")] = 1,
 ) -> None:
     """Train PPO policies (one method and seed, or --all) with perception in the loop."""
-    from training.ppo.train import build_config, run_training
+    from training.ppo.config import build_config
+    from training.ppo.train import run_training
 
     base = _read_yaml(config)
     overrides = {

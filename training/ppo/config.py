@@ -1,0 +1,126 @@
+"""Training settings: PPO hyper-parameters, one run's configuration, the named budgets.
+
+Light on purpose (pydantic only): ``sgnav train`` reads its option defaults from :class:`TrainConfig`
+without importing stable-baselines3.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from control_client.methods import MethodName, check_method
+from services.config import validate
+from services.errors import ConfigError
+
+
+class PPOSettings(BaseModel):
+    """The PPO hyper-parameters (stable-baselines3 names). Defaults: paper / authors' release, with a
+    higher learning rate and more epochs per rollout, which learn this task in far fewer samples."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    learning_rate: float = Field(3e-4, gt=0, le=1)
+    n_steps: int = Field(512, ge=8, description="Rollout length per environment")
+    batch_size: int = Field(256, ge=2)
+    n_epochs: int = Field(10, ge=1)
+    gamma: float = Field(0.99, gt=0, le=1)
+    gae_lambda: float = Field(0.95, ge=0, le=1)
+    clip_range: float = Field(0.2, gt=0, le=1)
+    ent_coef: float = Field(0.001, ge=0)
+    vf_coef: float = Field(0.5, ge=0)
+    max_grad_norm: float = Field(0.5, gt=0)
+
+
+class TrainConfig(BaseModel):
+    """One training run. Exactly one budget applies: ``timesteps`` if set, else ``episodes``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    method: MethodName = "sgnav"
+    seed: int = Field(0, ge=0)
+    preset: str = "paper"
+    timesteps: int | None = Field(None, ge=1)
+    episodes: int | None = Field(9000, ge=1, description="Paper protocol: 9,000 episodes a method")
+    n_envs: int = Field(4, ge=1, le=64)
+    vec_env: Literal["dummy", "subproc"] = "dummy"
+    out: Path = Path("runs/train")
+    runs_dir: Path = Field(Path("runs/train"), description="TensorBoard logs and periodic checkpoints")
+    checkpoint_every: int = Field(20_000, ge=1, description="Timesteps between periodic checkpoints")
+    eval_episodes_per_task: int = Field(20, ge=0, description="Quick deterministic evaluation after training")
+    progress_bar: bool = True
+    tensorboard: bool = True
+    ppo: PPOSettings = Field(default_factory=PPOSettings)
+    env: dict[str, Any] = Field(default_factory=lambda: {"layout": "A", "tasks": [1, 2, 3]})
+
+    @model_validator(mode="after")
+    def _budget(self) -> TrainConfig:
+        if self.timesteps is None and self.episodes is None:
+            raise ValueError("set a budget: timesteps or episodes")
+        return self
+
+    @property
+    def run_name(self) -> str:
+        return f"{self.method}_seed{self.seed}"
+
+
+#: Named budgets. ``paper`` is the protocol of the paper; ``quick`` is what ships (see the README:
+#: 9,000 episodes x 4 methods x 3 seeds is ~25 M steps, far beyond 3 hours on 2 cores); ``ci`` proves
+#: the pipeline end to end in seconds.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {"episodes": 9000, "timesteps": None},
+    "quick": {"timesteps": 100_000, "episodes": None, "checkpoint_every": 25_000},
+    "ci": {
+        "timesteps": 1024,
+        "episodes": None,
+        "n_envs": 2,
+        "checkpoint_every": 512,
+        "eval_episodes_per_task": 1,
+        "ppo": {"n_steps": 256, "batch_size": 128, "n_epochs": 2},
+    },
+}
+
+
+#: Per-method changes to a preset (see the README). SGNav learns from grounded, noisier z_t and gets
+#: 2x the steps. Vision-Only's CNN update costs ~4x an MLP's on 2 CPU cores, so it gets half the
+#: steps and the authors' 4 epochs per rollout; having no instruction, it cannot beat chance anyway.
+METHOD_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "quick": {
+        "sgnav": {"timesteps": 200_000},
+        "vision_only": {"timesteps": 50_000, "ppo": {"n_epochs": 4}},
+    },
+}
+
+
+def build_config(preset: str = "paper", base: dict[str, Any] | None = None, **overrides: Any) -> TrainConfig:
+    """A validated :class:`TrainConfig`: preset, then a config file's data, then CLI overrides.
+
+    Raises:
+        ConfigError: Unknown preset or an invalid field (the message names it).
+    """
+    if preset not in PRESETS:
+        raise ConfigError(f"preset {preset!r} is unknown: use one of {', '.join(PRESETS)}")
+    cli = {k: v for k, v in overrides.items() if v is not None}
+    method = str(
+        cli.get("method") or (base or {}).get("method") or TrainConfig.model_fields["method"].default
+    )
+    check_method(method)
+    data: dict[str, Any] = {"preset": preset, **_deep_copy(PRESETS[preset])}
+    for layer in (METHOD_PRESETS.get(preset, {}).get(method, {}), base or {}, cli):
+        for key, value in layer.items():
+            if key == "ppo" and isinstance(value, dict):
+                data["ppo"] = {**data.get("ppo", {}), **value}
+            else:
+                data[key] = value
+        # A layer that sets one budget replaces the other.
+        if layer.get("timesteps") is not None:
+            data["episodes"] = None
+        elif layer.get("episodes") is not None:
+            data["timesteps"] = None
+    return validate(TrainConfig, data, f"training config (preset {preset!r})")
+
+
+def _deep_copy(data: dict[str, Any]) -> dict[str, Any]:
+    return {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
