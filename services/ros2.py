@@ -49,7 +49,6 @@ below. CDR (de)serialisation is rosbags' (its typestore); every decoder raises `
 from __future__ import annotations
 
 import functools
-import importlib.util
 import math
 import threading
 from dataclasses import dataclass
@@ -71,11 +70,7 @@ from services.contract import (
     encode_message,
 )
 from services.errors import ContractError
-
-if importlib.util.find_spec("services.target_state") is not None:
-    from services.target_state import Z_FIELDS
-else:
-    from services.contract import Z_FIELDS
+from services.target_state import Z_FIELDS
 
 # --------------------------------------------------------------------------- topics and keys
 #: Topic (relative to the vehicle's namespace) -> ROS 2 message type.

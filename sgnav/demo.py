@@ -2,7 +2,8 @@
 
 Lite grounding backend, shipped SGNav checkpoint, no server. Writes ``trajectory.png`` (top-down),
 ``onboard.mp4`` (or ``.gif``: the grounded box, its phrase and z_t drawn on each frame) and
-``episode.json`` (outcome, metrics and the per-step log).
+``episode.json`` (outcome, metrics and the per-step log); with ``record``, also an MCAP recording of
+the episode (:mod:`sgnav.recording`: camera, grounding, odometry, commands, z_t, events and the map).
 """
 
 from __future__ import annotations
@@ -32,10 +33,13 @@ class DemoConfig(BaseModel):
     out: Path = Path("sgnav-demo")
     policy_seed: int = Field(default=0, ge=0)
     video: Literal["mp4", "gif"] = "mp4"
+    record: Path | None = Field(default=None, description="Also write the episode as this MCAP file")
 
 
 def run_demo(config: DemoConfig) -> dict:
     """Run the episode, write the three outputs into ``config.out`` and return the episode record."""
+    import contextlib
+
     import torch
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -55,13 +59,18 @@ def run_demo(config: DemoConfig) -> dict:
     frames: list[np.ndarray] = []
     steps: list[dict] = []
     max_steps = env.config.max_episode_steps
-    with Progress(
-        TextColumn("[bold]demo[/] {task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total} steps"),
-        TimeElapsedColumn(),
-        console=console,
-    ) as progress:
+    recording = contextlib.ExitStack()
+    recorder = recording.enter_context(_recorder(config.record, env)) if config.record else None
+    with (
+        recording,
+        Progress(
+            TextColumn("[bold]demo[/] {task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed}/{task.total} steps"),
+            TimeElapsedColumn(),
+            console=console,
+        ) as progress,
+    ):
         bar = progress.add_task(f"'{description}'", total=max_steps)
 
         def record_step(step: Step) -> None:
@@ -86,6 +95,8 @@ def run_demo(config: DemoConfig) -> dict:
                 }
             )
             progress.update(bar, completed=int(info["step"]))
+            if recorder is not None:
+                recorder.step(step, frame, source.last_result)
 
         summary = rollout(
             env,
@@ -97,8 +108,11 @@ def run_demo(config: DemoConfig) -> dict:
                 "layout": config.layout,
                 "distractors": config.distractors,
             },
+            on_reset=recorder.reset if recorder is not None else None,
             on_step=record_step,
         )
+        if recorder is not None:
+            recorder.done(summary)
     env.close()
 
     info = summary.info
@@ -136,4 +150,13 @@ def run_demo(config: DemoConfig) -> dict:
         else f"outcome: [bold]{outcome}[/]  time {record['sim_time_s']:.1f} s  steps {record['steps']}"
     )
     console.print(f"wrote {out / 'trajectory.png'}, {video_path}, {out / 'episode.json'}")
+    if config.record:
+        console.print(f"recorded {config.record} (open it in Foxglove)")
     return record
+
+
+def _recorder(path: Path, env):
+    """The demo's MCAP recorder (sgnav.recording.EnvRecorder), a context manager."""
+    from sgnav.recording import EnvRecorder
+
+    return EnvRecorder(path, env)

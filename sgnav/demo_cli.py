@@ -35,6 +35,9 @@ def demo(
         int, typer.Option("--policy-seed", min=0, help="Which shipped SGNav checkpoint.")
     ] = 0,
     video: Annotated[str, typer.Option("--video", help="mp4 or gif.")] = "mp4",
+    record: Annotated[
+        Path | None, typer.Option("--record", help="Also record the episode as this MCAP file (Foxglove).")
+    ] = None,
 ) -> None:
     """Run one SGNav episode in the embedded simulator; write its trajectory, onboard video and record."""
     from services.config import validate
@@ -49,6 +52,7 @@ def demo(
         "out": out,
         "policy_seed": policy_seed,
         "video": video,
+        "record": record,
     }
     run_demo(validate(DemoConfig, options, "sgnav demo"))
 

@@ -461,6 +461,10 @@ class EpisodeMessages:
             self._out("annotations", t, annotations_message(message.result, stamp_s, self.frame_size)),
         ]
 
+    def z_t(self, t: float, z_t: Sequence[float]) -> list[Out]:
+        """z_t alone (between grounding results it ages: its ``eta`` grows)."""
+        return [self._out("z_t", t, ros2.z_t_message(list(z_t)))]
+
     def event(self, t: float, event: EpisodeEvent | dict | str) -> list[Out]:
         """An episode event as a JSON ``std_msgs/String`` (an ``EpisodeEvent``, a dict or JSON text)."""
         if isinstance(event, EpisodeEvent):
@@ -606,8 +610,114 @@ class Recorder:
     ) -> None:
         self._write(self.messages.grounding(t, result, frame_stamp_s))
 
+    def write_z_t(self, t: float, z_t: Sequence[float]) -> None:
+        self._write(self.messages.z_t(t, z_t))
+
     def write_event(self, t: float, event: EpisodeEvent | dict | str) -> None:
         self._write(self.messages.event(t, event))
 
     def write_scene(self, t: float, scene: SceneOutline | Any) -> None:
         self._write(self.messages.scene(t, scene))
+
+
+# --------------------------------------------------------------------------- an env episode
+#: Moving traffic: the scene markers are re-sent every this many steps.
+SCENE_EVERY = 10
+
+
+class EnvRecorder:
+    """Records a ``HarbourEnv`` episode driven by ``sim_service.rollout`` (the demo's ``--record``).
+
+    Hooks: ``reset(obs, info)`` as ``on_reset``, ``step(step, frame, result)`` after every step with the
+    step's camera frame and the grounding source's latest result, ``done(summary)`` at the end. The
+    command of a step is logged at the time it was given (the previous step's time).
+    """
+
+    def __init__(self, path: str | Path, env: Any, vehicle: str = DEFAULT_VEHICLE) -> None:
+        self.recorder = Recorder(path, vehicle=vehicle)
+        self.env = env
+        self.vehicle = vehicle
+        self._t = 0.0
+        self._moving = False
+        self._description: str | None = None
+
+    def __enter__(self) -> EnvRecorder:
+        self.recorder.open()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.recorder.__exit__(exc_type, exc, tb)
+
+    def _state(self, index: int) -> VehicleState:
+        env = self.env.unwrapped
+        s = env.dynamics.state
+        return VehicleState(
+            vehicle=self.vehicle,
+            seq=index,
+            stamp_s=s.time_s,
+            east_m=s.east_m,
+            north_m=s.north_m,
+            heading_rad=s.heading_rad,
+            surge_mps=s.surge_mps,
+            sway_mps=s.sway_mps,
+            yaw_rate_rps=s.yaw_rate_rps,
+            o_env=[float(v) for v in env.o_env()],
+            episode_step=index,
+        )
+
+    def reset(self, obs: Any, info: dict) -> None:
+        scene = self.env.unwrapped.scene
+        self._t = float(info.get("sim_time_s", 0.0))
+        self._moving = any(getattr(obj, "moving", False) for obj in scene.objects)
+        self._description = getattr(self.env.unwrapped, "description", None)
+        self.recorder.write_scene(self._t, scene)
+        event = EpisodeEvent(
+            vehicle=self.vehicle,
+            event="reset",
+            task=scene.task,
+            layout=scene.layout,
+            seed=scene.seed,
+            description=self._description,
+            info={"target_id": scene.target_id, "distractors": scene.distractors},
+        )
+        self.recorder.write_event(self._t, event)
+        self.recorder.write_state(self._t, self._state(0))
+
+    def step(self, step: Any, frame: np.ndarray, result: GroundingResult | None) -> None:
+        info = step.info
+        t = float(info["sim_time_s"])
+        delta, v_cmd = (
+            max(-1.0, min(1.0, float(v))) for v in np.asarray(step.action, dtype=float).ravel()[:2]
+        )
+        command = Command(vehicle=self.vehicle, seq=step.index - 1, delta=delta, v_cmd=v_cmd)
+        self.recorder.write_command(self._t, command)
+        self.recorder.write_frame(t, frame)
+        self.recorder.write_state(t, self._state(step.index))
+        if info.get("refreshed") and result is not None:
+            self.recorder.write_grounding(t, result)
+        else:
+            self.recorder.write_z_t(t, info["z_t"])
+        if self._moving and step.index % SCENE_EVERY == 0:
+            self.recorder.write_scene(t, self.env.unwrapped.scene)
+        self._t = t
+
+    def done(self, summary: Any) -> None:
+        scene = self.env.unwrapped.scene
+        event = EpisodeEvent(
+            vehicle=self.vehicle,
+            event="done",
+            task=scene.task,
+            layout=scene.layout,
+            seed=scene.seed,
+            description=self._description,
+            step=summary.steps,
+            outcome=summary.outcome,
+            info={
+                "path_length_m": summary.path_length_m,
+                "shortest_path_m": summary.shortest_path_m,
+                "path_efficiency": summary.path_efficiency,
+                "wrong_target_id": summary.wrong_target_id,
+                "collision_id": summary.collision_id,
+            },
+        )
+        self.recorder.write_event(self._t, event)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from pathlib import Path
 
@@ -231,3 +232,55 @@ def test_scene_outline_of_a_simulator_scene() -> None:
     assert len(outline.objects) == len(scene.objects) and len(outline.structures) == len(scene.structures)
     assert outline.target_id == scene.target_id and outline.target_standoff
     assert all(0.0 <= c <= 1.0 for obj in outline.objects for c in obj.colour)
+
+
+@pytest.mark.slow
+def test_demo_record_writes_a_recording_mcap_ros2_support_decodes(tmp_path) -> None:
+    """The issue's done-when: ``sgnav demo --task 1 --seed 3 --record run.mcap``."""
+    import subprocess
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from tests.conftest import SGNAV_EXE
+
+    path = tmp_path / "run.mcap"
+    command = [
+        SGNAV_EXE,
+        "demo",
+        "--task",
+        "1",
+        "--seed",
+        "3",
+        "--out",
+        str(tmp_path / "demo"),
+        "--video",
+        "gif",
+    ]
+    done = subprocess.run([*command, "--record", str(path)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    episode = json.loads((tmp_path / "demo" / "episode.json").read_text())
+    decoded: dict[str, list] = {}
+    with path.open("rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, channel, _, message in reader.iter_decoded_messages():
+            decoded.setdefault(channel.topic, []).append(message)
+    camera, commands = decoded[topic(VEHICLE, "camera")], decoded[topic(VEHICLE, "cmd_vel")]
+    odometry, detections = decoded[topic(VEHICLE, "odom")], decoded[topic(VEHICLE, "detections")]
+    assert len(camera) == len(commands) == episode["steps"] and len(odometry) == episode["steps"] + 1
+    image = cv2.imdecode(np.frombuffer(bytes(camera[0].data), np.uint8), cv2.IMREAD_COLOR)
+    assert image.shape == (480, 640, 3)
+    scale = ros2.DEFAULT_TWIST_SCALE
+    for twist, step in zip(commands, episode["log"], strict=True):
+        delta, v_cmd = (max(-1.0, min(1.0, v)) for v in step["action"])
+        assert twist.angular.z == pytest.approx(delta * scale.max_yaw_rate_rps)
+        assert twist.linear.x == pytest.approx(
+            v_cmd * (scale.max_speed_mps if v_cmd >= 0 else scale.max_reverse_speed_mps)
+        )
+    final = odometry[-1].pose.pose.position
+    assert (final.x, final.y) == pytest.approx(tuple(episode["log"][-1]["pose"][:2]))
+    grounded = [d for d in detections if d.detections and d.detections[0].id == "target"]
+    assert grounded and "magenta" in grounded[0].detections[0].results[0].hypothesis.class_id
+    assert len(decoded[topic(VEHICLE, "z_t")]) == episode["steps"]
+    events = [json.loads(m.data) for m in decoded[topic(VEHICLE, "episode")]]
+    assert [e["event"] for e in events] == ["reset", "done"] and events[1]["outcome"] == episode["outcome"]

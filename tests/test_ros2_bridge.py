@@ -1,0 +1,260 @@
+"""``--ros2``: ROS 2 messages on the zenoh-bridge-ros2dds keys beside the project's keys, over real Zenoh
+peers on loopback. The ROS 2 side is played by a plain session publishing and reading CDR (checked
+with a fresh rosbags typestore), as a vehicle behind zenoh-bridge-ros2dds would."""
+
+from __future__ import annotations
+
+import queue
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from grounding_service.config import GroundingConfig
+from grounding_service.pipeline import Grounder
+from grounding_service.server.settings import StreamConfig
+from grounding_service.stream import GroundingStream
+from services import ros2
+from services.bus import BusConfig, open_session
+from services.contract import (
+    Command,
+    EpisodeEvent,
+    FrameHeader,
+    VehicleState,
+    camera_key,
+    command_key,
+    decode_frame,
+    decode_message,
+    encode_frame,
+    encode_message,
+    episode_key,
+    sim_liveliness_key,
+    state_key,
+)
+from services.ros2_bridge import Ros2Bridge, Ros2BridgeConfig
+from tests.conftest import free_port
+from tests.test_server_support import harbour_frame, synth_backend
+
+zenoh = pytest.importorskip("zenoh")
+WAIT_S = 20.0
+DESCRIPTION = "the yellow patrol boat"
+
+
+def _store():
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types: dict = {}
+    for name, text in ros2.EXTRA_MSG_DEFINITIONS.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    return store
+
+
+class Inbox:
+    """Collects (key, payload) of one key expression."""
+
+    def __init__(self, session, key: str) -> None:
+        self.items: queue.Queue[tuple[str, bytes]] = queue.Queue()
+        self.subscriber = session.declare_subscriber(
+            key, lambda s: self.items.put((str(s.key_expr), s.payload.to_bytes()))
+        )
+
+    def until(self, send: Callable[[], None], what: str, timeout_s: float = WAIT_S) -> tuple[str, bytes]:
+        """Call ``send`` (a put on the other side) until something arrives here."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            send()
+            try:
+                return self.items.get(timeout=0.2)
+            except queue.Empty:
+                continue
+        raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def _endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+def _state(seq: int) -> VehicleState:
+    return VehicleState(
+        vehicle="asv0",
+        seq=seq,
+        stamp_s=0.1 * seq,
+        east_m=3.0,
+        north_m=4.0,
+        heading_rad=0.25,
+        surge_mps=1.2,
+        sway_mps=0.0,
+        yaw_rate_rps=0.05,
+        o_env=[0.0] * 20,
+        episode_step=seq,
+    )
+
+
+@pytest.fixture(scope="module")
+def grounder():
+    built = Grounder(GroundingConfig(), backend=synth_backend())
+    built.warmup()
+    return built
+
+
+def test_ros2_vehicle_sends_cdr_images_and_gets_detections_and_z_t(grounder) -> None:
+    """The done-when round trip: CDR Image and String description in, Detection2DArray and z_t out."""
+    endpoint = _endpoint()
+    stream_config = StreamConfig(bus=BusConfig(listen=[endpoint]), instance="ros2test")
+    bridge_config = Ros2BridgeConfig(
+        bus=BusConfig(connect=[endpoint]),
+        grounding_out=True,
+        camera_in=True,
+        description_in=True,
+        yield_to=["sim", "control"],
+    )
+    store = _store()
+    with (
+        GroundingStream(stream_config, grounder) as stream,
+        Ros2Bridge(bridge_config) as bridge,
+        open_session(BusConfig(connect=[endpoint])) as vehicle,
+    ):
+        detections = Inbox(vehicle, ros2.ros2_key("boat7", ros2.DETECTIONS))
+        z_ts = Inbox(vehicle, ros2.ros2_key("boat7", ros2.Z_T))
+        camera = vehicle.declare_publisher(
+            ros2.ros2_key("boat7", ros2.CAMERA), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        description = store.types["std_msgs/msg/String"](data=DESCRIPTION)
+        description_cdr = bytes(store.serialize_cdr(description, "std_msgs/msg/String"))
+        sent = {"n": 0}
+
+        def send() -> None:
+            n = sent["n"] = sent["n"] + 1
+            vehicle.put(ros2.ros2_key("boat7", ros2.DESCRIPTION), description_cdr)
+            header = FrameHeader(
+                vehicle="boat7", seq=0, stamp_s=100.0 + n, width=640, height=480, frame_id="cam"
+            )
+            camera.put(ros2.encode_image(header, harbour_frame(seed=n)))
+
+        key, payload = detections.until(send, "a Detection2DArray for the ROS 2 vehicle's image")
+        _, z_payload = z_ts.items.get(timeout=WAIT_S)
+    assert key == "boat7/grounding/detections"
+    array = store.deserialize_cdr(payload, "vision_msgs/msg/Detection2DArray")
+    assert array.header.frame_id == "cam" and array.header.stamp.sec > 100
+    target = array.detections[0]
+    assert target.id == "target" and "patrol boat" in target.results[0].hypothesis.class_id
+    assert target.bbox.size_x > 0 and target.bbox.size_y > 0
+    z = store.deserialize_cdr(z_payload, "std_msgs/msg/Float32MultiArray")
+    assert z.layout.dim[0].label == "chi,x,y,w,h,rho,q,eta" and z.data[0] == 1.0
+    assert stream.stats.frames_grounded >= 1 and bridge.stats.get("ros_image", 0) >= 1
+
+
+def test_inbound_translation_yields_to_a_native_simulator() -> None:
+    """A vehicle whose simulator is on the bus is not translated back in (no loop, no duplicate frames)."""
+    endpoint = _endpoint()
+    config = Ros2BridgeConfig(bus=BusConfig(connect=[endpoint]), camera_in=True, description_in=True)
+    with open_session(BusConfig(listen=[endpoint])) as session:
+        token = session.liveliness().declare_token(sim_liveliness_key("asv0"))  # held: dropped, it undeclares
+        frames = Inbox(session, camera_key("boat7"))
+        natives = Inbox(session, camera_key("asv0"))
+        with Ros2Bridge(config) as bridge:
+            header = FrameHeader(vehicle="asv0", seq=0, stamp_s=1.0, width=8, height=6)
+            image = np.zeros((6, 8, 3), np.uint8)
+            native = ros2.encode_image(header, image)
+            foreign = ros2.encode_image(header.model_copy(update={"vehicle": "boat7"}), image)
+
+            def send() -> None:
+                session.put(ros2.ros2_key("asv0", ros2.CAMERA), native)
+                session.put(ros2.ros2_key("boat7", ros2.CAMERA), foreign)
+
+            key, payload = frames.until(send, "the foreign vehicle's frame")
+            deadline = time.monotonic() + WAIT_S
+            while bridge.stats.get("yielded", 0) == 0 and time.monotonic() < deadline:
+                send()
+                time.sleep(0.05)
+        token.undeclare()
+    assert key == "sgnav/boat7/camera/image_raw"
+    header_back, image_back = decode_frame(payload)
+    assert header_back.vehicle == "boat7" and image_back.shape == (6, 8, 3)
+    assert bridge.stats["yielded"] >= 1 and natives.items.empty()
+
+
+def test_simulator_role_mirrors_sensors_and_takes_twist() -> None:
+    endpoint = _endpoint()
+    config = Ros2BridgeConfig(bus=BusConfig(connect=[endpoint]), vehicle="asv0", sim_out=True)
+    store = _store()
+    with open_session(BusConfig(listen=[endpoint])) as session, Ros2Bridge(config):
+        images = Inbox(session, ros2.ros2_key("asv0", ros2.CAMERA))
+        compressed = Inbox(session, ros2.ros2_key("asv0", ros2.CAMERA_COMPRESSED))
+        odometry = Inbox(session, ros2.ros2_key("asv0", ros2.ODOM))
+        episodes = Inbox(session, ros2.ros2_key("asv0", ros2.EPISODE))
+        commands = Inbox(session, command_key("asv0"))
+        image = np.arange(6 * 8 * 3, dtype=np.uint8).reshape(6, 8, 3)
+        header = FrameHeader(vehicle="asv0", seq=5, stamp_s=0.5, width=8, height=6)
+        _, raw = images.until(
+            lambda: session.put(camera_key("asv0"), encode_frame(header, image)), "an Image"
+        )
+        jpeg = header.model_copy(update={"encoding": "jpeg"})
+        _, cmp = compressed.until(
+            lambda: session.put(camera_key("asv0"), encode_frame(jpeg, image)), "a CompressedImage"
+        )
+        _, odom = odometry.until(
+            lambda: session.put(state_key("asv0"), encode_message(_state(42))), "Odometry"
+        )
+        event = EpisodeEvent(vehicle="asv0", event="reset", task=1, layout="A", seed=3)
+        _, episode = episodes.until(
+            lambda: session.put(episode_key("asv0"), encode_message(event)), "episode"
+        )
+        twist = store.types["geometry_msgs/msg/Twist"](
+            linear=store.types["geometry_msgs/msg/Vector3"](x=1.25, y=0.0, z=0.0),
+            angular=store.types["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=-0.1),
+        )
+        twist_cdr = bytes(store.serialize_cdr(twist, "geometry_msgs/msg/Twist"))
+        _, command_payload = commands.until(
+            lambda: session.put(ros2.ros2_key("asv0", ros2.CMD_VEL), twist_cdr), "a Command from the Twist"
+        )
+    decoded = store.deserialize_cdr(raw, "sensor_msgs/msg/Image")
+    np.testing.assert_array_equal(np.asarray(decoded.data).reshape(6, 8, 3), image)
+    assert store.deserialize_cdr(cmp, "sensor_msgs/msg/CompressedImage").format == "jpeg"
+    assert store.deserialize_cdr(odom, "nav_msgs/msg/Odometry").pose.pose.position.y == 4.0
+    assert ros2.decode_episode(episode) == event
+    command = decode_message(Command, command_payload)
+    assert command.seq == 42 and command.source == "ros2"  # answers the latest state (lockstep)
+    assert command.v_cmd == pytest.approx(1.25 / ros2.DEFAULT_TWIST_SCALE.max_speed_mps)
+    assert command.delta == pytest.approx(-0.1 / ros2.DEFAULT_TWIST_SCALE.max_yaw_rate_rps)
+
+
+def test_control_role_reads_odometry_and_sends_twist() -> None:
+    endpoint = _endpoint()
+    seen: list[Command | None] = []
+
+    def o_env(state: VehicleState, last: Command | None) -> list[float]:
+        seen.append(last)
+        return [state.surge_mps, 0.5]
+
+    config = Ros2BridgeConfig(
+        bus=BusConfig(connect=[endpoint]), vehicle="boat7", odometry_in=True, command_out=True, camera_in=True
+    )
+    with open_session(BusConfig(listen=[endpoint])) as session, Ros2Bridge(config, o_env=o_env):
+        states = Inbox(session, state_key("boat7"))
+        twists = Inbox(session, ros2.ros2_key("boat7", ros2.CMD_VEL))
+        odom = ros2.encode_odometry(_state(0).model_copy(update={"vehicle": "boat7"}))
+        _, state_payload = states.until(
+            lambda: session.put(ros2.ros2_key("boat7", ros2.ODOM), odom), "a state"
+        )
+        command = Command(vehicle="boat7", seq=0, delta=0.5, v_cmd=0.4)
+        _, twist_payload = twists.until(
+            lambda: session.put(command_key("boat7"), encode_message(command)), "Twist"
+        )
+    state = decode_message(VehicleState, state_payload)
+    assert (state.vehicle, state.east_m, state.north_m, state.o_env) == ("boat7", 3.0, 4.0, [1.2, 0.5])
+    twist = _store().deserialize_cdr(twist_payload, "geometry_msgs/msg/Twist")
+    assert twist.linear.x == pytest.approx(0.4 * ros2.DEFAULT_TWIST_SCALE.max_speed_mps)
+    assert twist.angular.z == pytest.approx(0.5 * ros2.DEFAULT_TWIST_SCALE.max_yaw_rate_rps)
+
+
+def test_bridge_config_is_checked() -> None:
+    from services.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="one vehicle"):
+        Ros2Bridge(Ros2BridgeConfig(sim_out=True))
+    with pytest.raises(ConfigError, match="o_env"):
+        Ros2Bridge(Ros2BridgeConfig(vehicle="asv0", odometry_in=True))
