@@ -19,6 +19,7 @@ import yaml  # noqa: E402
 
 from grounding_service import Grounder, GroundingConfig  # noqa: E402
 from grounding_service.backends.hf_config import HFBackendConfig  # noqa: E402
+from services.target_state import TargetState  # noqa: E402
 from sgnav.cli import main  # noqa: E402
 from tests.hf_tiny import build_tiny_clip, build_tiny_grounding_dino  # noqa: E402
 
@@ -76,11 +77,11 @@ def test_verification_and_filtering_switches_reach_the_hf_backend(
     result = Grounder(accept_all).ground(frame, DESCRIPTION)
     assert result.target is not None
     assert list(result.target.box) in [list(c.box) for c in result.candidates]
-    assert result.z_t[0] == 1.0
+    assert TargetState.from_vector(result.z_t).is_fresh
     # Nothing verifies above +1: no target, and z_t is the null state.
     reject_all = _config(hf_settings, filtering=False, thresholds={"tau_s": 1.0})
     rejected = Grounder(reject_all).ground(frame, DESCRIPTION)
-    assert rejected.target is None and rejected.z_t[0] == 0.0
+    assert rejected.target is None and TargetState.from_vector(rejected.z_t) == TargetState.null()
 
 
 def test_sgnav_ground_cli_with_the_hf_backend(

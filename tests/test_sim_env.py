@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -12,6 +13,7 @@ import pytest
 import sim_service
 from services.contract import NULL_TARGET_STATE, Z_DIM
 from services.errors import ConfigError, InputError
+from services.target_state import TargetState
 from sim_service.env import EnvConfig, HarbourEnv
 from sim_service.sensors import O_ENV_DIM
 
@@ -23,20 +25,20 @@ class RecordingSource:
         self.privileged = privileged
         self.frame_size = frame_size
         self.calls: list[tuple[str, object]] = []
-        self.z = np.array([1.0, 0.5, 0.5, 0.1, 0.1, 0.01, 0.9, 0.0], dtype=np.float32)
+        self.state = TargetState(chi=1.0, x=0.5, y=0.5, w=0.1, h=0.1, rho=0.01, q=0.9, eta=0.0)
 
     def reset(self, description: str, seed: int) -> None:
         self.calls.append(("reset", (description, seed)))
 
     def refresh(self, frame, truth):  # noqa: ANN001 - protocol signature
         self.calls.append(("refresh", (None if frame is None else frame.shape, truth)))
-        self.z[7] = 0.0
-        return self.z.copy()
+        self.state = dataclasses.replace(self.state, eta=0.0)
+        return self.state.to_vector()
 
     def tick(self):  # noqa: ANN201
         self.calls.append(("tick", None))
-        self.z[7] = min(1.0, self.z[7] + 0.1)
-        return self.z.copy()
+        self.state = dataclasses.replace(self.state, eta=min(1.0, self.state.eta + 0.1))
+        return self.state.to_vector()
 
 
 def steer_to(env: HarbourEnv, object_id: str, max_steps: int = 600) -> dict:
@@ -226,7 +228,7 @@ def test_refresh_cadence_and_truth_only_when_privileged(privileged: bool) -> Non
     env = HarbourEnv(EnvConfig(refresh_interval=5, truth_in_info=False), target_source=source)
     obs, info = env.reset(seed=9, options={"task": 2})
     assert source.calls[0] == ("reset", (env.scene.descriptions["seen"], 9))
-    assert info["refreshed"] and obs[O_ENV_DIM] == 1.0
+    assert info["refreshed"] and TargetState.from_vector(obs[O_ENV_DIM:]).is_fresh
     for _ in range(12):
         obs, _, _, _, info = env.step(np.array([0.0, 0.5], np.float32))
         assert info["z_t"] == pytest.approx(obs[O_ENV_DIM:].tolist())
