@@ -32,6 +32,7 @@ def build_server_config(
     connect: str | None = None,
     instance: str | None = None,
     log_level: str | None = None,
+    public_docs: bool | None = None,
 ) -> Any:
     """A validated ``ServerConfig``: the file's values (or defaults) with the given flags on top.
 
@@ -42,7 +43,14 @@ def build_server_config(
     from services.config import validate
 
     data = load_server_config(config_file).model_dump()
-    overrides = {"host": host, "port": port, "workers": workers, "zenoh": zenoh, "log_level": log_level}
+    overrides = {
+        "host": host,
+        "port": port,
+        "workers": workers,
+        "zenoh": zenoh,
+        "log_level": log_level,
+        "public_docs": public_docs,
+    }
     data.update({key: value for key, value in overrides.items() if value is not None})
     if backend is not None:
         data["grounding"]["backend"] = backend
@@ -109,6 +117,13 @@ def register(app: typer.Typer) -> None:
             str | None, typer.Option(help="Liveliness instance name [default: grounding0]")
         ] = None,
         log_level: Annotated[str | None, typer.Option(help="critical|error|warning|info|debug")] = None,
+        public_docs: Annotated[
+            bool | None,
+            typer.Option(
+                "--public-docs/--private-docs",
+                help="/docs, /redoc, /openapi.json without the token (default) or behind it",
+            ),
+        ] = None,
     ) -> None:
         """Serve POST /ground (frame + description -> box and z_t), /readyz, /metrics; OpenAPI at /docs."""
         from grounding_service.server.runner import run_server
@@ -127,5 +142,6 @@ def register(app: typer.Typer) -> None:
             connect,
             instance,
             log_level,
+            public_docs,
         )
         run_server(server_config)

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from grounding_service.pipeline import Grounder
-from grounding_service.server.runner import config_json, run_server
+from grounding_service.server.runner import config_json, run_server, uvicorn_settings
 from grounding_service.server.settings import ServerConfig
 from grounding_service.server_cli import TOKEN_ENV, build_server_config, resolve_token
 from grounding_service.stream_cli import build_stream_config
@@ -140,3 +140,13 @@ def test_a_bus_endpoint_in_use_stops_the_server_with_the_reason():
         config = build_server_config(port=0, listen=endpoint, log_level="critical")
         with pytest.raises(ServiceUnavailableError, match="failed to load"):
             run_server(config, grounder_factory=lambda cfg: Grounder(cfg, SynthBackend()))
+
+
+def test_private_docs_flag_and_http_limits_from_a_config_file(tmp_path):
+    assert build_server_config().public_docs and not build_server_config(public_docs=False).public_docs
+    path = tmp_path / "server.yaml"
+    path.write_text("http:\n  header_timeout_s: 3\n  max_connections: 32\n")
+    config = build_server_config(path)
+    assert config.http.header_timeout_s == 3 and config.http.max_connections == 32
+    settings = uvicorn_settings(config)
+    assert settings["limit_concurrency"] == 32 and settings["http"].keywords["header_timeout_s"] == 3

@@ -18,6 +18,7 @@ import uvicorn
 from grounding_service.config import GroundingConfig
 from grounding_service.pipeline import Grounder
 from grounding_service.server.app import create_app
+from grounding_service.server.runner import uvicorn_settings
 from grounding_service.server.service import GroundingService
 from grounding_service.server.settings import ServerConfig
 from tests.conftest import free_port
@@ -113,7 +114,14 @@ def serve(
 
     app = create_app(config, grounder_factory=factory)
     server = SignallingServer(
-        uvicorn.Config(app, host="127.0.0.1", port=config.port, log_level="warning", lifespan="on")
+        uvicorn.Config(
+            app,
+            host="127.0.0.1",
+            port=config.port,
+            log_level="warning",
+            lifespan="on",
+            **uvicorn_settings(config),  # the connection limits and deadlines `sgnav serve` runs with
+        )
     )
     thread = threading.Thread(target=server.run, name="uvicorn-test", daemon=True)
     thread.start()

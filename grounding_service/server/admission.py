@@ -8,6 +8,8 @@ without bound.
 
 from __future__ import annotations
 
+import threading
+import time
 from collections.abc import Callable
 from typing import TypeVar
 
@@ -29,6 +31,9 @@ class Admission:
         # Touched only from the event loop thread, so a plain int is enough.
         self._admitted = 0
         self.rejected = 0
+        self._started: dict[int, float] = {}  # model calls running now: id -> monotonic start
+        self._started_lock = threading.Lock()
+        self._next_call = 0
 
     @property
     def capacity(self) -> int:
@@ -58,7 +63,25 @@ class Admission:
                 self.config.retry_after_s,
             )
         self._admitted += 1
+        self._next_call += 1
         try:
-            return await anyio.to_thread.run_sync(function, *args, limiter=self.limiter)
+            return await anyio.to_thread.run_sync(
+                self._timed, self._next_call, function, args, limiter=self.limiter
+            )
         finally:
             self._admitted -= 1
+
+    def _timed(self, call: int, function: Callable[..., T], args: tuple[object, ...]) -> T:
+        with self._started_lock:
+            self._started[call] = time.monotonic()
+        try:
+            return function(*args)
+        finally:
+            with self._started_lock:
+                self._started.pop(call, None)
+
+    def longest_running_s(self) -> float:
+        """Seconds the longest-running model call has been running (0 when none runs)."""
+        with self._started_lock:
+            oldest = min(self._started.values(), default=None)
+        return 0.0 if oldest is None else time.monotonic() - oldest

@@ -8,7 +8,7 @@ from collections.abc import AsyncIterator, Callable
 
 from fastapi import FastAPI
 
-from grounding_service.server.auth import PUBLIC_PATHS
+from grounding_service.server.auth import public_paths
 from grounding_service.server.errors import install_error_handlers
 from grounding_service.server.metrics import ServiceMiddleware
 from grounding_service.server.routes import ground, health, sessions
@@ -63,17 +63,23 @@ def create_app(
     app.state.service = service
     install_error_handlers(app)
     token = config.token.get_secret_value() if config.token is not None else None
+    public = public_paths(config.public_docs)
     app.add_middleware(
-        ServiceMiddleware, metrics=service.metrics, max_body_bytes=config.limits.max_body_bytes, token=token
+        ServiceMiddleware,
+        metrics=service.metrics,
+        max_body_bytes=config.limits.max_body_bytes,
+        token=token,
+        body_timeout_s=config.http.body_timeout_s,
+        public_paths=public,
     )
     app.include_router(ground.router)
     app.include_router(sessions.router)
     app.include_router(health.router)
-    _declare_bearer(app)
+    _declare_bearer(app, public)
     return app
 
 
-def _declare_bearer(app: FastAPI) -> None:
+def _declare_bearer(app: FastAPI, public: frozenset[str]) -> None:
     """Describe the optional bearer token in OpenAPI (the middleware enforces it before reading bodies)."""
     from fastapi.openapi.utils import get_openapi
 
@@ -86,7 +92,7 @@ def _declare_bearer(app: FastAPI) -> None:
                 "bearer": {"type": "http", "scheme": "bearer"}
             }
             for path, operations in schema.get("paths", {}).items():
-                if path not in PUBLIC_PATHS:
+                if path not in public:
                     for operation in operations.values():
                         operation["security"] = [
                             {"bearer": []},

@@ -4,8 +4,17 @@ from __future__ import annotations
 
 import hmac
 
-#: Paths answered without a token: probes and the API description.
-PUBLIC_PATHS = frozenset({"/healthz", "/readyz", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json"})
+#: Probes: always answered without a token (a health check has none).
+PROBE_PATHS = frozenset({"/healthz", "/readyz"})
+#: The API description: public unless the server is started with ``public_docs: false``.
+DOCS_PATHS = frozenset({"/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json"})
+#: Paths answered without a token by default: probes and the API description.
+PUBLIC_PATHS = PROBE_PATHS | DOCS_PATHS
+
+
+def public_paths(public_docs: bool) -> frozenset[str]:
+    """Paths a server answers without its token."""
+    return PUBLIC_PATHS if public_docs else PROBE_PATHS
 
 
 def bearer_problem(authorization: str | None, token: str) -> str | None:

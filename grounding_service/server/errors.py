@@ -13,6 +13,8 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
+from starlette.responses import Response
 
 from services.errors import (
     ConfigError,
@@ -50,6 +52,18 @@ class PayloadTooLargeError(RequestInputError):
 class UnsupportedMediaTypeError(RequestInputError):
     status_code = 415
     code = "unsupported_media_type"
+
+
+class RequestTimeoutError(RequestInputError):
+    """The client did not send its request body within the body-read deadline."""
+
+    status_code = 408
+    code = "request_timeout"
+
+
+#: Status recorded for a request whose client went away before it was read (nginx's convention; the
+#: client never sees it).
+CLIENT_CLOSED_REQUEST = 499
 
 
 class UnauthorizedError(SGNavError):
@@ -118,6 +132,8 @@ async def _sgnav_error(request: Request, error: Exception) -> JSONResponse:
         headers["Retry-After"] = str(getattr(error, "retry_after_s", 1))
     if status == 401:
         headers["WWW-Authenticate"] = "Bearer"
+    if status in (408, 413):
+        headers["Connection"] = "close"  # the rest of the body is never read: the connection cannot be reused
     if isinstance(error, ServiceUnavailableError):
         # Loading, overload and missing models are answered states a client retries through, counted
         # in the metrics: logging each at error level floods the log exactly when the server is busiest.
@@ -148,6 +164,12 @@ async def _http_error(request: Request, error: Exception) -> JSONResponse:
     return JSONResponse(error_body(code, message), error.status_code, headers=getattr(error, "headers", None))
 
 
+async def _client_disconnect(request: Request, error: Exception) -> Response:
+    """A client that goes away mid-body is recorded as such (499 in the metrics), one line at debug."""
+    log.debug("%s %s: the client disconnected before its request was read", request.method, request.url.path)
+    return Response(status_code=CLIENT_CLOSED_REQUEST)
+
+
 async def _unexpected(request: Request, error: Exception) -> JSONResponse:
     log.exception("unexpected error in %s %s", request.method, request.url.path)
     return JSONResponse(error_body("internal_error", f"internal error: {type(error).__name__}"), 500)
@@ -158,4 +180,5 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(SGNavError, _sgnav_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(ClientDisconnect, _client_disconnect)
     app.add_exception_handler(Exception, _unexpected)

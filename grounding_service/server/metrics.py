@@ -8,6 +8,7 @@ reports the sum over all of them.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import os
@@ -19,7 +20,7 @@ from typing import Any
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, multiprocess
 
 from grounding_service.server.auth import PUBLIC_PATHS, bearer_problem
-from grounding_service.server.errors import PayloadTooLargeError, error_body
+from grounding_service.server.errors import PayloadTooLargeError, RequestTimeoutError, error_body
 
 Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
@@ -154,19 +155,30 @@ def _route_of(scope: Scope) -> str:
 
 
 class ServiceMiddleware:
-    """Pure ASGI middleware: request counts and latency by route, the bearer token, a body-size limit.
+    """Pure ASGI middleware: request counts and latency by route, the bearer token, body size and deadline.
 
-    Both checks answer before the body is read. Without the token (when one is configured) every
-    path but the probes and the API description gets 401. A declared ``Content-Length`` over the
-    limit gets 413; a chunked body is counted as it streams and stopped with
-    :class:`PayloadTooLargeError` (also 413).
+    The token and a declared size are checked before the body is read. Without the token (when one is
+    configured) every path but ``public_paths`` gets 401. A declared ``Content-Length`` over the limit gets
+    413; a chunked body is counted as it streams and stopped with :class:`PayloadTooLargeError` (also
+    413). A body still incomplete ``body_timeout_s`` after the app began reading it is answered 408
+    (:class:`RequestTimeoutError`), so a slow client cannot hold a request open.
     """
 
-    def __init__(self, app: ASGIApp, metrics: Metrics, max_body_bytes: int, token: str | None = None) -> None:
+    def __init__(
+        self,
+        app: ASGIApp,
+        metrics: Metrics,
+        max_body_bytes: int,
+        token: str | None = None,
+        body_timeout_s: float | None = None,
+        public_paths: frozenset[str] = PUBLIC_PATHS,
+    ) -> None:
         self.app = app
         self.metrics = metrics
         self.max_body_bytes = max_body_bytes
         self.token = token
+        self.body_timeout_s = body_timeout_s
+        self.public_paths = public_paths
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -182,7 +194,7 @@ class ServiceMiddleware:
 
         self.metrics.inflight.inc()
         try:
-            if self.token is not None and scope["path"] not in PUBLIC_PATHS:
+            if self.token is not None and scope["path"] not in self.public_paths:
                 problem = bearer_problem(_header(scope, b"authorization"), self.token)
                 if problem is not None:
                     await _reject(
@@ -192,7 +204,7 @@ class ServiceMiddleware:
             declared = _content_length(scope)
             if declared is not None and declared > self.max_body_bytes:
                 message = f"request body is {declared} bytes; the limit is {self.max_body_bytes} bytes"
-                await _reject(send_recording, 413, "payload_too_large", message)
+                await _reject(send_recording, 413, "payload_too_large", message, [(b"connection", b"close")])
                 return
             await self.app(scope, self._bounded(receive), send_recording)
         finally:
@@ -204,14 +216,30 @@ class ServiceMiddleware:
     def _bounded(self, receive: Receive) -> Receive:
         seen = 0
         limit = self.max_body_bytes
+        timeout = self.body_timeout_s
+        deadline: float | None = None
+        complete = False
 
         async def receive_bounded() -> Message:
-            nonlocal seen
-            message = await receive()
+            nonlocal seen, deadline, complete
+            if complete or timeout is None:  # after the body only a disconnect can come: no deadline
+                message = await receive()
+            else:
+                loop = asyncio.get_running_loop()
+                deadline = loop.time() + timeout if deadline is None else deadline
+                try:
+                    async with asyncio.timeout_at(deadline):  # no extra task, unlike wait_for
+                        message = await receive()
+                except TimeoutError:
+                    raise RequestTimeoutError(
+                        f"the request body did not arrive within {timeout:g} s ({seen} bytes received): "
+                        "send it at once"
+                    ) from None
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > limit:
                     raise PayloadTooLargeError(f"request body exceeds {limit} bytes: send a smaller image")
+                complete = not message.get("more_body", False)
             return message
 
         return receive_bounded

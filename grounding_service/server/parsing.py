@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from typing import Any, get_args
 
@@ -61,21 +60,51 @@ def _first_error(error: ValidationError) -> RequestInputError:
     return RequestInputError(f"field '{field}': {first['msg']}", field)
 
 
+#: What the JSON parser's own messages mean, in words a client can act on (pydantic-core's parser
+#: refuses nesting deeper than about 200 levels and integers longer than 4300 digits).
+_JSON_PROBLEMS = (
+    ("recursion limit", "it is nested too deeply (the limit is about 200 levels)"),
+    ("number out of range", "a number is too long (the limit is 4300 digits)"),
+    ("hex escape", "a \\u escape is a lone surrogate or incomplete (invalid Unicode)"),
+    ("unicode", "it is not valid UTF-8 or has an invalid Unicode escape"),
+    ("control character", "a string holds a raw control character"),
+)
+
+
+def _json_problem(message: str) -> str:
+    """The parser's message, explained: ``Invalid JSON: <what> at line L column C``."""
+    detail = message.removeprefix("Invalid JSON: ")
+    lowered = detail.lower()
+    for needle, meaning in _JSON_PROBLEMS:
+        if needle in lowered:
+            where = detail[detail.find(" at line ") :] if " at line " in detail else ""
+            return f"{meaning}{where}"
+    return detail
+
+
 async def read_json(request: Request, model: type[BaseModel]) -> Any:
-    """The JSON body validated into ``model``; 400 for bad JSON, 422 naming the bad field."""
+    """The JSON body validated into ``model``; 400 for bad JSON, 422 naming the bad field.
+
+    The body is parsed by pydantic-core straight into the model: no Python recursion (a body nested
+    100,000 deep is refused at the parser's depth limit), integers limited to 4300 digits, lone
+    surrogates and invalid UTF-8 refused, each with a 400 that says which.
+    """
     body = await request.body()
     if not body:
         raise BadRequestError("the JSON body is empty: send an object with image_b64 and description")
     try:
-        data = json.loads(body)
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise BadRequestError(f"the body is not valid JSON ({error})") from None
-    if not isinstance(data, dict):
-        raise RequestInputError(f"the JSON body must be an object, not {type(data).__name__}", "<body>")
-    try:
-        return model.model_validate(data)
+        return model.model_validate_json(body)
     except ValidationError as error:
+        first = error.errors()[0]
+        if first["type"] == "json_invalid":
+            raise BadRequestError(f"the body is not valid JSON: {_json_problem(first['msg'])}") from None
+        if first["type"] == "model_type" and not first["loc"]:
+            kind = _JSON_KIND.get(type(first.get("input")), "a value")
+            raise RequestInputError(f"the JSON body must be an object, not {kind}", "<body>") from None
         raise _first_error(error) from None
+
+
+_JSON_KIND = {list: "an array", str: "a string", int: "a number", float: "a number", bool: "a boolean"}
 
 
 async def read_form(request: Request, limits: LimitsConfig) -> FormData:

@@ -24,6 +24,22 @@ def log_config(level: str) -> dict[str, Any]:
     return config
 
 
+def uvicorn_settings(config: ServerConfig) -> dict[str, Any]:
+    """uvicorn's connection limits and deadlines for ``config.http`` (the app adds the body deadline)."""
+    from grounding_service.server.protocol import GuardedHttpToolsProtocol
+
+    http = config.http
+    return {
+        "http": functools.partial(
+            GuardedHttpToolsProtocol,
+            header_timeout_s=http.header_timeout_s,
+            max_header_bytes=http.max_header_bytes,
+        ),
+        "timeout_keep_alive": http.keep_alive_timeout_s,
+        "limit_concurrency": http.max_connections,
+    }
+
+
 def config_json(config: ServerConfig) -> str:
     """``config`` as JSON with the token in clear: handed to worker processes over a pipe, never written."""
     data = config.model_dump(mode="json")
@@ -47,6 +63,7 @@ def run_server(config: ServerConfig, grounder_factory: GrounderFactory = default
         "access_log": config.log_level == "debug",
         "lifespan": "on",
         "timeout_graceful_shutdown": 5,
+        **uvicorn_settings(config),
     }
     if config.workers > 1:
         from uvicorn.supervisors import Multiprocess

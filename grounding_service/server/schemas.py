@@ -93,9 +93,11 @@ class ErrorResponse(BaseModel):
 
 def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     text = {
-        400: "Malformed request (bad JSON or multipart, or a backend this server does not run)",
+        400: "Malformed request (bad JSON: too deep, too long a number, invalid Unicode; bad multipart; "
+        "or a backend this server does not run)",
         401: "Missing or wrong bearer token",
         404: "Unknown session",
+        408: "The request body did not arrive within the body-read deadline",
         413: "Body too large, or image over the pixel limit",
         415: "Not multipart/form-data or application/json, or the image is not PNG/JPEG",
         422: "A field is missing or invalid (the message names it)",
@@ -104,8 +106,8 @@ def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     return {code: {"model": ErrorResponse, "description": text[code]} for code in codes}
 
 
-GROUND_ERRORS = _errors(400, 401, 413, 415, 422, 503)
-SESSION_ERRORS = _errors(401, 404, 413, 415, 422)
+GROUND_ERRORS = _errors(400, 401, 408, 413, 415, 422, 503)
+SESSION_ERRORS = _errors(400, 401, 404, 408, 413, 415, 422)
 
 
 def inline_schema(model: type[BaseModel]) -> dict[str, Any]:
@@ -137,6 +139,16 @@ def ground_request_body(multipart_fields: dict[str, Any], json_model: type[BaseM
                 },
                 "application/json": {"schema": inline_schema(json_model)},
             },
+        }
+    }
+
+
+def json_request_body(json_model: type[BaseModel]) -> dict[str, Any]:
+    """OpenAPI ``requestBody`` of a JSON-only endpoint whose body the handler reads itself."""
+    return {
+        "requestBody": {
+            "required": True,
+            "content": {"application/json": {"schema": inline_schema(json_model)}},
         }
     }
 

@@ -16,7 +16,7 @@ from grounding_service.config import GroundingConfig
 from grounding_service.pipeline import Grounder
 from grounding_service.server.admission import Admission
 from grounding_service.server.errors import NotReadyError, OverloadedError, RequestInputError
-from grounding_service.server.images import decode_b64, decode_image
+from grounding_service.server.images import check_image, decode_b64, decode_image
 from grounding_service.server.metrics import Metrics
 from grounding_service.server.parsing import GroundJob
 from grounding_service.server.sessions import GroundingSessions
@@ -110,6 +110,8 @@ class GroundingService:
                 if expired:
                     log.info("expired %d idle session(s)", expired)
                 self.metrics.sessions.set(len(self.sessions))
+            if self.ready:
+                self.metrics.ready.set(0 if self.health_problem() else 1)
 
     async def close(self) -> None:
         """Stop the stream (closing its Zenoh session); idempotent."""
@@ -136,6 +138,30 @@ class GroundingService:
             )
         return self.sessions
 
+    def health_problem(self) -> tuple[str, str] | None:
+        """Why this server cannot ground now, as ``(code, message)``, or None when it can.
+
+        Beyond the backend being loaded: no model call has been running for longer than
+        ``concurrency.stuck_after_s`` (a stuck call holds its thread for good), and, with ``--zenoh``,
+        every grounding stream worker beats (the same check that withdraws the liveliness token).
+        """
+        if not self.ready:
+            return None
+        if self.admission is not None:
+            running_s = self.admission.longest_running_s()
+            if running_s > self.config.concurrency.stuck_after_s:
+                return "stuck", (
+                    f"a model call has been running for {running_s:.0f} s (limit "
+                    f"{self.config.concurrency.stuck_after_s:g} s): the backend looks stuck; restart the "
+                    "server"
+                )
+        stream = self.stream
+        if stream is not None:
+            problem = stream.health_problem()
+            if problem is not None:
+                return "stream_unhealthy", f"the Zenoh grounding stream cannot ground: {problem}"
+        return None
+
     @property
     def backend_name(self) -> str:
         return self.grounder.backend_name if self.grounder is not None else self.config.grounding.backend
@@ -156,13 +182,16 @@ class GroundingService:
 
     def _ground_jobs(self, sessions: GroundingSessions, jobs: list[GroundJob]) -> list[GroundingResult]:
         limits = self.config.limits
-        images = []
-        # Every frame is decoded before any is grounded: a bad frame refuses the batch untouched.
-        for job in jobs:
-            data = decode_b64(job.payload, job.field) if isinstance(job.payload, str) else job.payload
-            images.append(decode_image(data, limits, job.field))
+        if len(jobs) > 1:
+            # Every frame's base64 and header (format, size) first, decoding no pixel: a bad frame refuses
+            # the batch before any frame is grounded.
+            for job in jobs:
+                check_image(_job_bytes(job), limits, job.field)
         results = []
-        for index, (job, image) in enumerate(zip(jobs, images, strict=True)):
+        # Then one frame at a time, decoded, grounded and let go: a batch never holds more than one decoded
+        # frame (sixteen 4096x4096 16-bit PNGs would be 2 GB at once).
+        for index, job in enumerate(jobs):
+            image = decode_image(_job_bytes(job), limits, job.field, rgb8=True)
             try:
                 results.append(sessions.ground(image, job.description, job.session))
             except RequestInputError:
@@ -171,4 +200,10 @@ class GroundingService:
                 if len(jobs) == 1:
                     raise
                 raise RequestInputError(f"frame {index}: {error}") from None
+            del image
         return results
+
+
+def _job_bytes(job: GroundJob) -> bytes:
+    """The still-encoded image of a job (base64 decoded when it came as JSON)."""
+    return decode_b64(job.payload, job.field) if isinstance(job.payload, str) else job.payload

@@ -42,6 +42,13 @@ def check_description(description: str, session: str | None = None) -> str:
             "description is empty: say which target to find, e.g. 'the red buoy'", "description"
         )
     try:
+        description.encode("utf-8")
+    except UnicodeEncodeError as error:
+        raise RequestInputError(
+            f"description has invalid Unicode at character {error.start} (a lone surrogate): send UTF-8 text",
+            "description",
+        ) from None
+    try:
         DescriptionMessage(vehicle=session or "check", description=description)
     except ValueError as error:
         reason = str(error).splitlines()[-1].strip() if str(error) else "invalid"

@@ -21,9 +21,16 @@ async def healthz() -> Health:
 
 @router.get("/readyz", response_model=Readiness, responses={503: {"model": ErrorResponse}})
 async def readyz(service: ServiceDep) -> Readiness | JSONResponse:
-    """200 once the backend's models are loaded and warmed; 503 (with Retry-After) until then."""
+    """200 once the backend's models are loaded and warmed and every worker can ground; 503 (with
+    Retry-After) until then, and again while a model call is stuck or a stream worker is dead or stuck."""
     if service.ready:
-        return Readiness(status="ready", backend=service.backend_name)
+        problem = service.health_problem()
+        service.metrics.ready.set(0 if problem else 1)
+        if problem is None:
+            return Readiness(status="ready", backend=service.backend_name)
+        code, message = problem
+        retry = str(service.config.concurrency.retry_after_s)
+        return JSONResponse(error_body(code, message), 503, headers={"Retry-After": retry})
     if service.failure:
         message = f"backend {service.config.grounding.backend!r} failed to load: {service.failure}"
         return JSONResponse(error_body("backend_failed", message), 503, headers={"Retry-After": "60"})
