@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from services.geometry import iou
 from sgnav.evaluation import metrics
 from sgnav.evaluation.episodes import (
     DistractorRef,
@@ -13,7 +14,6 @@ from sgnav.evaluation.episodes import (
     RefreshRecord,
     box_from_z,
     identify,
-    iou,
     selected_object,
 )
 

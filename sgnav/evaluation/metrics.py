@@ -36,13 +36,8 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from sgnav.evaluation.episodes import (
-    IOU_MATCH,
-    EpisodeRecord,
-    RefreshRecord,
-    iou,
-    selected_object,
-)
+from services.geometry import iou
+from sgnav.evaluation.episodes import IOU_MATCH, EpisodeRecord, RefreshRecord, selected_object
 
 #: The target counts as visible at a refresh step when at least this share of it is unoccluded ...
 VISIBLE_MIN_FRACTION = 0.25
