@@ -20,6 +20,7 @@ called from the main thread.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import queue
@@ -58,6 +59,11 @@ log = logging.getLogger("sgnav.sim")
 
 #: How long ``run()`` waits for an event before re-checking the stop flag (s).
 POLL_S = 0.2
+#: Commands and reset queries waiting to be handled; beyond this new ones are dropped (a flood, not a
+#: controller: one command per step is expected).
+MAX_PENDING_EVENTS = 1024
+#: Largest command payload read (a real Command is about 100 bytes of JSON).
+MAX_COMMAND_BYTES = 64 * 1024
 #: Episode-end info fields copied into the ``done`` EpisodeEvent.
 END_INFO_FIELDS: tuple[str, ...] = (
     "target_id",
@@ -104,6 +110,7 @@ class ServiceStats:
     out_of_sequence_commands: int = 0
     frames: int = 0
     resets: int = 0
+    dropped_events: int = 0
 
 
 class SimService:
@@ -118,7 +125,7 @@ class SimService:
         self.stats = ServiceStats()
         #: Set once every publisher, subscriber, queryable and token is declared.
         self.ready = threading.Event()
-        self._events: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self._events: queue.Queue[tuple[str, Any]] = queue.Queue(MAX_PENDING_EVENTS)
         self._stop = threading.Event()
         self._seq = 0
         self._episode_index = 0
@@ -140,7 +147,19 @@ class SimService:
     def stop(self) -> None:
         """Ask ``run()`` to return (thread-safe, also from a signal handler)."""
         self._stop.set()
-        self._events.put(("stop", None))
+        with contextlib.suppress(queue.Full):  # the loops also see the flag within POLL_S
+            self._events.put_nowait(("stop", None))
+
+    def _enqueue(self, kind: str, item: Any) -> None:
+        """Hand a command or reset query to the service thread; drop it if a flood filled the queue."""
+        try:
+            self._events.put_nowait((kind, item))
+        except queue.Full:
+            self.stats.dropped_events += 1
+            if kind == "reset":
+                with contextlib.suppress(Exception):
+                    item.reply_err(b"simulator busy: too many pending requests")
+                    item.drop()
 
     def run(self) -> ServiceStats:
         """Serve until stopped, or until ``episodes`` episodes have ended. Returns the counters."""
@@ -172,9 +191,9 @@ class SimService:
         )
         # Callbacks only hand data over; decoding and stepping happen in this thread.
         subscriber = session.declare_subscriber(
-            command_key(v), lambda sample: self._events.put(("command", sample.payload.to_bytes()))
+            command_key(v), lambda sample: self._enqueue("command", sample.payload.to_bytes())
         )
-        queryable = session.declare_queryable(reset_key(v), lambda query: self._events.put(("reset", query)))
+        queryable = session.declare_queryable(reset_key(v), lambda query: self._enqueue("reset", query))
         token = session.liveliness().declare_token(sim_liveliness_key(v))
         try:
             self._start_episode(seed=self.config.seed)
@@ -239,6 +258,8 @@ class SimService:
     def _parse_command(self, payload: bytes) -> Command | None:
         self.stats.commands += 1
         try:
+            if len(payload) > MAX_COMMAND_BYTES:
+                raise ContractError(f"command of {len(payload)} bytes; the limit is {MAX_COMMAND_BYTES}")
             command = decode_message(Command, payload)
             if command.vehicle != self.config.vehicle:
                 raise ContractError(
@@ -291,9 +312,15 @@ class SimService:
             event = self._start_episode(self._episode_seed, request)
             self.stats.resets += 1
             query.reply(reset_key(self.config.vehicle), encode_message(event))
-        except SGNavError as error:
-            log.warning("reset refused: %s", error)
-            query.reply_err(str(error).encode("utf-8"))
+        except Exception as error:  # noqa: BLE001 - one request must never end the simulator's loop
+            message = (
+                str(error)
+                if isinstance(error, SGNavError)
+                else f"internal error {type(error).__name__}: {error}"
+            )
+            log.warning("reset refused: %s", message)
+            with contextlib.suppress(Exception):
+                query.reply_err(message.encode("utf-8", "replace"))
         finally:
             query.drop()
 
