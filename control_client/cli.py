@@ -73,6 +73,9 @@ def control_run(
     mode: Annotated[str, typer.Option(help="Zenoh mode: peer | client")] = BusConfig.model_fields[
         "mode"
     ].default,
+    ros2: Annotated[
+        bool, typer.Option("--ros2", help="Drive a ROS 2 vehicle: its Image, Odometry in, Twist out (CDR)")
+    ] = False,
 ) -> None:
     """Drive a vehicle: camera and state from Zenoh in, commands out."""
     from control_client.client import run_control
@@ -100,7 +103,16 @@ def control_run(
         "control run",
     )
     setup_logging()
-    stats = run_control(cfg)
+    import threading
+
+    from control_client.ros2_vehicle import o_env_from_odometry
+    from services.ros2_bridge import control_bridge, started_when
+
+    bridge = control_bridge(cfg.bus, cfg.vehicle, o_env_from_odometry) if ros2 else None
+    ready = threading.Event()
+    ready.set()
+    with started_when(bridge, ready):
+        stats = run_control(cfg)
     typer.echo(
         f"control: {stats['commands']} commands, {stats['grounded']} grounded frames, "
         f"{stats['grounding_errors']} grounding errors, {stats['safe_stops']} safe stops"

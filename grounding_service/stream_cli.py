@@ -47,13 +47,16 @@ def build_stream_config(
     return validate(ServerConfig, data, "sgnav ground stream")
 
 
-def run(config: Any, stop: threading.Event | None = None, show_status: bool = True) -> Any:
+def run(
+    config: Any, stop: threading.Event | None = None, show_status: bool = True, ros2: bool = False
+) -> Any:
     """Load the backend once, run the stream until ``stop`` is set (or Ctrl-C / SIGTERM); returns its stats.
 
     Args:
         config: a ``ServerConfig``; its ``grounding`` and ``stream`` parts are used.
         stop: set it to end the stream (the CLI sets it on SIGINT/SIGTERM).
         show_status: show a live status line (frames received, grounded, superseded).
+        ros2: also answer ROS 2 vehicles on the zenoh-bridge-ros2dds keys (``services.ros2_bridge``).
     """
     from rich.console import Console
 
@@ -65,7 +68,14 @@ def run(config: Any, stop: threading.Event | None = None, show_status: bool = Tr
     with console.status(f"loading the {config.grounding.backend} backend..."):
         grounder = Grounder(config.grounding)
         grounder.warmup()
-    with GroundingStream(config.stream, grounder) as stream:
+    import contextlib
+
+    from services.ros2_bridge import grounding_bridge
+
+    with (
+        GroundingStream(config.stream, grounder) as stream,
+        grounding_bridge(config.stream.bus) if ros2 else contextlib.nullcontext(),
+    ):
         console.print(
             f"grounding stream [bold]{config.stream.instance}[/] up "
             f"(listen={config.stream.bus.listen} connect={config.stream.bus.connect}); Ctrl-C stops it"
@@ -104,6 +114,10 @@ def register(app: typer.Typer) -> None:
         workers: Annotated[
             int | None, typer.Option(help="Threads grounding frames (one vehicle each)")
         ] = None,
+        ros2: Annotated[
+            bool,
+            typer.Option("--ros2", help="Also serve ROS 2 vehicles: CDR on the zenoh-bridge-ros2dds keys"),
+        ] = False,
     ) -> None:
         """Ground vehicles' camera frames from the bus; publish box and z_t on sgnav/<v>/grounding/target."""
         stream_config = build_stream_config(
@@ -112,4 +126,4 @@ def register(app: typer.Typer) -> None:
         stop = threading.Event()
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, lambda *_: stop.set())
-        run(stream_config, stop)
+        run(stream_config, stop, ros2=ros2)

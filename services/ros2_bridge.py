@@ -359,3 +359,76 @@ def _undeclaring(entity: Any):
     finally:
         with contextlib.suppress(Exception):
             entity.undeclare()
+
+
+# --------------------------------------------------------------------------- the services' --ros2
+def companion_bus(bus: BusConfig) -> BusConfig:
+    """The bridge's bus beside a service's: connect where the service listens (wildcard addresses as
+    loopback) and where it connects; never listen, so the service keeps its ports."""
+    endpoints = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]") for e in bus.listen] + list(
+        bus.connect
+    )
+    return BusConfig(mode="peer", connect=endpoints, connect_timeout_ms=bus.connect_timeout_ms)
+
+
+def simulator_bridge(bus: BusConfig, vehicle: str) -> Ros2Bridge:
+    """The simulator's ``--ros2``: its sensors out as ROS 2 messages, ROS 2 Twist in."""
+    return Ros2Bridge(Ros2BridgeConfig(bus=companion_bus(bus), vehicle=vehicle, sim_out=True, yield_to=[]))
+
+
+def grounding_bridge(bus: BusConfig) -> Ros2Bridge:
+    """The grounding stream's ``--ros2``: results out for every vehicle, ROS 2 vehicles' camera and
+    description in (unless the vehicle's simulator or control client is on the bus)."""
+    config = Ros2BridgeConfig(
+        bus=companion_bus(bus),
+        grounding_out=True,
+        camera_in=True,
+        description_in=True,
+        yield_to=["sim", "control"],
+    )
+    return Ros2Bridge(config)
+
+
+def control_bridge(bus: BusConfig, vehicle: str, o_env: OEnvHook) -> Ros2Bridge:
+    """The control client's ``--ros2``: a ROS 2 vehicle's camera, description and odometry in, Twist out."""
+    config = Ros2BridgeConfig(
+        bus=companion_bus(bus),
+        vehicle=vehicle,
+        camera_in=True,
+        description_in=True,
+        odometry_in=True,
+        command_out=True,
+        yield_to=["sim"],
+    )
+    return Ros2Bridge(config, o_env=o_env)
+
+
+@contextlib.contextmanager
+def started_when(bridge: Ros2Bridge | None, ready: threading.Event):
+    """Run ``bridge`` from when ``ready`` is set (its service's session is up) to the end of the block,
+    retrying every second while the bus cannot be joined."""
+    if bridge is None:
+        yield None
+        return
+    done = threading.Event()
+
+    def run() -> None:
+        while not ready.wait(POLL_S):
+            if done.is_set():
+                return
+        while not done.is_set():
+            try:
+                with bridge:
+                    done.wait()
+                return
+            except Exception as error:  # zenoh's own error while the peer is not up yet: try again
+                log.warning("ROS 2 bridge: cannot join the bus (%s); retrying", error)
+                done.wait(1.0)
+
+    thread = threading.Thread(target=run, name="sgnav-ros2-start", daemon=True)
+    thread.start()
+    try:
+        yield bridge
+    finally:
+        done.set()
+        thread.join(timeout=10.0)

@@ -52,6 +52,10 @@ def register(app: typer.Typer) -> None:
         ] = None,
         connect: Annotated[str | None, Opt(help="Comma-separated endpoints to connect to")] = None,
         episodes: Annotated[int | None, Opt(help="Exit after this many episodes (default: run on)")] = None,
+        ros2: Annotated[
+            bool,
+            Opt("--ros2", help="Also publish ROS 2 messages (CDR, zenoh-bridge-ros2dds keys), take Twist"),
+        ] = False,
         config: Annotated[
             Path | None, Opt("--config", help="YAML file of SimServiceConfig; flags override it")
         ] = None,
@@ -90,7 +94,11 @@ def register(app: typer.Typer) -> None:
             f"seed {cfg.seed}, {cfg.mode}, {cfg.camera_width}x{cfg.camera_height} {cfg.encoding}, "
             f"listen {cfg.bus.listen or '-'}, connect {cfg.bus.connect or '-'}"
         )
-        stats = service.run()
+        from services.ros2_bridge import simulator_bridge, started_when
+
+        bridge = simulator_bridge(cfg.bus, cfg.vehicle) if ros2 else None
+        with started_when(bridge, service.ready):
+            stats = service.run()
         console.print(
             f"sim {cfg.vehicle} stopped: {stats.steps} steps, {stats.episodes} episodes, "
             f"{stats.commands} commands ({stats.invalid_commands} invalid, "

@@ -258,3 +258,62 @@ def test_bridge_config_is_checked() -> None:
         Ros2Bridge(Ros2BridgeConfig(sim_out=True))
     with pytest.raises(ConfigError, match="o_env"):
         Ros2Bridge(Ros2BridgeConfig(vehicle="asv0", odometry_in=True))
+
+
+def test_o_env_of_a_ros2_vehicle_has_the_policy_layout() -> None:
+    from control_client.ros2_vehicle import o_env_from_odometry
+    from sim_service.sensors import O_ENV_DIM
+
+    state = _state(0).model_copy(update={"surge_mps": 1.25, "yaw_rate_rps": -0.2})
+    o_env = o_env_from_odometry(state, Command(vehicle="asv0", seq=0, delta=0.5, v_cmd=-0.25))
+    assert len(o_env) == O_ENV_DIM
+    assert o_env[:5] == pytest.approx(
+        [0.5, 0.0, -0.2 / ros2.DEFAULT_TWIST_SCALE.max_yaw_rate_rps, 0.5, -0.25]
+    )
+    assert o_env[5:] == [1.0] * (O_ENV_DIM - 5)  # no range sensor: every beam clear
+
+
+@pytest.mark.slow
+def test_sim_run_ros2_publishes_odometry_and_steps_on_twist(tmp_path) -> None:
+    """``sgnav sim run --ros2`` in lockstep: CDR Image and Odometry out; a ROS 2 Twist steps the simulator."""
+    import subprocess
+
+    from tests.conftest import SGNAV_EXE
+
+    endpoint = _endpoint()
+    command = [SGNAV_EXE, "sim", "run", "--mode", "lockstep", "--listen", endpoint, "--ros2"]
+    log = (tmp_path / "sim.log").open("w")
+    process = subprocess.Popen(
+        [*command, "--camera-width", "160", "--camera-height", "120"], stdout=log, stderr=log
+    )
+    store = _store()
+    try:
+        with open_session(BusConfig(connect=[endpoint], connect_timeout_ms=-1)) as session:
+            odometry = Inbox(session, ros2.ros2_key("asv0", ros2.ODOM))
+            images = Inbox(session, ros2.ros2_key("asv0", ros2.CAMERA))
+            twist = store.types["geometry_msgs/msg/Twist"](
+                linear=store.types["geometry_msgs/msg/Vector3"](x=2.0, y=0.0, z=0.0),
+                angular=store.types["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0),
+            )
+            twist_cdr = bytes(store.serialize_cdr(twist, "geometry_msgs/msg/Twist"))
+            cmd_vel = ros2.ros2_key("asv0", ros2.CMD_VEL)
+            stamps: list[float] = []
+            deadline = time.monotonic() + 60.0
+            while len(set(stamps)) < 3 and time.monotonic() < deadline:
+                assert process.poll() is None, (tmp_path / "sim.log").read_text()[-2000:]
+                session.put(cmd_vel, twist_cdr)
+                try:
+                    _, payload = odometry.items.get(timeout=0.2)
+                except queue.Empty:
+                    continue
+                stamps.append(
+                    ros2.from_time(store.deserialize_cdr(payload, "nav_msgs/msg/Odometry").header.stamp)
+                )
+            assert len(set(stamps)) >= 3, f"the simulator did not step on ROS 2 Twist: stamps {stamps}"
+            _, image_payload = images.items.get(timeout=WAIT_S)
+            image = store.deserialize_cdr(image_payload, "sensor_msgs/msg/Image")
+            assert (image.width, image.height, image.encoding) == (160, 120, "rgb8")
+    finally:
+        process.terminate()
+        process.wait(timeout=30)
+        log.close()
