@@ -10,12 +10,14 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from services.geometry import Box
+
 
 @dataclass(frozen=True)
 class Detection:
     """One detector box, assigned to exactly one prompt phrase."""
 
-    box: tuple[float, float, float, float]
+    box: Box
     score: float
     phrase: str
     #: True when ``phrase`` came from the negative (distractor) prompt set P-.
@@ -34,9 +36,7 @@ class GroundingBackend(Protocol):
     ) -> tuple[list[Detection], list[Detection]]:
         """One detection pass over P+ and P- together; returns (B+, B-)."""
 
-    def verify(
-        self, image: np.ndarray, boxes: list[tuple[float, float, float, float]], prompts: list[str]
-    ) -> np.ndarray:
+    def verify(self, image: np.ndarray, boxes: list[Box], prompts: list[str]) -> np.ndarray:
         """Similarity of each box crop to each prompt: array (len(boxes), len(prompts)), cosine in [-1, 1]."""
 
     def embed_text(self, texts: list[str]) -> np.ndarray:

@@ -28,6 +28,7 @@ from grounding_service.backends.hf_detect import (
 from grounding_service.backends.hf_loading import load_pretrained, resolve_device, resolve_dtype
 from grounding_service.backends.hf_verify import TextFeatureCache, crops
 from services.errors import InputError, ModelNotFoundError
+from services.geometry import Box
 
 #: Side of the grey frame ``warmup`` runs through both models, pixels.
 WARMUP_IMAGE_SIDE = 64
@@ -262,9 +263,7 @@ class HFBackend:
         models = self._loaded()
         return self.text_cache.get(list(texts), lambda batch: self._text_features(models, batch)).copy()
 
-    def verify(
-        self, image: np.ndarray, boxes: list[tuple[float, float, float, float]], prompts: list[str]
-    ) -> np.ndarray:
+    def verify(self, image: np.ndarray, boxes: list[Box], prompts: list[str]) -> np.ndarray:
         """Cosine similarity of each box crop to each prompt, (len(boxes), len(prompts)) in [-1, 1].
 
         All crops go through CLIP's image tower in one batch; the prompts' text features come from

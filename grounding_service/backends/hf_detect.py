@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from services.geometry import iou_matrix
+from services.geometry import Box, iou_matrix
 
 #: Characters GroundingDINO treats as phrase delimiters; inside a phrase they would split it.
 _DELIMITERS = re.compile(r"[.?]")
@@ -35,7 +35,7 @@ class Phrase:
 class RawBox:
     """One decoded detector box before suppression, in input-image pixels."""
 
-    box: tuple[float, float, float, float]
+    box: Box
     score: float
     phrase: int  #: index into the phrase list
     chunk: int

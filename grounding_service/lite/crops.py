@@ -10,6 +10,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from services.geometry import Box
+
 #: Crop side fed to the network, pixels.
 CROP_SIZE = 24
 #: Smallest crop window, pixels of the input image (tiny distant objects keep some context).
@@ -22,7 +24,7 @@ WINDOW_BOTTOM_ANCHOR = 0.8
 CROP_CHANNELS = 4
 
 
-def crop_window(box: tuple[float, float, float, float], context: float) -> tuple[int, int, int, int]:
+def crop_window(box: Box, context: float) -> tuple[int, int, int, int]:
     """Square window around a box, pixels: side = context x the longer box side (>= MIN_WINDOW_PX).
 
     Centred horizontally; vertically the box bottom sits at WINDOW_BOTTOM_ANCHOR of the window
@@ -50,9 +52,7 @@ def crop_windows(boxes: np.ndarray, context: float) -> np.ndarray:
     return np.stack([left_px, top_px, left_px + size, top_px + size], 1).astype(np.int64)
 
 
-def extract_crops(
-    image: np.ndarray, boxes: list[tuple[float, float, float, float]], context: float
-) -> np.ndarray:
+def extract_crops(image: np.ndarray, boxes: list[Box], context: float) -> np.ndarray:
     """Square context crops of ``boxes``, resized to CROP_SIZE; parts beyond the image edge replicate it.
 
     Args:
@@ -137,18 +137,14 @@ class CropOutputs:
         )
 
 
-def regression_targets(
-    box: tuple[float, float, float, float], target: tuple[float, float, float, float], context: float
-) -> np.ndarray:
+def regression_targets(box: Box, target: Box, context: float) -> np.ndarray:
     """Offsets of ``target``'s edges from ``box``'s, in units of ``box``'s crop-window side, (4,)."""
     left, _, right, _ = crop_window(box, context)
     side = float(right - left)
     return (np.asarray(target, np.float32) - np.asarray(box, np.float32)) / side
 
 
-def apply_deltas(
-    box: tuple[float, float, float, float], deltas: np.ndarray, context: float
-) -> tuple[float, ...]:
+def apply_deltas(box: Box, deltas: np.ndarray, context: float) -> tuple[float, ...]:
     """The box that ``deltas`` (from :func:`regression_targets`' units) describe, pixels."""
     left, _, right, _ = crop_window(box, context)
     refined = np.asarray(box, np.float64) + np.asarray(deltas, np.float64) * float(right - left)
