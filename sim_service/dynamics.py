@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from services.errors import InputError
 
@@ -70,8 +70,10 @@ class DisturbanceConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    current_max_mps: float = Field(0.0, ge=0, le=2.0, description="Current speed drawn in [0, max] (m/s)")
-    wind_max_mps: float = Field(0.0, ge=0, le=30.0, description="Mean wind speed drawn in [0, max] (m/s)")
+    current_max_mps: float = Field(0.0, ge=0, le=2.0, description="Current speed drawn in [min, max] (m/s)")
+    wind_max_mps: float = Field(0.0, ge=0, le=30.0, description="Mean wind speed drawn in [min, max] (m/s)")
+    current_min_mps: float = Field(0.0, ge=0, le=2.0, description="Least current speed (m/s)")
+    wind_min_mps: float = Field(0.0, ge=0, le=30.0, description="Least mean wind speed (m/s)")
     wind_drift_coeff: float = Field(
         0.03, ge=0, le=0.2, description="Leeway drift speed per unit wind speed (dimensionless)"
     )
@@ -79,6 +81,14 @@ class DisturbanceConfig(BaseModel):
         0.05, ge=0, description="Std of the OU gust drift at 10 m/s wind (m/s); scales with wind speed"
     )
     gust_time_constant_s: float = Field(5.0, gt=0, description="Correlation time of gusts (s)")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> DisturbanceConfig:
+        for name in ("current", "wind"):
+            low, high = getattr(self, f"{name}_min_mps"), getattr(self, f"{name}_max_mps")
+            if low > high:
+                raise ValueError(f"{name}_min_mps {low} is above {name}_max_mps {high}")
+        return self
 
 
 class DynamicsConfig(BaseModel):
@@ -150,22 +160,32 @@ class ASVDynamics:
         self._wind_speed = 0.0
         self._gust = np.zeros(2)
         self._rng = np.random.default_rng(0)
+        self._disturbance = self.config.disturbance
 
-    def reset(self, pose: tuple[float, float, float], seed: int = 0) -> ASVState:
-        """Place the ASV at rest at ``pose`` (east m, north m, heading rad) and draw the disturbance."""
+    def reset(
+        self, pose: tuple[float, float, float], seed: int = 0, disturbance: DisturbanceConfig | None = None
+    ) -> ASVState:
+        """Place the ASV at rest at ``pose`` (east m, north m, heading rad) and draw the disturbance.
+
+        ``disturbance`` replaces the configured one for this episode (the randomised protocol's
+        scenes carry their own); either is drawn from ``seed``.
+        """
         self.state = ASVState(float(pose[0]), float(pose[1]), wrap_angle(float(pose[2])))
         self._rng = np.random.default_rng(seed)
-        d = self.config.disturbance
-        self._current = self._draw_vector(d.current_max_mps)
-        wind = self._draw_vector(d.wind_max_mps)
+        self._disturbance = d = disturbance or self.config.disturbance
+        self._current = self._draw_vector(d.current_min_mps, d.current_max_mps)
+        wind = self._draw_vector(d.wind_min_mps, d.wind_max_mps)
         self._wind_speed = math.hypot(*wind)
         self._wind_drift = (wind[0] * d.wind_drift_coeff, wind[1] * d.wind_drift_coeff)
         self._gust = np.zeros(2)
         return self.state
 
-    def _draw_vector(self, max_speed: float) -> tuple[float, float]:
+    def _draw_vector(self, min_speed: float, max_speed: float) -> tuple[float, float]:
         # Always consume the same draws, so enabling one disturbance never shifts another's stream.
         speed, direction = self._rng.uniform(0.0, 1.0), self._rng.uniform(-math.pi, math.pi)
+        if min_speed > 0.0:
+            magnitude = min_speed + (max_speed - min_speed) * speed
+            return (magnitude * math.cos(direction), magnitude * math.sin(direction))
         return (max_speed * speed * math.cos(direction), max_speed * speed * math.sin(direction))
 
     def commands(self, delta: float, v_cmd: float) -> tuple[float, float]:
@@ -208,7 +228,7 @@ class ASVDynamics:
         c, sn = math.cos(psi_mid), math.sin(psi_mid)
         ve = u * c - v * sn + self._current[0] + self._wind_drift[0]
         vn = u * sn + v * c + self._current[1] + self._wind_drift[1]
-        d = self.config.disturbance
+        d = self._disturbance
         if d.wind_max_mps > 0.0 and d.gust_std_mps > 0.0:
             # Ornstein-Uhlenbeck gust drift, exact discretisation.
             k = math.exp(-step_dt / d.gust_time_constant_s)
@@ -226,6 +246,16 @@ class ASVDynamics:
             time_s=s.time_s + step_dt,
         )
         return self.state
+
+    @property
+    def current_mps(self) -> tuple[float, float]:
+        """This episode's current over ground (east, north m/s)."""
+        return self._current
+
+    @property
+    def wind_drift_mps(self) -> tuple[float, float]:
+        """This episode's mean wind drift over ground (east, north m/s), gusts excluded."""
+        return self._wind_drift
 
     @property
     def disturbance_velocity(self) -> tuple[float, float]:
