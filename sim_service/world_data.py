@@ -2,8 +2,10 @@
 
 The harbour is data: ``layouts/{A..D}.yaml`` (water, structures, objects, start zone),
 ``tasks.yaml`` (which object each task instructs and its instruction wordings),
-``distractors.yaml`` (the Exp-3 distractor objects per task) and ``appearance.yaml`` (colour
-palette, per-category default dimensions and stand-off radii, per-episode randomisation ranges).
+``distractors.yaml`` (the Exp-3 distractor objects per task), ``appearance.yaml`` (colour
+palette, per-category default dimensions and stand-off radii, per-episode randomisation ranges)
+and ``randomised.yaml`` (the ``randomised`` protocol's ranges and, per layout, its start region,
+basin axis, placement region, fixed objects and traffic lanes; only that protocol reads it).
 A user may copy the folder, edit it and pass it as ``world_dir``. Every file is validated by the
 pydantic models below; any error becomes a one-line ``ConfigError`` naming file and field.
 
@@ -23,6 +25,8 @@ from services.errors import ConfigError
 
 #: Packaged scene files.
 DATA_DIR = Path(__file__).resolve().parent / "data"
+#: The randomised protocol's file in a world folder (optional: without it only ``paper`` builds).
+RANDOMISED_FILE = "randomised.yaml"
 
 Category = Literal[
     "buoy",
@@ -38,6 +42,10 @@ Category = Literal[
 Colour = Literal["magenta", "red", "green", "yellow", "white", "black", "blue", "orange", "grey"]
 StructureKind = Literal["land", "quay", "dock", "pier", "berth", "breakwater"]
 DistractorSet = Literal["none", "colour", "shape", "semantic", "all"]
+#: Scene protocols: ``paper`` (the paper's Tables 6 and 7 placements with small seeded jitter) and
+#: ``randomised`` (every placement, the start pose, traffic and disturbances drawn per episode).
+Protocol = Literal["paper", "randomised"]
+PROTOCOLS: tuple[str, ...] = ("paper", "randomised")
 
 #: Categories drawn as round, upright bodies (their footprint is a circle of diameter size_m).
 ROUND_CATEGORIES: frozenset[str] = frozenset(
@@ -269,6 +277,164 @@ class DistractorsFile(_Strict):
         return self
 
 
+# --------------------------------------------------------------------------- randomised.yaml
+Range = tuple[float, float]
+
+
+def _ordered_range(value: Range, name: str, low: float | None = None) -> Range:
+    if value[0] > value[1]:
+        raise ValueError(f"{name} [{value[0]}, {value[1]}] has low > high")
+    if low is not None and value[0] < low:
+        raise ValueError(f"{name} [{value[0]}, {value[1]}] must not go below {low}")
+    return value
+
+
+class LaneSpec(_Strict):
+    """A traffic vessel's random lane: a closed route drawn per episode.
+
+    The lane's centre is uniform in ``centre_region``; its first leg runs ``length_m`` across the
+    basin (the basin axis + 90 deg, tilted by up to +-``tilt_deg``, in either direction); with a
+    ``width_m`` above zero the route is a rectangle loop that far to the side, else the vessel
+    runs the leg back and forth. The swept area must stay in the water and clear of structures,
+    fixed objects and the start.
+    """
+
+    centre_region: list[Point]
+    length_m: Range
+    width_m: Range = (0.0, 0.0)
+    tilt_deg: float = Field(default=10.0, ge=0, le=90)
+
+    @field_validator("centre_region")
+    @classmethod
+    def _region(cls, value: list[Point]) -> list[Point]:
+        return _check_polygon(value, "centre_region")
+
+    @field_validator("length_m")
+    @classmethod
+    def _length(cls, value: Range) -> Range:
+        _ordered_range(value, "length_m")
+        if value[0] <= 0:
+            raise ValueError(f"length_m [{value[0]}, {value[1]}] must be above 0")
+        return value
+
+    @field_validator("width_m")
+    @classmethod
+    def _width(cls, value: Range) -> Range:
+        return _ordered_range(value, "width_m", low=0.0)
+
+
+class RandomisedLayout(_Strict):
+    """One layout's part of the randomised protocol (east-north metres, degrees CCW from east)."""
+
+    #: Direction from the start region into the basin; start headings are drawn around it.
+    basin_axis_deg: float
+    #: The start position is uniform in this polygon (less the clearances).
+    start_region: list[Point]
+    #: Targets, look-alikes and clutter are placed uniformly in this polygon (less the clearances).
+    placement_region: list[Point]
+    #: Objects that keep their layout-file position (the paper's jitter): channel-gate buoys that
+    #: define the corridor and large ships moored at the quays. Every other non-traffic object
+    #: (targets, look-alikes, clutter) is placed at random.
+    fixed: list[str] = []
+    #: Traffic object id -> its random lane; every traffic object of the layout needs one.
+    traffic: dict[str, LaneSpec] = {}
+
+    @field_validator("start_region", "placement_region")
+    @classmethod
+    def _polygons(cls, value: list[Point]) -> list[Point]:
+        return _check_polygon(value, "region")
+
+
+class DisturbanceRanges(_Strict):
+    """Per-episode current and wind of the randomised protocol (drawn by ``sim_service.dynamics``)."""
+
+    current_mps: Range = (0.05, 0.25)
+    wind_mps: Range = (2.0, 8.0)
+    wind_drift_coeff: float = Field(default=0.03, ge=0, le=0.2)
+    gust_std_mps: float = Field(default=0.05, ge=0)
+    gust_time_constant_s: float = Field(default=5.0, gt=0)
+
+    @field_validator("current_mps")
+    @classmethod
+    def _current(cls, value: Range) -> Range:
+        _ordered_range(value, "current_mps", low=0.0)
+        if value[1] > 2.0:
+            raise ValueError(f"current_mps [{value[0]}, {value[1]}]: at most 2 m/s")
+        return value
+
+    @field_validator("wind_mps")
+    @classmethod
+    def _wind(cls, value: Range) -> Range:
+        _ordered_range(value, "wind_mps", low=0.0)
+        if value[1] > 30.0:
+            raise ValueError(f"wind_mps [{value[0]}, {value[1]}]: at most 30 m/s")
+        return value
+
+
+class FeasibilitySpec(_Strict):
+    """When a randomised episode counts as feasible (else it is resampled from the seed).
+
+    A reference path (``sim_service.paths.reference_path``, searched within ``path_window_m`` of
+    the box around start and target) from the start to the instructed target's stand-off region
+    must exist keeping ``path_clearance_m`` from every static footprint,
+    structure and the water edge and outside every other candidate's stand-off region, be at
+    most ``max_path_m`` long, and the target must be in view from some point of it at least
+    ``sight_before_goal_m`` before its end: within ``sight_range_m`` of the target's footprint,
+    within +-``sight_fov_deg``/2 of the path's direction there, and with a 2-D line of sight to
+    the target's centre that crosses no structure and no other static object's footprint.
+    """
+
+    path_clearance_m: float = Field(default=1.2, gt=0)
+    #: The path is searched inside the bounding box of start and target grown by this (m).
+    path_window_m: float = Field(default=20.0, gt=0)
+    max_path_m: float = Field(default=120.0, gt=0)
+    sight_range_m: float = Field(default=60.0, gt=0)
+    sight_fov_deg: float = Field(default=70.0, gt=0, le=180)
+    sight_before_goal_m: float = Field(default=5.0, ge=0)
+    sight_step_m: float = Field(default=2.0, gt=0)
+
+
+class RandomisedFile(_Strict):
+    """``randomised.yaml``: the randomised protocol's ranges and its per-layout regions."""
+
+    #: Start heading: uniform within +- this of the layout's basin axis (degrees).
+    heading_range_deg: float = Field(default=90.0, ge=0, le=180)
+    #: Centre distance (m) of each task target from the start position.
+    target_distance_m: Range = (15.0, 75.0)
+    #: Least footprint-to-footprint distance (m) between any two objects (traffic: its swept area).
+    min_spacing_m: float = Field(default=3.0, ge=0)
+    #: Least distance (m) from a placed footprint to any structure and to the water edge.
+    structure_clearance_m: float = Field(default=3.0, ge=0)
+    #: Least gap (m) between the stand-off regions of two candidates (task targets, distractors).
+    candidate_gap_m: float = Field(default=1.0, ge=0)
+    #: Least distance (m) from the start position to any footprint, swept area or stand-off region.
+    start_clearance_m: float = Field(default=8.0, ge=0)
+    #: Gap (m) between each Exp-3 distractor's stand-off region and the instructed target's.
+    distractor_gap_m: Range = (1.0, 30.0)
+    traffic_speed_mps: Range = (0.6, 2.4)
+    disturbance: DisturbanceRanges = DisturbanceRanges()
+    feasibility: FeasibilitySpec = FeasibilitySpec()
+    #: World draws (start, traffic, targets) before giving up (each from its own sub-stream).
+    attempts: int = Field(default=40, ge=1, le=1000)
+    #: Draws of the distractors, look-alikes and clutter on one world before drawing a new world.
+    rest_attempts: int = Field(default=4, ge=1, le=100)
+    #: Position draws per object (and per lane) within one attempt.
+    tries_per_object: int = Field(default=150, ge=1, le=10000)
+    layouts: dict[str, RandomisedLayout]
+
+    @field_validator("target_distance_m", "distractor_gap_m", "traffic_speed_mps")
+    @classmethod
+    def _ranges(cls, value: Range) -> Range:
+        return _ordered_range(value, "range", low=0.0)
+
+    @field_validator("traffic_speed_mps")
+    @classmethod
+    def _speed(cls, value: Range) -> Range:
+        if value[0] <= 0 or value[1] > 15:
+            raise ValueError(f"traffic_speed_mps [{value[0]}, {value[1]}]: must lie in (0, 15] m/s")
+        return value
+
+
 # --------------------------------------------------------------------------- loading
 class WorldFiles(BaseModel):
     """Every scene file of one world folder, validated."""
@@ -277,6 +443,8 @@ class WorldFiles(BaseModel):
     tasks: TasksFile
     distractors: DistractorsFile
     layouts: dict[str, LayoutFile]
+    #: None when the folder has no ``randomised.yaml`` (only the paper protocol is available).
+    randomised: RandomisedFile | None = None
 
 
 _CACHE: dict[Path, tuple[float, WorldFiles]] = {}
@@ -303,7 +471,9 @@ def load_world(world_dir: Path | None = None) -> WorldFiles:
     layout_paths = sorted((folder / "layouts").glob("*.yaml"))
     if not layout_paths:
         raise ConfigError(f"{folder / 'layouts'}: no layout files (*.yaml)")
-    stamp = max((p.stat().st_mtime for p in files + layout_paths if p.exists()), default=0.0)
+    randomised_path = folder / RANDOMISED_FILE
+    stamp_paths = files + layout_paths + [randomised_path]
+    stamp = max((p.stat().st_mtime for p in stamp_paths if p.exists()), default=0.0)
     cached = _CACHE.get(folder)
     if cached is not None and cached[0] == stamp:
         return cached[1]
@@ -312,6 +482,7 @@ def load_world(world_dir: Path | None = None) -> WorldFiles:
         tasks=load_file(TasksFile, files[1]),
         distractors=load_file(DistractorsFile, files[2]),
         layouts={p.stem: load_file(LayoutFile, p) for p in layout_paths},
+        randomised=load_file(RandomisedFile, randomised_path) if randomised_path.exists() else None,
     )
     for name, layout in world.layouts.items():
         source = f"{folder}/layouts/{name}.yaml"
@@ -324,5 +495,50 @@ def load_world(world_dir: Path | None = None) -> WorldFiles:
                     f"{source}: object '{obj.id}' is task {obj.target_of_task}'s target but is a "
                     f"{obj.colour} {obj.category}; tasks.yaml wants a {task.colour} {task.category}"
                 )
+    if world.randomised is not None:
+        _check_randomised(world, world.randomised, str(randomised_path))
     _CACHE[folder] = (stamp, world)
     return world
+
+
+def _check_randomised(world: WorldFiles, randomised: RandomisedFile, source: str) -> None:
+    """Cross-file checks of ``randomised.yaml`` against the layouts it names."""
+    for name, spec in randomised.layouts.items():
+        layout = world.layouts.get(name)
+        if layout is None:
+            continue  # a layout without a file is simply never built
+        ids = {o.id: o for o in layout.objects}
+        for object_id in spec.fixed:
+            if object_id not in ids:
+                raise ConfigError(
+                    f"{source}: layouts.{name}.fixed names '{object_id}', not an object of layout {name}"
+                )
+            if ids[object_id].role == "traffic":
+                raise ConfigError(
+                    f"{source}: layouts.{name}.fixed names traffic '{object_id}': give it a lane instead"
+                )
+        traffic = {o.id for o in layout.objects if o.role == "traffic"}
+        for object_id in spec.traffic:
+            if object_id not in traffic:
+                raise ConfigError(
+                    f"{source}: layouts.{name}.traffic names '{object_id}', "
+                    f"not a traffic object of layout {name}"
+                )
+        missing = sorted(traffic - set(spec.traffic))
+        if missing:
+            raise ConfigError(f"{source}: layouts.{name}.traffic needs a lane for {missing}")
+
+
+def scene_files(
+    layout: str, distractors: str = "none", protocol: str = "paper", world_dir: Path | None = None
+) -> list[Path]:
+    """The scene files one scene is built from (for fingerprints that must change with them):
+    the layout, tasks and appearance files, the distractor file when there are distractors and
+    ``randomised.yaml`` under the randomised protocol."""
+    root = Path(world_dir or DATA_DIR)
+    files = [root / "layouts" / f"{layout}.yaml", root / "tasks.yaml", root / "appearance.yaml"]
+    if distractors != "none":
+        files.append(root / "distractors.yaml")
+    if protocol == "randomised":
+        files.append(root / RANDOMISED_FILE)
+    return files
