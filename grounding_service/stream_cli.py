@@ -86,9 +86,12 @@ def run(
         with console.status("") as status:
             while not stop.wait(STATUS_PERIOD_S):
                 s = stream.stats
+                problem = stream.health_problem()
                 status.update(
                     f"frames received {s.frames_received}, grounded {s.frames_grounded}, superseded "
-                    f"{s.frames_superseded}, no description {s.frames_without_description}, errors {s.errors}"
+                    f"{s.frames_superseded}, dropped {s.frames_dropped}, no description "
+                    f"{s.frames_without_description}, errors {s.errors}, worker restarts {s.worker_restarts}"
+                    + (f" [red]NOT GROUNDING: {problem}[/]" if problem else "")
                 )
     return stream.stats
 
