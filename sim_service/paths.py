@@ -35,6 +35,8 @@ NODE_OFFSET_M = 0.05
 #: Spacing (m) of the goal-boundary sample points, and their most.
 GOAL_SAMPLE_SPACING_M = 1.0
 GOAL_SAMPLES_MAX = 96
+#: Slack (m) on a known upper bound, so rounding never prunes the optimal path.
+BOUND_SLACK_M = 1e-6
 _CACHE_SIZE = 16
 _cache: OrderedDict[tuple, float] = OrderedDict()
 
@@ -80,19 +82,37 @@ def shortest_path_length(free: BaseGeometry, start: tuple[float, float], goal_re
     A start outside ``free`` (hugging a quay) first moves to the nearest free point; the detour is
     counted. Returns ``inf`` if the goal cannot be reached.
     """
+    return shortest_path(free, start, goal_region)[0]
+
+
+def shortest_path(
+    free: BaseGeometry,
+    start: tuple[float, float],
+    goal_region: BaseGeometry,
+    upper_bound_m: float = math.inf,
+) -> tuple[float, list[tuple[float, float]]]:
+    """:func:`shortest_path_length` and the path itself: ``(length_m, [start, ..., end])``.
+
+    The polyline begins at ``start`` (then the nearest free point, if ``start`` is not free) and
+    ends on the goal region; it is empty when the goal cannot be reached (length ``inf``).
+    ``upper_bound_m``: the length of some known feasible path; edges that cannot lead to a path
+    shorter than it are never tested (the same result, found faster).
+    """
     goal = goal_region.intersection(free)
     if goal.is_empty:
-        return math.inf
+        return math.inf, []
     shapely.prepare(free)
     shapely.prepare(goal)
     start_pt = Point(start)
+    lead: list[tuple[float, float]] = [(float(start[0]), float(start[1]))]
     lead_in = 0.0
     if not free.covers(start_pt):
         nearest = nearest_points(free, start_pt)[0]
         lead_in = start_pt.distance(nearest)
         start_pt = nearest
+        lead.append((float(nearest.x), float(nearest.y)))
     if goal.covers(start_pt):
-        return lead_in
+        return lead_in, lead
     # Node 0 is the start; then obstacle corners (just outside the inflation); then goal samples.
     corners = _vertices(free.buffer(-NODE_OFFSET_M, quad_segs=QUAD_SEGMENTS))
     samples = _goal_samples(goal.buffer(-NODE_OFFSET_M, quad_segs=QUAD_SEGMENTS) if goal.area > 1.0 else goal)
@@ -102,21 +122,39 @@ def shortest_path_length(free: BaseGeometry, start: tuple[float, float], goal_re
     heuristic = shapely.distance(goal, shapely.points(nodes))
     best = np.full(len(nodes), math.inf)
     best[0] = 0.0
+    parent = np.full(len(nodes), -1, dtype=np.int64)
     closed = np.zeros(len(nodes), dtype=bool)
     heap: list[tuple[float, float, int]] = [(heuristic[0], 0.0, 0)]
-    DIRECT = -1  # a heap entry meaning "reached the goal straight from a node"
+    # A heap entry -1 - i means "reached the goal straight from node i" (below every node index,
+    # so it pops before a node entry of equal cost, as a single marker would).
+    direct_to: dict[int, tuple[float, float]] = {}
+
+    def chain(i: int) -> list[tuple[float, float]]:
+        out = []
+        while i >= 0:
+            out.append((float(nodes[i][0]), float(nodes[i][1])))
+            i = int(parent[i])
+        return lead[:-1] + out[::-1]
+
     while heap:
         _, g, i = heapq.heappop(heap)
-        if i == DIRECT or (i >= 0 and is_goal[i]):
-            return lead_in + g
+        if i < 0:
+            origin = -1 - i
+            return lead_in + g, chain(origin) + [direct_to[origin]]
+        if is_goal[i]:
+            return lead_in + g, chain(i)
         if closed[i] or g > best[i]:
             continue
         closed[i] = True
         here = nodes[i]
         target = nearest_points(goal, Point(here))[0]
         if free.covers(shapely.linestrings([here, target.coords[0]])):
-            heapq.heappush(heap, (g + heuristic[i], g + heuristic[i], DIRECT))
+            direct_to[i] = (float(target.x), float(target.y))
+            heapq.heappush(heap, (g + heuristic[i], g + heuristic[i], -1 - i))
         open_idx = np.flatnonzero(~closed)
+        if upper_bound_m < math.inf and len(open_idx):
+            reach = g + np.hypot(*(nodes[open_idx] - here).T) + heuristic[open_idx]
+            open_idx = open_idx[reach <= upper_bound_m - lead_in + BOUND_SLACK_M]
         if not len(open_idx):
             continue
         segments = np.stack([np.broadcast_to(here, (len(open_idx), 2)), nodes[open_idx]], axis=1)
@@ -125,8 +163,9 @@ def shortest_path_length(free: BaseGeometry, start: tuple[float, float], goal_re
             cost = g + float(np.hypot(*(nodes[j] - here)))
             if cost < best[j]:
                 best[j] = cost
+                parent[j] = i
                 heapq.heappush(heap, (cost + heuristic[j], cost, int(j)))
-    return math.inf
+    return math.inf, []
 
 
 def scene_free_space(scene: Scene, clearance_m: float) -> tuple[BaseGeometry, BaseGeometry]:
@@ -145,6 +184,73 @@ def scene_free_space(scene: Scene, clearance_m: float) -> tuple[BaseGeometry, Ba
     return free, goal
 
 
+def _coarse_obstacle(geometry: BaseGeometry, margin_m: float, round_radius: float | None) -> BaseGeometry:
+    """``geometry`` grown by ``margin_m`` with few vertices, never smaller than the true buffer:
+    a circumscribed octagon for a round footprint of ``round_radius``, else mitred corners."""
+    if round_radius is not None:
+        c = geometry.centroid
+        r = (round_radius + margin_m) / math.cos(math.pi / 8)
+        angles = np.arange(8) * (math.pi / 4) + math.pi / 8
+        return Polygon(np.stack([c.x + r * np.cos(angles), c.y + r * np.sin(angles)], 1))
+    return geometry.buffer(margin_m, join_style="mitre", mitre_limit=2.0)
+
+
+def reference_path(
+    scene: Scene, clearance_m: float, window_margin_m: float = 20.0
+) -> tuple[float, list[tuple[float, float]]]:
+    """A feasible path from the scene's start to the instructed target's stand-off region:
+    ``(length_m, polyline)``, ``(inf, [])`` if there is none. For checking scenes, not for metrics.
+
+    The planner of :func:`shortest_path_m` on a coarser, conservative free space: obstacles grown
+    with few vertices (round footprints as circumscribed octagons, other corners mitred, so the
+    free space is never larger than the exact one), only inside the bounding box of start and
+    target grown by ``window_margin_m`` (a path that would have to leave it counts as none), with
+    the straight run to the goal tried first. The length is therefore an upper bound of the
+    exact shortest path's at the same clearance.
+    """
+    from shapely.ops import unary_union
+
+    start = (float(scene.start_pose[0]), float(scene.start_pose[1]))
+    target = scene.target()
+    tx0, ty0, tx1, ty1 = target.footprint(0.0).bounds
+    m = window_margin_m
+    window = shapely.box(
+        min(start[0], tx0) - m, min(start[1], ty0) - m, max(start[0], tx1) + m, max(start[1], ty1) + m
+    )
+    reach = window.buffer(clearance_m + 10.0, join_style="mitre")
+    candidates = set(scene.candidate_ids) - {target.id}
+    grown: list[BaseGeometry] = []
+    from sim_service.world_data import ROUND_CATEGORIES
+
+    for obj in scene.objects:
+        if obj.moving:
+            continue
+        footprint = obj.footprint(0.0)
+        if not reach.intersects(footprint):
+            continue
+        margin = max(obj.standoff_m, clearance_m) if obj.id in candidates else clearance_m
+        radius = obj.size_m / 2 if obj.category in ROUND_CATEGORIES else None
+        grown.append(_coarse_obstacle(footprint, margin, radius))
+    for structure in scene.structures:
+        clipped = Polygon(structure.polygon).intersection(reach)
+        if not clipped.is_empty:
+            grown.append(_coarse_obstacle(clipped, clearance_m, None))
+    water = Polygon(scene.water_bounds).intersection(window)
+    inner = water.buffer(-clearance_m, join_style="mitre")
+    free = inner.difference(unary_union(grown)) if grown else inner
+    goal = target.footprint(0.0).buffer(target.standoff_m, quad_segs=QUAD_SEGMENTS)
+    reachable = goal.intersection(free)
+    if reachable.is_empty:
+        return math.inf, []
+    shapely.prepare(free)
+    start_pt = Point(start)
+    if free.covers(start_pt):
+        end = nearest_points(reachable, start_pt)[0]
+        if free.covers(shapely.linestrings([start, end.coords[0]])):
+            return start_pt.distance(end), [start, (float(end.x), float(end.y))]
+    return shortest_path(free, start, goal)
+
+
 def shortest_path_m(
     scene: Scene, start: tuple[float, float] | None = None, clearance_m: float = 0.8
 ) -> float:
@@ -152,6 +258,7 @@ def shortest_path_m(
     stand-off region, cached per scene content and start."""
     start_xy = (float(scene.start_pose[0]), float(scene.start_pose[1])) if start is None else start
     key = (
+        scene.protocol,
         scene.task,
         scene.layout,
         scene.distractors,
@@ -166,8 +273,25 @@ def shortest_path_m(
         _cache.move_to_end(key)
         return _cache[key]
     free, goal = scene_free_space(scene, clearance_m)
-    length = shortest_path_length(free, start_xy, goal)
+    bound = _route_bound(scene, free, goal, start_xy) if scene.protocol == "randomised" else math.inf
+    length = (
+        shortest_path(free, start_xy, goal, bound)[0]
+        if bound < math.inf
+        else shortest_path_length(free, start_xy, goal)
+    )
     _cache[key] = length
     if len(_cache) > _CACHE_SIZE:
         _cache.popitem(last=False)
     return length
+
+
+def _route_bound(scene: Scene, free: BaseGeometry, goal: BaseGeometry, start: tuple[float, float]) -> float:
+    """The length of the scene's reference route if it is a feasible path from ``start`` in
+    ``free`` to ``goal`` (an upper bound of the shortest), else ``inf``."""
+    route = scene.reference_route
+    if len(route) < 2 or math.dist(route[0], start) > 1e-9:
+        return math.inf
+    line = shapely.linestrings(route)
+    if not goal.buffer(1e-6).covers(Point(route[-1])) or not free.covers(line):
+        return math.inf
+    return float(line.length)
