@@ -49,7 +49,9 @@ default, and a shorter outer ``TimeLimit`` would truncate without the episode-en
 Every step: ``task, description, target_id, step, sim_time_s, pose (e, n, psi), z_t, refreshed,
 reward_terms``, and ``refresh_truth`` (FrameTruth, for evaluation only) on refresh steps when a
 source is set. At the end: ``outcome, wrong_target_id, collision_id, path_length_m,
-shortest_path_m, completion_time_s, steps``.
+shortest_path_m, completion_time_s, steps`` and the scene as placed (:meth:`HarbourEnv.scene_record`:
+``protocol, start_pose, placements`` (object id -> ``[east_m, north_m, heading_rad]``),
+``current_mps, wind_drift_mps``).
 """
 
 from __future__ import annotations
@@ -92,6 +94,8 @@ class EnvConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     layout: str = "A"
+    #: Scene protocol (``sim_service.world``): the paper's placements, or everything drawn per episode.
+    protocol: Literal["paper", "randomised"] = "paper"
     tasks: tuple[int, ...] = Field((1, 2, 3), min_length=1, description="Sampled uniformly per episode")
     distractors: str = "none"
     refresh_interval: int = Field(
@@ -192,6 +196,7 @@ class HarbourEnv(gym.Env):
             str(options.get("distractors") or cfg.distractors),
             scene_seed,
             cfg.world_dir,
+            cfg.protocol,
         )
         self.episode_seed = scene_seed
         self.description = str(options.get("description") or scene.descriptions["seen"])
@@ -200,7 +205,8 @@ class HarbourEnv(gym.Env):
             raise InputError(
                 f"reset option start = {options.get('start')!r}: expected finite (east, north, heading)"
             )
-        self.dynamics.reset(start, seed=scene_seed)
+        self.dynamics.reset(start, seed=scene_seed, disturbance=scene.disturbance)
+        self._start_pose = start
         self._field = self._obstacle_field(scene)
         self._target = scene.target()
         self._target_index = self._field.index(self._target.id)
@@ -314,6 +320,19 @@ class HarbourEnv(gym.Env):
             "shortest_path_m": shortest,
             "completion_time_s": self.dynamics.state.time_s,
             "steps": self._step,
+            **self.scene_record(),
+        }
+
+    def scene_record(self) -> dict[str, Any]:
+        """The episode's scene as placed: protocol, start pose, object id -> [east_m, north_m,
+        heading_rad] at t = 0, and the drawn current and wind drift (east, north m/s)."""
+        assert self.scene is not None
+        return {
+            "protocol": self.scene.protocol,
+            "start_pose": [round(float(v), 3) for v in self._start_pose],
+            "placements": self.scene.placements(),
+            "current_mps": [round(v, 4) for v in self.dynamics.current_mps],
+            "wind_drift_mps": [round(v, 4) for v in self.dynamics.wind_drift_mps],
         }
 
     # ----------------------------------------------------------------- target state and camera
