@@ -1,9 +1,12 @@
 """One camera frame and its ground truth, written to a folder (``sgnav sim snapshot``).
 
-``run(SnapshotConfig(...))`` builds the scene, chooses the pose (the start zone facing the target
-area with the instructed target in view, or ``range_m`` metres from the target facing it),
-renders, and writes ``frame.png`` and ``truth.json`` atomically: both are rendered and encoded in
-memory first and then moved into place, so an error leaves nothing half-written.
+``run(SnapshotConfig(...))`` builds the scene, chooses the pose, renders, and writes ``frame.png``
+and ``truth.json`` atomically: both are rendered and encoded in memory first and then moved into
+place, so an error leaves nothing half-written. The pose: ``range_m`` metres from the target facing
+it; else, under the ``paper`` protocol, the start zone facing the target area with the instructed
+target in view, and under ``randomised`` the episode's start pose exactly as drawn (the target may
+be out of view: the policy has to find it). ``truth.json`` holds every object's world position
+(``position_m``) and the camera pose (``ego``).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from sim_service.camera import CameraConfig
 from sim_service.render import Renderer
 from sim_service.truth import FrameTruth
 from sim_service.world import Pose, Scene, build_scene, seeded_rng
+from sim_service.world_data import Protocol
 
 #: The instructed target must show at least this visible fraction from the default pose.
 MIN_DEFAULT_VISIBLE = 0.5
@@ -45,6 +49,7 @@ class SnapshotConfig(BaseModel):
     distractors: str = "none"
     seed: int = Field(default=0, ge=0)
     range_m: float | None = Field(default=None, description="metres from the target; None: start pose")
+    protocol: Protocol = "paper"
     out: Path
     world_dir: Path | None = None
     camera: CameraConfig = CameraConfig()
@@ -62,11 +67,14 @@ def _facing(east: float, north: float, target: tuple[float, float]) -> float:
 
 
 def default_pose(scene: Scene, renderer: Renderer) -> Pose:
-    """The start pose, turned and shifted within the start zone until the target shows >= 0.5.
+    """Paper protocol: the start pose, turned and shifted within the start zone until the target
+    shows >= 0.5. Randomised: the start pose as drawn.
 
     Raises:
-        ConfigError: no pose in the start zone shows the instructed target.
+        ConfigError: (paper) no pose in the start zone shows the instructed target.
     """
+    if scene.protocol == "randomised":
+        return scene.start_pose
     target = scene.target()
     e, n, heading = scene.start_pose
     best: tuple[float, Pose] = (-1.0, scene.start_pose)
@@ -123,14 +131,16 @@ def pose_at_range(scene: Scene, range_m: float, seed: int) -> Pose:
 
 def snapshot(config: SnapshotConfig) -> tuple[np.ndarray, FrameTruth, Pose]:
     """Render the configured snapshot in memory: (frame RGB, truth, pose)."""
-    scene = build_scene(config.task, config.layout, config.distractors, config.seed, config.world_dir)
+    scene = build_scene(
+        config.task, config.layout, config.distractors, config.seed, config.world_dir, config.protocol
+    )
     renderer = Renderer(config.camera)
     if config.range_m is None:
         pose = default_pose(scene, renderer)
     else:
         pose = pose_at_range(scene, config.range_m, config.seed)
     frame, truth = renderer.render(scene, pose, 0.0)
-    return frame, truth, pose
+    return frame, truth.with_world(scene, pose, 0.0), pose
 
 
 def write_outputs(files: dict[Path, bytes]) -> None:

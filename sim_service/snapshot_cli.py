@@ -25,6 +25,14 @@ def register(app: typer.Typer) -> None:
             str, typer.Option("--distractors", help="none, colour, shape, semantic or all.")
         ] = "none",
         seed: Annotated[int, typer.Option("--seed", help="Episode seed.")] = 0,
+        protocol: Annotated[
+            str,
+            typer.Option(
+                "--protocol",
+                help="paper (the paper's placements) or randomised (placements, start, traffic, "
+                "wind and current drawn from the seed; the frame is the start pose as drawn).",
+            ),
+        ] = "paper",
         range_m: Annotated[
             float | None,
             typer.Option("--range", help="Place the ASV this many metres from the target, facing it."),
@@ -47,6 +55,7 @@ def register(app: typer.Typer) -> None:
                 "layout": layout,
                 "distractors": distractors,
                 "seed": seed,
+                "protocol": protocol,
                 "range_m": range_m,
                 "out": out,
                 "world_dir": world_dir,
@@ -56,9 +65,10 @@ def register(app: typer.Typer) -> None:
         )
         truth = run(config)
         target = truth.target()
+        seen = f"box {target.box} visible {target.visible_fraction:.2f}" if target.box else "out of view"
         typer.echo(
             f"wrote {out / 'frame.png'} and {out / 'truth.json'}: target {target.id} "
-            f"box {target.box} visible {target.visible_fraction:.2f} at {target.distance_m:.1f} m"
+            f"{seen} at {target.distance_m:.1f} m"
         )
 
     @app.command("contact-sheet")

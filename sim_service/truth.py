@@ -6,7 +6,8 @@ policy never do. ``FrameTruth.to_json()`` is the ``truth.json`` contract of ``sg
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -24,6 +25,8 @@ class ObjectTruth:
         visible_fraction: visible pixels / pixels the object would cover if nothing occluded it
             and the image had no edge (0..1).
         distance_m: horizontal distance from the camera to the object's footprint, metres.
+        position_m: ``(east, north)`` of the object in the world at the frame's time, metres;
+            None when the truth was made without it (see :meth:`FrameTruth.with_world`).
     """
 
     id: str
@@ -33,6 +36,7 @@ class ObjectTruth:
     box: tuple[int, int, int, int] | None
     visible_fraction: float
     distance_m: float
+    position_m: tuple[float, float] | None = None
 
     def to_json(self) -> dict:
         return {
@@ -43,17 +47,33 @@ class ObjectTruth:
             "box": list(self.box) if self.box is not None else None,
             "visible_fraction": round(float(self.visible_fraction), 4),
             "distance_m": round(float(self.distance_m), 3),
+            "position_m": [round(float(v), 3) for v in self.position_m]
+            if self.position_m is not None
+            else None,
         }
 
 
 @dataclass(frozen=True)
 class FrameTruth:
-    """Ground truth of one frame: image size, instructed target and every scene object."""
+    """Ground truth of one frame: image size, instructed target and every scene object.
+
+    ``ego``: the camera's pose ``(east_m, north_m, heading_rad)`` (the ASV's), None when the truth
+    was made without it.
+    """
 
     width: int
     height: int
     target_id: str
     objects: list[ObjectTruth] = field(default_factory=list)
+    ego: tuple[float, float, float] | None = None
+
+    def with_world(self, scene: Any, pose: tuple[float, float, float], t: float = 0.0) -> FrameTruth:
+        """This truth with every object's world position at time ``t`` and the camera pose filled in
+        (``scene``: the ``sim_service.world.Scene`` the frame was rendered from)."""
+        objects = [
+            replace(o, position_m=tuple(float(v) for v in scene.get(o.id).position(t))) for o in self.objects
+        ]
+        return replace(self, objects=objects, ego=(float(pose[0]), float(pose[1]), float(pose[2])))
 
     def get(self, object_id: str) -> ObjectTruth:
         """The truth of ``object_id``.
@@ -71,9 +91,15 @@ class FrameTruth:
         return self.get(self.target_id)
 
     def to_json(self) -> dict:
-        """The ``truth.json`` document (issue 2's contract)."""
+        """The ``truth.json`` document (issue 2's contract; ``position_m`` and ``ego`` from issue 11,
+        null when unknown)."""
+        ego = None
+        if self.ego is not None:
+            east, north, heading = (round(float(v), 4) for v in self.ego)
+            ego = {"east": east, "north": north, "heading_rad": heading}
         return {
             "image": {"width": self.width, "height": self.height},
             "target_id": self.target_id,
+            "ego": ego,
             "objects": [obj.to_json() for obj in self.objects],
         }

@@ -21,20 +21,22 @@ from sim_service.world import DISTRACTOR_SETS, build_scene
 from sim_service.world_data import DATA_DIR
 
 SMALL = CameraConfig(width=320, height=240)
-OBJECT_KEYS = {"id", "category", "colour", "size_m", "box", "visible_fraction", "distance_m"}
+OBJECT_KEYS = {"id", "category", "colour", "size_m", "box", "visible_fraction", "distance_m", "position_m"}
 
 
 def _check_contract(out: Path, width: int, height: int, task: int, layout: str, distractors: str) -> dict:
     frame = cv2.imread(str(out / "frame.png"))
     assert frame is not None and frame.shape == (height, width, 3)
     truth = json.loads((out / "truth.json").read_text())
-    assert set(truth) == {"image", "target_id", "objects"}
+    assert set(truth) == {"image", "target_id", "ego", "objects"}
     assert truth["image"] == {"width": width, "height": height}
+    assert set(truth["ego"]) == {"east", "north", "heading_rad"}
     scene = build_scene(task, layout, distractors, 0)
     assert truth["target_id"] == scene.target_id
     assert [o["id"] for o in truth["objects"]] == [o.id for o in scene.objects]
     for entry in truth["objects"]:
         assert set(entry) == OBJECT_KEYS
+        assert entry["position_m"] == pytest.approx(list(scene.get(entry["id"]).position(0.0)), abs=1e-3)
         assert isinstance(entry["category"], str) and isinstance(entry["colour"], str)
         assert 0.0 <= entry["visible_fraction"] <= 1.0 and entry["distance_m"] >= 0.0
         if entry["box"] is not None:
