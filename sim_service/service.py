@@ -73,6 +73,11 @@ END_INFO_FIELDS: tuple[str, ...] = (
     "shortest_path_m",
     "completion_time_s",
     "steps",
+    "protocol",
+    "start_pose",
+    "placements",
+    "current_mps",
+    "wind_drift_mps",
 )
 
 
@@ -85,6 +90,7 @@ class SimServiceConfig(BaseModel):
     task: int = Field(1, ge=1, le=3)
     layout: str = "A"
     distractors: Literal["none", "colour", "shape", "semantic", "all"] = "none"
+    protocol: Literal["paper", "randomised"] = "paper"  # scene protocol (sim_service.world)
     seed: int = Field(0, ge=0, description="Seed of the first episode; episode k uses seed + k")
     mode: Literal["realtime", "lockstep"] = "realtime"
     rate_hz: float = Field(10.0, gt=0, le=100, description="Realtime step rate (Hz)")
@@ -132,11 +138,18 @@ class SimService:
         self._episode_return = 0.0
         self._done = False
         env_config = config.env.model_copy(
-            update={"tasks": (config.task,), "layout": config.layout, "distractors": config.distractors}
+            update={
+                "tasks": (config.task,),
+                "layout": config.layout,
+                "distractors": config.distractors,
+                "protocol": config.protocol,
+            }
         )
         self.env = HarbourEnv(env_config)
         # Fail on an unknown layout or a broken scene file before joining the bus.
-        build_scene(config.task, config.layout, config.distractors, config.seed, env_config.world_dir)
+        build_scene(
+            config.task, config.layout, config.distractors, config.seed, env_config.world_dir, config.protocol
+        )
         self._reset_args: dict[str, Any] = {
             "task": config.task,
             "layout": config.layout,
@@ -297,7 +310,12 @@ class SimService:
             seed=seed,
             description=self.env.description,
             step=0,
-            info={"target_id": scene.target_id, "distractors": scene.distractors, "state_seq": self._seq},
+            info={
+                "target_id": scene.target_id,
+                "distractors": scene.distractors,
+                "protocol": scene.protocol,
+                "state_seq": self._seq,
+            },
         )
         self._pub_episode.put(encode_message(event))
         self._publish(done=False)

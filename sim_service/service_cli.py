@@ -40,6 +40,10 @@ def register(app: typer.Typer) -> None:
             str | None, Opt(help="none, colour, shape, semantic or all (default: none)")
         ] = None,
         seed: Annotated[int | None, Opt(help="Seed of the first episode (default: 0)")] = None,
+        protocol: Annotated[
+            str | None,
+            Opt(help="Scene protocol: paper (the paper's placements) or randomised (default: paper)"),
+        ] = None,
         mode: Annotated[
             str | None, Opt(help="realtime (wall clock) or lockstep (a step per command) (default: realtime)")
         ] = None,
@@ -75,6 +79,7 @@ def register(app: typer.Typer) -> None:
             "layout": layout,
             "distractors": distractors,
             "seed": seed,
+            "protocol": protocol,
             "mode": mode,
             "rate_hz": rate_hz,
             "camera_width": camera_width,
@@ -91,7 +96,8 @@ def register(app: typer.Typer) -> None:
         console = Console(stderr=True, soft_wrap=True)
         console.print(
             f"sim {cfg.vehicle}: task {cfg.task}, layout {cfg.layout}, distractors {cfg.distractors}, "
-            f"seed {cfg.seed}, {cfg.mode}, {cfg.camera_width}x{cfg.camera_height} {cfg.encoding}, "
+            f"protocol {cfg.protocol}, seed {cfg.seed}, {cfg.mode}, "
+            f"{cfg.camera_width}x{cfg.camera_height} {cfg.encoding}, "
             f"listen {cfg.bus.listen or '-'}, connect {cfg.bus.connect or '-'}"
         )
         from services.ros2_bridge import simulator_bridge, started_when
