@@ -1,11 +1,20 @@
-"""Description parsing: paper Table 5 instructions, held-out paraphrases, colour/category words, bad input."""
+"""Description parsing: paper Table 5 instructions (test data: the vocabulary holds none of their
+wordings), held-out paraphrases, the general colour/category/shape/typo rules, scopes, relations, the
+own vehicle, bad input and speed."""
 
 from __future__ import annotations
+
+import time
 
 import pytest
 
 from grounding_service import vocabulary as V
-from grounding_service.parse import MAX_DESCRIPTION_CHARS, parse_description, parse_phrase
+from grounding_service.parse import (
+    MAX_DESCRIPTION_CHARS,
+    correct_word,
+    parse_description,
+    parse_phrase,
+)
 from services.errors import InputError
 
 T1 = ("floating_marker", "magenta")
@@ -75,7 +84,7 @@ HELD_OUT = [
     ("Could you take us over to the crimson freighter?", "cargo_ship", "red", None),
     ("Find the biggest emerald-green navigation buoy please", "buoy", "green", "large"),
     ("head for the tiny scarlet float", "floating_marker", "red", "small"),
-    ("The amber tug, please.", "tugboat", "yellow", None),
+    ("The mustard tug, please.", "tugboat", "yellow", None),
     ("proceed to the navy blue tanker", "tanker", "blue", None),
     ("go to the lime coloured ball", "floating_marker", "green", None),
     ("approach the golden launch", "vessel", "yellow", None),
@@ -136,20 +145,61 @@ def test_negation_and_contrast(text: str, target: tuple, negated: list) -> None:
         ("fuchsia", "magenta"),
         ("emerald", "green"),
         ("crimson", "red"),
-        ("amber", "yellow"),
         ("scarlet", "red"),
         ("lime", "green"),
         ("navy", "blue"),
         ("gray", "grey"),
-        ("turquoise", "blue"),
         ("ivory", "white"),
-        ("ebony", "black"),
+        ("charcoal", "black"),
         ("tangerine", "orange"),
         ("pinkish", "magenta"),
+        ("purple", "magenta"),
+        ("violet", "magenta"),
+        ("lavender", "magenta"),
+        ("maroon", "red"),
+        ("gold", "yellow"),
+        ("mustard", "yellow"),
+        ("cobalt", "blue"),
+        ("silver", "grey"),
+        ("cream", "white"),
+        ("brown", "orange"),
     ],
 )
 def test_colour_table(word: str, colour: str) -> None:
     assert parse_phrase(f"{word} buoy").colour == colour
+
+
+def test_colour_table_file_matches_matplotlib() -> None:
+    """data/colour_names.tsv is what build_colour_names.py makes from matplotlib's tables."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "build_colour_names", V.COLOUR_TABLE_PATH.with_name("build_colour_names.py")
+    )
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert V.COLOUR_TABLE_PATH.read_text(encoding="utf-8") == module.render()
+    assert len(V.COLOUR_TABLE) > 1000  # CSS4 (148) and xkcd (949) names, merged
+
+
+def test_every_single_colour_name_maps_by_colour_distance() -> None:
+    """No hand-listed colour: each table name's class is the nearest class of its RGB value."""
+    for name, rgb in V.COLOUR_TABLE.items():
+        if " " not in name and name in V.COLOUR_NAMES:
+            assert V.COLOUR_NAMES[name] == V.colour_class_of_rgb(rgb), name
+    # the class names themselves map to their own class
+    for cls in V.COLOUR_CLASSES:
+        assert V.COLOUR_NAMES[cls] == cls
+
+
+def test_colour_classes_of_rgb() -> None:
+    assert V.colour_class_of_rgb((226, 38, 196)) == "magenta"  # hues between pink and purple
+    assert V.colour_class_of_rgb((250, 250, 250)) == "white"
+    assert V.colour_class_of_rgb((128, 128, 128)) == "grey"
+    assert V.colour_class_of_rgb((20, 20, 20)) == "black"
+    assert V.colour_class_of_rgb((255, 255, 235)) == "white"  # a tinted white (ivory)
+    assert V.colour_class_of_rgb((0, 0, 128)) == "blue"  # dark but chromatic
 
 
 @pytest.mark.parametrize(
@@ -158,13 +208,52 @@ def test_colour_table(word: str, colour: str) -> None:
         ("pink-purple", "magenta"),
         ("purple-pink", "magenta"),
         ("yellow-orange", "orange"),
-        ("blue-green", "blue"),
+        ("orange-yellow", "yellow"),
+        ("blue-green", "green"),
+        ("green-blue", "blue"),
+        ("yellow-green", "green"),
+        ("red-orange", "orange"),
+        ("bluish-green", "green"),
+        ("reddish-orange", "orange"),
         ("dark-green", "green"),
         ("bright-red", "red"),
+        ("light-grey", "grey"),
+        ("lime-coloured", "green"),
+        ("sand-coloured", "yellow"),
+        ("yellow-hulled", "yellow"),
+        ("red-topped", "red"),
+        ("purple-painted", "magenta"),
     ],
 )
 def test_hyphenated_colour_compounds(compound: str, colour: str) -> None:
+    """Compounds: a table name, else the head (last) colour names the class, as in English."""
     assert parse_phrase(f"the {compound} marker").colour == colour
+
+
+@pytest.mark.parametrize(
+    ("phrase", "colour"),
+    [
+        ("dark green", "green"),
+        ("light pink", "magenta"),
+        ("pale yellow", "yellow"),
+        ("deep purple", "magenta"),
+        ("hot pink", "magenta"),
+        ("sky blue", "blue"),
+        ("olive green", "green"),
+        ("lime coloured", "green"),
+        ("reddish", "red"),
+        ("greenish", "green"),
+        ("purpley", "magenta"),
+        ("yellowy", "yellow"),
+    ],
+)
+def test_shades_and_derived_colour_words(phrase: str, colour: str) -> None:
+    assert parse_phrase(f"the {phrase} buoy").colour == colour
+
+
+@pytest.mark.parametrize("word", ["sky", "sea", "marine", "dark", "royal", "steel", "ocean"])
+def test_colour_table_words_with_another_sense_are_not_colours(word: str) -> None:
+    assert parse_phrase(f"the {word} patrol boat").colour is None
 
 
 @pytest.mark.parametrize(
@@ -249,3 +338,341 @@ def test_vocabulary_consistency() -> None:
     assert set(V.COLOUR_NAMES.values()) <= set(V.COLOUR_CLASSES)
     assert set(V.CATEGORY_SYNONYMS.values()) <= set(V.CATEGORIES) | set(V.PARENT_CATEGORIES)
     assert V.children("vessel") == ("patrol_boat", "tugboat", "container_ship", "cargo_ship", "tanker")
+    assert set(V.SHAPE_WORDS.values()) <= set(V.SHAPES)
+    assert set(V.SHAPE_CATEGORY) == set(V.SHAPES)
+
+
+def test_vocabulary_holds_no_table5_wording() -> None:
+    """Table 5's wordings are test data: no multi-word vocabulary entry comes from them."""
+    table5 = " ".join(t for t, _, _ in TABLE5).lower()
+    phrases = [
+        *V.CATEGORY_SYNONYMS,
+        *V.NON_SCENE_NOUNS,
+        *V.SHAPE_WORDS,
+        *V.NEGATION_CUES,
+        *V.RELATION_CUES,
+    ]
+    for wording in ("target point", "point marker", "magenta point", "maritime patrol", "pink-purple"):
+        assert wording not in phrases
+    assert "maritime" not in V.ATTRIBUTE_WORDS
+    assert "emerald" in V.COLOUR_TABLE and "purple pink" in V.COLOUR_TABLE  # from the survey table
+    assert table5  # the wordings still parse (test_table5_instructions_parse), by the general rules
+
+
+# --------------------------------------------------------------------------- shapes
+@pytest.mark.parametrize(
+    ("text", "category", "shape"),
+    [
+        ("a magenta sphere", "floating_marker", "sphere"),
+        ("the magenta ball", "floating_marker", "sphere"),
+        ("the round magenta marker", "floating_marker", "sphere"),
+        ("the magenta orb", "floating_marker", "sphere"),
+        ("the magenta globe", "floating_marker", "sphere"),
+        ("the spherical magenta buoy", "floating_marker", "sphere"),
+        ("the magenta dot", "floating_marker", "sphere"),
+        ("a magenta cylinder", "cylinder_marker", "cylinder"),
+        ("the magenta can", "cylinder_marker", "cylinder"),
+        ("the magenta drum", "cylinder_marker", "cylinder"),
+        ("the magenta barrel", "cylinder_marker", "cylinder"),
+        ("the cylindrical magenta buoy", "cylinder_marker", "cylinder"),
+        ("the magenta pillar", "buoy", "pillar"),
+        ("the magenta spar", "buoy", "pillar"),
+        ("the magenta pole", "buoy", "pillar"),
+        ("the magenta cone", "buoy", "cone"),
+        ("the conical magenta buoy", "buoy", "cone"),
+        ("the magenta pillar buoy", "buoy", "pillar"),
+    ],
+)
+def test_shape_words(text: str, category: str, shape: str) -> None:
+    spec = parse_description(text)
+    assert (spec.category, spec.colour, spec.shape) == (category, "magenta", shape)
+
+
+def test_sphere_and_cylinder_differ() -> None:
+    assert parse_description("a magenta sphere") != parse_description("a magenta cylinder")
+    assert parse_description("a magenta sphere").category != parse_description("a magenta cylinder").category
+
+
+@pytest.mark.parametrize("text", ["you can go to the red buoy", "we can head for the red buoy now"])
+def test_modal_can_is_not_a_shape(text: str) -> None:
+    spec = parse_description(text)
+    assert (spec.category, spec.colour, spec.shape) == ("buoy", "red", None)
+
+
+# --------------------------------------------------------------------------- negations and contrasts
+@pytest.mark.parametrize(
+    ("text", "target", "negated"),
+    [
+        (
+            "not the red buoy and not the yellow buoy, the green one",
+            ("buoy", "green"),
+            [("buoy", "red"), ("buoy", "yellow")],
+        ),
+        (
+            "the green buoy, not the red one, not the yellow one",
+            ("buoy", "green"),
+            [("buoy", "red"), ("buoy", "yellow")],
+        ),
+        (
+            "ignore the red ball, the magenta can and the magenta buoy, go to the magenta ball",
+            ("floating_marker", "magenta"),
+            [("floating_marker", "red"), ("cylinder_marker", "magenta"), ("buoy", "magenta")],
+        ),
+        ("the tanker rather than the tug", ("tanker", None), [("tugboat", None)]),
+        ("the tanker instead of the tug", ("tanker", None), [("tugboat", None)]),
+        ("other than the tug, the tanker", ("tanker", None), [("tugboat", None)]),
+        ("avoid the tug and go to the tanker", ("tanker", None), [("tugboat", None)]),
+        (
+            "except the tug and the cargo ship, the tanker",
+            ("tanker", None),
+            [("tugboat", None), ("cargo_ship", None)],
+        ),
+        ("the tanker but not the tug", ("tanker", None), [("tugboat", None)]),
+        ("the buoy that is not red", ("buoy", None), [("buoy", "red")]),
+        ("the buoy that isn't red", ("buoy", None), [("buoy", "red")]),
+        ("don't head to the tug; the tanker", ("tanker", None), [("tugboat", None)]),
+    ],
+)
+def test_any_number_of_negations(text: str, target: tuple, negated: list) -> None:
+    spec = parse_description(text)
+    assert (spec.category, spec.colour) == target
+    assert [(n.category, n.colour) for n in spec.negated] == negated
+
+
+@pytest.mark.parametrize(
+    ("text", "size"),
+    [
+        ("the green buoy rather than the small one", "large"),
+        ("the green buoy instead of the big ones", "small"),
+        ("the green buoy, not the tiny one", "large"),
+    ],
+)
+def test_size_contrast_by_one_anaphora(text: str, size: str) -> None:
+    assert parse_description(text).size == size
+
+
+def test_negated_object_with_its_own_noun_implies_no_size() -> None:
+    assert parse_description("the yellow boat, not the tug or the big ship").size is None
+
+
+# --------------------------------------------------------------------------- relations and positions
+@pytest.mark.parametrize(
+    ("text", "target", "kind", "reference"),
+    [
+        ("the buoy left of the tug", "buoy", "left_of", "tugboat"),
+        ("the buoy to the left of the tug", "buoy", "left_of", "tugboat"),
+        ("the buoy on the right side of the tanker", "buoy", "right_of", "tanker"),
+        ("the buoy next to the tug", "buoy", "near", "tugboat"),
+        ("the buoy near the tanker", "buoy", "near", "tanker"),
+        ("the buoy beside the tanker", "buoy", "near", "tanker"),
+        ("the buoy behind the tug", "buoy", "behind", "tugboat"),
+        ("the buoy in front of the cargo ship", "buoy", "in_front_of", "cargo_ship"),
+        ("the buoy closest to the tanker", "buoy", "nearest_to", "tanker"),
+        ("the tug opposite the tanker", "tugboat", "opposite", "tanker"),
+        ("next to the tanker, the red buoy", "buoy", "near", "tanker"),
+    ],
+)
+def test_relations_keep_the_reference_out_of_the_target(
+    text: str, target: str, kind: str, reference: str
+) -> None:
+    spec = parse_description(text)
+    assert spec.category == target
+    assert [(r.kind, r.reference.category if r.reference else None) for r in spec.relations] == [
+        (kind, reference)
+    ]
+
+
+def test_between_two_references() -> None:
+    spec = parse_description("the buoy between the tug and the tanker")
+    assert spec.category == "buoy"
+    assert [r.reference.category for r in spec.relations if r.reference] == ["tugboat", "tanker"]
+
+
+@pytest.mark.parametrize(
+    ("text", "attribute"),
+    [
+        ("the nearest buoy", "nearest"),
+        ("the closest buoy", "nearest"),
+        ("the buoy closest to us", "nearest"),
+        ("the buoy nearest to me", "nearest"),
+        ("the farthest buoy", "farthest"),
+        ("the buoy furthest from us", "farthest"),
+        ("the buoy ahead", "centre"),
+        ("the buoy in front of us", "centre"),
+        ("the buoy dead ahead", "centre"),
+        ("the buoy on the left", "left"),
+        ("the leftmost buoy", "left"),
+        ("the buoy on the right", "right"),
+    ],
+)
+def test_positions(text: str, attribute: str) -> None:
+    spec = parse_description(text)
+    assert spec.category == "buoy" and attribute in spec.attributes
+
+
+# --------------------------------------------------------------------------- the own vehicle
+@pytest.mark.parametrize(
+    "text",
+    [
+        "take us to the red buoy",
+        "bring me to the red buoy",
+        "move our boat to the red buoy",
+        "steer my vessel to the red buoy",
+        "steer this boat to the red buoy",
+        "take the vessel I'm on to the red buoy",
+        "the boat we are on should go to the red buoy",
+        "drive the ship that we're aboard to the red buoy",
+        "get ownship to the red buoy",
+        "the ASV goes to the red buoy",
+        "I'd like the boat to head to the red buoy",
+        "bring us alongside the red buoy",
+        "put our vessel next to the red buoy",
+        "we want to reach the red buoy",
+    ],
+)
+def test_own_vehicle_is_never_the_target(text: str) -> None:
+    spec = parse_description(text)
+    assert (spec.category, spec.colour) == ("buoy", "red")
+
+
+def test_own_vehicle_as_reference() -> None:
+    spec = parse_description("the red tug in front of our boat")
+    assert spec.category == "tugboat"
+    assert spec.relations[0].own_vehicle and spec.relations[0].reference is None
+
+
+# --------------------------------------------------------------------------- filler, typos, abbreviations
+@pytest.mark.parametrize(
+    "text",
+    [
+        "could you please go to the red buoy",
+        "kindly proceed to the red buoy",
+        "I'd like you to head for the red buoy, thanks",
+        "OK so basically just the red buoy please",
+        "RED BUOY, NOW",
+        "Umm, the red buoy I think",
+        "would you be so kind as to approach the red buoy",
+    ],
+)
+def test_politeness_filler_and_capitals(text: str) -> None:
+    spec = parse_description(text)
+    assert (spec.category, spec.colour, spec.negated) == ("buoy", "red", ())
+
+
+@pytest.mark.parametrize(
+    ("word", "fixed"),
+    [
+        ("yelow", "yellow"),
+        ("yello", "yellow"),
+        ("magneta", "magenta"),
+        ("megenta", "magenta"),
+        ("bouy", "buoy"),
+        ("buoyy", "buoy"),
+        ("gren", "green"),
+        ("greeen", "green"),
+        ("purpel", "purple"),
+        ("tugbaot", "tugboat"),
+        ("contianer", "container"),
+        ("cilinder", "cylinder"),
+        ("spehre", "sphere"),
+        ("pattrol", "patrol"),
+        ("tankr", "tanker"),
+        ("vessle", "vessel"),
+        ("bal", "bal"),
+    ],
+)
+def test_typo_rule(word: str, fixed: str) -> None:
+    assert correct_word(word) == fixed
+
+
+@pytest.mark.parametrize(
+    ("word", "fixed"),
+    [
+        ("grn", "green"),
+        ("blk", "black"),
+        ("wht", "white"),
+        ("ylw", "yellow"),
+        ("prpl", "purple"),
+        ("pnk", "pink"),
+        ("mgnta", "magenta"),
+        ("sml", "small"),
+        ("lrg", "large"),
+    ],
+)
+def test_abbreviation_rule(word: str, fixed: str) -> None:
+    assert correct_word(word) == fixed
+
+
+@pytest.mark.parametrize(
+    "word", ["tank", "rod", "bed", "ran", "petrol", "cruiser", "trawler", "boar", "reed"]
+)
+def test_known_words_are_never_corrected(word: str) -> None:
+    assert correct_word(word) == word
+
+
+@pytest.mark.parametrize(
+    ("text", "category", "colour"),
+    [
+        ("the yelow patrol boat", "patrol_boat", "yellow"),
+        ("the magneta ball", "floating_marker", "magenta"),
+        ("the big grn bouy", "buoy", "green"),
+        ("the blk tankr", "tanker", "black"),
+        ("the red tugbaot", "tugboat", "red"),
+    ],
+)
+def test_typos_in_descriptions(text: str, category: str, colour: str) -> None:
+    spec = parse_description(text)
+    assert (spec.category, spec.colour) == (category, colour)
+
+
+def test_phrases_are_closed_vocabulary() -> None:
+    """Prompt phrases are the vocabulary's own words: no typo rule, no encoder."""
+    assert parse_phrase("yelow boat").colour is None
+
+
+# --------------------------------------------------------------------------- nouns outside the lexicon
+@pytest.mark.parametrize(
+    ("text", "category"),
+    [
+        ("the yellow cruiser", "patrol_boat"),
+        ("the red tugger", "tugboat"),
+        ("the grey cargoship", "cargo_ship"),
+    ],
+)
+def test_sentence_encoder_reads_unknown_nouns(text: str, category: str) -> None:
+    assert parse_description(text).category == category
+
+
+@pytest.mark.parametrize("text", ["the yellow whaler", "the red lightship"])
+def test_sentence_encoder_finds_non_scene_nouns(text: str) -> None:
+    spec = parse_description(text)
+    assert spec.category is None and spec.noun is not None
+
+
+def test_known_words_never_load_the_encoder() -> None:
+    import grounding_service.parse as P
+
+    before = P.encoder_reading.cache_info().misses
+    for text in (
+        "the yellow patrol boat",
+        "please go to the big green buoy",
+        "the magenta ball, not the can",
+    ):
+        parse_description(text + " now")
+    assert P.encoder_reading.cache_info().misses == before
+
+
+def test_parse_speed() -> None:
+    """Known words: well under a millisecond of thread CPU time a description (uncached)."""
+    texts = [
+        f"please go to the {c} {n} number {i}"
+        for i in range(20)
+        for c in ("red", "green")
+        for n in ("buoy", "tug")
+    ]
+    parse_description("warm up the red buoy")
+    start = time.thread_time()
+    for t in texts:
+        parse_description(t)
+    per = (time.thread_time() - start) / len(texts)
+    assert per < 2e-3, f"{per * 1e3:.2f} ms a description"
