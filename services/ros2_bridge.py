@@ -5,13 +5,15 @@ the SGF1 frame codec, :mod:`services.contract`) and the keys ``zenoh-bridge-ros2
 vehicle's topics (``{v}/...``, CDR, :mod:`services.ros2`). The services themselves keep speaking only
 their own keys; which translations a process runs is its role:
 
-``sim_out`` (the simulator's ``--ros2``, one vehicle)
+``sim_out`` + ``grounding_out`` (the simulator's ``--ros2``, one vehicle)
     its camera -> ``sensor_msgs/Image`` (rgb8 frames) or ``CompressedImage`` (jpeg frames, the file
-    passed through), state -> ``nav_msgs/Odometry``, episode events -> ``std_msgs/String``; a ROS 2
-    ``geometry_msgs/Twist`` on ``{v}/cmd_vel`` -> a ``Command`` answering the latest state.
+    passed through), state -> ``nav_msgs/Odometry``, episode events -> ``std_msgs/String``, its
+    grounding results -> ``Detection2DArray`` and z_t; a ROS 2 ``geometry_msgs/Twist`` on
+    ``{v}/cmd_vel`` -> a ``Command`` answering the latest state.
 ``grounding_out`` + ``camera_in`` + ``description_in`` (the grounding stream's ``--ros2``, every vehicle)
-    every grounding result -> ``vision_msgs/Detection2DArray`` and z_t; a ROS 2 vehicle's camera and
-    ``std_msgs/String`` description -> the project's frames and description, so the stream grounds it.
+    the grounding results of vehicles without a simulator -> ``vision_msgs/Detection2DArray`` and z_t;
+    a ROS 2 vehicle's camera and ``std_msgs/String`` description -> the project's frames and
+    description, so the stream grounds it.
 ``camera_in`` + ``description_in`` + ``odometry_in`` + ``command_out`` (the control client's ``--ros2``)
     a ROS 2 vehicle's camera, description and odometry in (the policy's ``o_env`` from the odometry,
     through the ``o_env`` hook), the client's commands out as ``Twist``.
@@ -249,6 +251,10 @@ class Ros2Bridge:
             self._count("yielded")
         return native
 
+    def _native_sim(self, vehicle: str) -> bool:
+        with self._lock:
+            return "sim" in self.config.yield_to and ("sim", vehicle) in self._alive
+
     def _put(self, key: str, payload: bytes) -> None:
         import zenoh
 
@@ -301,6 +307,8 @@ class Ros2Bridge:
 
     def _sgnav_grounding(self, key: str, payload: bytes) -> None:
         message = decode_message(GroundingMessage, payload)
+        if self.config.vehicle is None and self._native_sim(message.vehicle):
+            return  # a simulated vehicle's results go out through its simulator's bridge
         frame_id = self._frame_ids.get(message.vehicle, "camera")
         self._put(ros2.ros2_key(message.vehicle, ros2.DETECTIONS), ros2.encode_detections(message, frame_id))
         self._put(ros2.ros2_key(message.vehicle, ros2.Z_T), ros2.encode_z_t(message.result.z_t))
@@ -372,13 +380,17 @@ def companion_bus(bus: BusConfig) -> BusConfig:
 
 
 def simulator_bridge(bus: BusConfig, vehicle: str) -> Ros2Bridge:
-    """The simulator's ``--ros2``: its sensors out as ROS 2 messages, ROS 2 Twist in."""
-    return Ros2Bridge(Ros2BridgeConfig(bus=companion_bus(bus), vehicle=vehicle, sim_out=True, yield_to=[]))
+    """The simulator's ``--ros2``: its sensors and its grounding results out as ROS 2 messages, Twist in."""
+    config = Ros2BridgeConfig(
+        bus=companion_bus(bus), vehicle=vehicle, sim_out=True, grounding_out=True, yield_to=[]
+    )
+    return Ros2Bridge(config)
 
 
 def grounding_bridge(bus: BusConfig) -> Ros2Bridge:
-    """The grounding stream's ``--ros2``: results out for every vehicle, ROS 2 vehicles' camera and
-    description in (unless the vehicle's simulator or control client is on the bus)."""
+    """The grounding stream's ``--ros2``: results out for every vehicle that has no simulator on the bus
+    (a simulated one's go out through its simulator's ``--ros2``), ROS 2 vehicles' camera and description
+    in (unless the vehicle's simulator or control client is on the bus)."""
     config = Ros2BridgeConfig(
         bus=companion_bus(bus),
         grounding_out=True,

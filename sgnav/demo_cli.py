@@ -75,6 +75,13 @@ def up(
     timeout_s: Annotated[
         float | None, typer.Option("--timeout-s", help="Give up on the episode after this long.")
     ] = None,
+    view: Annotated[
+        bool, typer.Option("--view", help="Serve the loop live to Foxglove (ws://127.0.0.1:--view-port).")
+    ] = False,
+    view_port: Annotated[int, typer.Option("--view-port", min=0, max=65535, help="Foxglove port.")] = 8765,
+    record: Annotated[
+        Path | None, typer.Option("--record", help="Record the loop from the bus to this MCAP file.")
+    ] = None,
 ) -> None:
     """Start simulator, grounding server and controller as separate processes on loopback; run one episode."""
     from rich.console import Console
@@ -88,7 +95,9 @@ def up(
         k: v for k, v in {"description": description, "task": task, "seed": seed}.items() if v is not None
     }
     loop = loop.model_copy(update=overrides)
-    outcome, exits = run_up(loop, log_dir, keep_up=keep_up, timeout_s=timeout_s)
+    outcome, exits = run_up(
+        loop, log_dir, keep_up=keep_up, timeout_s=timeout_s, view=view, view_port=view_port, record=record
+    )
     console = Console()
     table = Table(title="sgnav up: processes")
     table.add_column("process")

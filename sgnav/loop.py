@@ -45,6 +45,10 @@ class LoopConfig(BaseModel):
     grounding_port: int = Field(default=8000, ge=1, le=65535)
     zenoh_port: int = Field(default=7447, ge=1, le=65535)
     episodes: int = Field(default=1, ge=1)
+    ros2: bool = Field(
+        default=False,
+        description="The simulator also speaks ROS 2 (sgnav sim run --ros2: CDR on the bridge keys)",
+    )
 
 
 def load_loop_config(path: str | Path | None = None) -> LoopConfig:
@@ -114,6 +118,7 @@ def process_commands(config: LoopConfig, endpoints: Endpoints) -> dict[str, list
             config.encoding,
             "--episodes",
             str(config.episodes),
+            *(["--ros2"] if config.ros2 else []),
             *sim_bus,
         ],
         "grounding": [

@@ -92,6 +92,8 @@ class LoopSupervisor:
         self._episode_payloads: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         self._state_payloads: deque[bytes] = deque(maxlen=1)
         self._last_state_step = 0
+        #: Called once the simulator is ready, before the other roles start (``sgnav up --view/--record``).
+        self.after_sim_ready = None
 
     # ------------------------------------------------------------------ processes
     def start(self, role: str) -> None:
@@ -256,6 +258,8 @@ class LoopSupervisor:
         if "sim" in self.processes:
             self.start("sim")
             self.wait_sim_ready()
+            if self.after_sim_ready is not None:
+                self.after_sim_ready()
         else:
             self._bus()
         if "grounding" in self.processes:
@@ -292,9 +296,14 @@ def run_up(
     log_dir: Path,
     keep_up: bool = False,
     timeout_s: float | None = None,
+    view: bool = False,
+    view_port: int = 8765,
+    record: Path | None = None,
 ) -> tuple[EpisodeOutcome | None, dict[str, list[int]]]:
     """Run the loop until the episode ends (or, with ``keep_up``, until Ctrl-C/SIGTERM).
 
+    ``view`` serves the loop live to Foxglove on 127.0.0.1:``view_port`` and ``record`` writes it to an
+    MCAP file (``sgnav.view.LiveView``, started once the simulator is up).
     Returns the episode outcome (None when kept up or timed out) and each role's exit codes.
     """
     from rich.console import Console
@@ -309,6 +318,9 @@ def run_up(
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     outcome = None
+    relay = _relay(config, supervisor, view, view_port, record) if view or record else None
+    if relay is not None:
+        supervisor.after_sim_ready = relay.start
     try:
         with console.status("starting simulator, grounding server and controller..."):
             supervisor.bring_up()
@@ -333,10 +345,25 @@ def run_up(
                     if sim.process is not None and sim.process.poll() is not None and outcome is None:
                         break
     finally:
+        if relay is not None:
+            relay.stop()  # after the episode's last messages, before the processes go
         supervisor.stop_all()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return outcome, {role: managed.exit_codes for role, managed in supervisor.processes.items()}
+
+
+def _relay(config: LoopConfig, supervisor: LoopSupervisor, view: bool, port: int, record: Path | None):
+    """The loop's live view and/or recorder (``sgnav.view.LiveView``) on the supervisor's bus."""
+    from services.bus import BusConfig
+    from sgnav.view import LiveView, ViewConfig
+
+    bus = BusConfig(mode="peer", connect=[supervisor.endpoints.connect_zenoh], connect_timeout_ms=-1)
+    scene = (config.task, config.layout, config.distractors, config.seed)
+    view_config = ViewConfig(
+        vehicle=config.vehicle, port=port, bus=bus, serve=view, record=record, scene=scene
+    )
+    return LiveView(view_config)
 
 
 def default_log_dir() -> Path:

@@ -3,6 +3,8 @@
 Subscribes to one vehicle's keys on the Zenoh bus (camera, state, cmd_vel, grounding target and
 episode, :mod:`services.contract`) and relays them to a Foxglove WebSocket server (foxglove-sdk) as
 the ROS 2 messages of a recording (:mod:`sgnav.recording`: same topics, ``ros2msg`` schemas, CDR).
+With ``record``, the same messages also go to an MCAP recording (:class:`sgnav.recording.Recorder`,
+the messages' sim time as log time); ``serve=False`` records without a server (``sgnav up --record``).
 On an episode reset the harbour is rebuilt from the event's task, layout, distractors and seed and
 sent as the ``scene`` markers, again every :data:`SCENE_REPEAT_S` so that a client connecting later
 sees the map too. Bus callbacks only enqueue (camera: the newest frame only); decoding and sending
@@ -16,6 +18,7 @@ import logging
 import queue
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
@@ -38,7 +41,7 @@ from services.contract import (
     state_key,
 )
 from services.errors import SGNavError
-from sgnav.recording import CHANNELS, EpisodeMessages, Out, topic
+from sgnav.recording import CHANNELS, EpisodeMessages, Out, Recorder, topic
 
 log = logging.getLogger("sgnav.view")
 
@@ -62,6 +65,12 @@ class ViewConfig(BaseModel):
     bus: BusConfig = Field(
         default_factory=lambda: BusConfig(mode="peer", connect=[DEFAULT_ENDPOINT], connect_timeout_ms=-1)
     )
+    serve: bool = True
+    record: Path | None = Field(None, description="Also write what is relayed to this MCAP file")
+    scene: tuple[int, str, str, int] | None = Field(
+        None,
+        description="(task, layout, distractors, seed) of the episode, sent at start (a reset may be missed)",
+    )
 
 
 class LiveView:
@@ -84,6 +93,8 @@ class LiveView:
         self._context: Any = None
         self._channels: dict[str, Any] = {}
         self._scene: Out | None = None
+        self._recorder: Recorder | None = None
+        self._scene_recorded = False
         self._scene_sent = 0.0
 
     # ------------------------------------------------------------------ lifecycle
@@ -91,34 +102,29 @@ class LiveView:
     def port(self) -> int:
         """The port the Foxglove server listens on (the real one when ``port=0`` was asked for)."""
         if self._server is None:
-            raise RuntimeError("the live view is not started")
+            raise RuntimeError("the live view is not started or does not serve")
         return int(self._server.port)
 
     def start(self) -> LiveView:
-        import foxglove
-
         stack = contextlib.ExitStack()
         try:
-            # Held for the server's life: dropping the Python context detaches its channels from it.
-            context = self._context = foxglove.Context()
-            try:
-                server = foxglove.start_server(
-                    name="sgnav", host=self.config.host, port=self.config.port, context=context
+            if self.config.record is not None:
+                self._recorder = stack.enter_context(
+                    Recorder(self.config.record, vehicle=self.config.vehicle)
                 )
-            except Exception as error:
-                raise SGNavError(
-                    f"cannot start the Foxglove server on {self.config.host}:{self.config.port}: {error} "
-                    "(is the port taken? pass --port)"
-                ) from None
-            self._server = server
-            stack.callback(server.stop)
-            for name, (_, typename) in CHANNELS.items():
-                schema = foxglove.Schema(
-                    name=typename, encoding="ros2msg", data=ros2.message_definition(typename).encode("utf-8")
+            if self.config.scene is not None:
+                task, layout, distractors, seed = self.config.scene
+                event = EpisodeEvent(
+                    vehicle=self.config.vehicle,
+                    event="reset",
+                    task=task,
+                    layout=layout,
+                    seed=seed,
+                    info={"distractors": distractors},
                 )
-                self._channels[name] = foxglove.Channel(
-                    topic(self.config.vehicle, name), schema=schema, message_encoding="cdr", context=context
-                )
+                self._scene = self._scene_for(event)
+            if self.config.serve:
+                self._start_server(stack)
             session = stack.enter_context(open_session(self.config.bus))
             vehicle = self.config.vehicle
             subscriptions = {
@@ -133,14 +139,41 @@ class LiveView:
             self._worker = threading.Thread(target=self._work, name="sgnav-view", daemon=True)
             self._worker.start()
             stack.callback(self._join_worker)
-        except BaseException:
-            stack.close()
+        except BaseException as error:
+            stack.__exit__(type(error), error, error.__traceback__)  # a recording started is dropped
             self._server = None
             raise
         self._stack = stack
         return self
 
-    def stop(self) -> None:
+    def _start_server(self, stack: contextlib.ExitStack) -> None:
+        import foxglove
+
+        # Held for the server's life: dropping the Python context detaches its channels from it.
+        context = self._context = foxglove.Context()
+        try:
+            server = foxglove.start_server(
+                name="sgnav", host=self.config.host, port=self.config.port, context=context
+            )
+        except Exception as error:
+            raise SGNavError(
+                f"cannot start the Foxglove server on {self.config.host}:{self.config.port}: {error} "
+                "(is the port taken? pass --port)"
+            ) from None
+        self._server = server
+        stack.callback(server.stop)
+        for name, (_, typename) in CHANNELS.items():
+            schema = foxglove.Schema(
+                name=typename, encoding="ros2msg", data=ros2.message_definition(typename).encode("utf-8")
+            )
+            self._channels[name] = foxglove.Channel(
+                topic(self.config.vehicle, name), schema=schema, message_encoding="cdr", context=context
+            )
+
+    def stop(self, flush_s: float = 0.5) -> None:
+        """Stop relaying; messages already on their way get up to ``flush_s`` to arrive first."""
+        if self._stack is not None and flush_s > 0:
+            time.sleep(flush_s)
         stack, self._stack = self._stack, None
         if stack is not None:
             stack.close()
@@ -181,18 +214,22 @@ class LiveView:
         while not self._stop.is_set():
             self._wake.wait(POLL_S)
             self._wake.clear()
-            while True:
-                try:
-                    kind, payload = self._queue.get_nowait()
-                except queue.Empty:
-                    break
-                self._handle(kind, payload)
-            with self._frame_lock:
-                frame, self._frame = self._frame, None
-            if frame is not None:
-                self._handle("frame", frame)
-            if self._scene is not None and time.monotonic() - self._scene_sent >= SCENE_REPEAT_S:
-                self._send([self._scene])
+            self._drain()
+        self._drain()  # what arrived before the stop (the episode's end) is still relayed
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                kind, payload = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            self._handle(kind, payload)
+        with self._frame_lock:
+            frame, self._frame = self._frame, None
+        if frame is not None:
+            self._handle("frame", frame)
+        if self._scene is not None and time.monotonic() - self._scene_sent >= SCENE_REPEAT_S:
+            self._send([self._scene], record=not self._scene_recorded)
 
     def _handle(self, kind: str, payload: bytes) -> None:
         try:
@@ -235,10 +272,15 @@ class LiveView:
             return None
         return self.messages.scene(0.0, scene)[0]
 
-    def _send(self, messages: list[Out]) -> None:
+    def _send(self, messages: list[Out], record: bool = True) -> None:
         now = time.time_ns()
         for message in messages:
-            self._channels[message.channel].log(message.payload, log_time=now)
+            if self._channels:
+                self._channels[message.channel].log(message.payload, log_time=now)
+            if self._recorder is not None and record:
+                self._recorder.write([message])
+                if message.channel == "scene":
+                    self._scene_recorded = True
             self.relayed[message.channel] = self.relayed.get(message.channel, 0) + 1
             if message.channel == "scene":
                 self._scene_sent = time.monotonic()

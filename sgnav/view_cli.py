@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -19,6 +20,7 @@ def register(app: typer.Typer) -> None:
         vehicle: Annotated[str, Opt(help="Vehicle id whose keys are relayed")] = "asv0",
         port: Annotated[int, Opt(min=0, max=65535, help="Foxglove WebSocket port (0: any free port)")] = 8765,
         host: Annotated[str, Opt(help="Address the Foxglove server binds")] = "127.0.0.1",
+        record: Annotated[Path | None, Opt(help="Also record what is relayed to this MCAP file")] = None,
     ) -> None:
         """Serve a running loop live to Foxglove: camera with grounded boxes, odometry, commands, z_t, map.
 
@@ -42,6 +44,7 @@ def register(app: typer.Typer) -> None:
                 "vehicle": vehicle,
                 "host": host,
                 "port": port,
+                "record": record,
                 "bus": BusConfig(mode="peer", connect=endpoints, connect_timeout_ms=-1).model_dump(),
             },
             "sgnav view",
@@ -61,3 +64,5 @@ def register(app: typer.Typer) -> None:
             except KeyboardInterrupt:
                 pass
         console.print(f"view {config.vehicle} stopped: relayed {sum(view.relayed.values())} messages")
+        if record is not None:
+            console.print(f"recorded {record}")

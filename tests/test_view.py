@@ -169,3 +169,65 @@ def test_view_command_is_registered() -> None:
     assert result.exit_code == 0, result.output
     for option in ("--connect", "--vehicle", "--port", "--host"):
         assert option in result.output
+
+
+def test_relay_records_the_bus_to_mcap_without_a_server(tmp_path) -> None:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    path = tmp_path / "bus.mcap"
+    with open_session(BusConfig(listen=[endpoint])) as session:
+        config = ViewConfig(
+            vehicle=VEHICLE,
+            serve=False,
+            record=path,
+            scene=(1, "A", "none", 3),
+            bus=BusConfig(connect=[endpoint], connect_timeout_ms=5000),
+        )
+        view = LiveView(config).start()
+        loop = LoopOnTheBus(session)
+        loop.start()
+        try:
+            deadline = time.monotonic() + WAIT_S
+            while view.relayed.get("odom", 0) < 5 and time.monotonic() < deadline:
+                time.sleep(0.05)
+        finally:
+            loop.stop.set()
+            loop.join()
+            view.stop()
+    topics: dict[str, int] = {}
+    with path.open("rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, channel, message, decoded in reader.iter_decoded_messages():
+            topics[channel.topic] = topics.get(channel.topic, 0) + 1
+            if channel.topic == topic(VEHICLE, "odom"):
+                assert message.log_time == round(ros2.from_time(decoded.header.stamp) * 1e9)  # sim time
+    assert topics[topic(VEHICLE, "odom")] >= 5 and topics[topic(VEHICLE, "scene")] >= 1
+    assert topics[topic(VEHICLE, "cmd_vel")] >= 1 and topics[topic(VEHICLE, "camera")] >= 1
+
+
+@pytest.mark.slow
+def test_sgnav_up_records_the_episode(tmp_path) -> None:
+    """``sgnav up --record``: the loop's episode, from the bus, in an MCAP file ending with its outcome."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from sgnav.loop import load_loop_config
+    from sgnav.up import run_up
+
+    loop = load_loop_config().model_copy(update={"zenoh_port": free_port(), "grounding_port": free_port()})
+    path = tmp_path / "up.mcap"
+    outcome, exits = run_up(loop, tmp_path / "logs", timeout_s=240.0, record=path)
+    assert outcome is not None and outcome.outcome == "success", exits
+    counts: dict[str, int] = {}
+    events = []
+    with path.open("rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        for _, channel, _, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == topic(VEHICLE, "episode"):
+                events.append(json.loads(decoded.data))
+    assert counts[topic(VEHICLE, "cmd_vel")] >= outcome.steps - 2
+    assert counts[topic(VEHICLE, "detections")] >= 1 and counts[topic(VEHICLE, "scene")] >= 1
+    assert events[-1]["event"] == "done" and events[-1]["outcome"] == "success"

@@ -19,3 +19,6 @@ refresh_every: 5
 safe_stop_after_s: 3.0
 grounding_port: 8000
 zenoh_port: 7447
+# true: the simulator also publishes its camera, odometry, episode and grounding results as ROS 2 messages
+# and takes Twist on the zenoh-bridge-ros2dds keys (asv0/camera/image_raw, asv0/odom, asv0/cmd_vel, ...).
+ros2: false
