@@ -148,6 +148,7 @@ def _normalise(text: str) -> str:
     text = unicodedata.normalize("NFKC", text).lower()
     text = text.replace("\u2019", "'").replace("\u2018", "'").replace("\u2013", "-").replace("\u2014", " , ")
     text = text.replace("_", " ")
+    text = re.sub(r"\s[-\u2010-\u2015]+\s", " , ", text)  # a spaced dash separates clauses like a comma
     for pattern, repl in _CONTRACTIONS:
         text = pattern.sub(repl, text)
     return text
@@ -804,7 +805,8 @@ def _generic_only(group: list[_Item]) -> bool:
 
 
 def _is_own_group(group: list[_Item]) -> bool:
-    nouns = [it for it in group if it.kind in _NOUN_KINDS or it.kind == "own"]
+    """The noun phrase names the own vehicle ("our boat", "us"), generic words aside."""
+    nouns = [it for it in group if (it.kind in _NOUN_KINDS or it.kind == "own") and it.kind != "generic"]
     return bool(nouns) and all(it.kind == "own" for it in nouns)
 
 
@@ -1113,9 +1115,16 @@ def _parse_valid(text: str) -> TargetSpec:
                 if _generic_only(group):
                     anaphors.append(spec)
     if target.category is None and target.noun is None:
-        for neg in negated:
+        for neg in negated:  # "avoid the small green buoys and reach the big one"
             if neg.category is not None:
-                target = replace(target, category=neg.category, parent=neg.parent)
+                anaphor = _generic_only(head_group)
+                target = replace(
+                    target,
+                    category=neg.category,
+                    parent=neg.parent,
+                    colour=target.colour or (neg.colour if anaphor else None),
+                    shape=target.shape or (neg.shape if anaphor else None),
+                )
                 break
     anaphoric = [any(n is a for a in anaphors) for n in negated]
     negated = [_inherit(n, target) for n in negated]

@@ -404,7 +404,7 @@ GENERIC_NOUNS: Final[frozenset[str]] = frozenset(
     (
         "one", "ones", "object", "objects", "thing", "things", "item", "items", "target", "targets", "goal",
         "destination", "it", "shape", "entity", "something", "thingy", "thingamajig", "obstacle", "feature",
-        "landmark", "waypoint", "location", "position", "spot", "place", "aim",
+        "landmark", "waypoint", "location", "spot", "aim",
     )
 )
 

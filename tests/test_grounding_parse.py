@@ -676,3 +676,54 @@ def test_parse_speed() -> None:
         parse_description(t)
     per = (time.thread_time() - start) / len(texts)
     assert per < 2e-3, f"{per * 1e3:.2f} ms a description"
+
+
+# --------------------------------------------------------------------------- appositions and partitives
+@pytest.mark.parametrize(
+    ("text", "category", "colour", "size"),
+    [
+        ("the green buoy, the big one", "buoy", "green", "large"),
+        ("the red tug, the small one", "tugboat", "red", "small"),
+        ("the largest one of the green buoys", "buoy", "green", "large"),
+        ("the smallest of the red buoys", "buoy", "red", "small"),
+        ("the one on the left, the red tug", "tugboat", "red", None),
+        ("the big one, the green buoy", "buoy", "green", "large"),
+    ],
+)
+def test_appositions_and_partitives(text: str, category: str, colour: str, size: str | None) -> None:
+    spec = parse_description(text)
+    assert (spec.category, spec.colour, spec.size) == (category, colour, size)
+
+
+@pytest.mark.parametrize(
+    "text", ["go next to the black tanker", "get alongside the black tanker", "stop beside the black tanker"]
+)
+def test_a_relation_alone_names_where_to_go(text: str) -> None:
+    spec = parse_description(text)
+    assert (spec.category, spec.colour, spec.relations) == ("tanker", "black", ())
+
+
+@pytest.mark.parametrize(
+    ("text", "target", "negated"),
+    [
+        ("not the tug - the tanker", "tanker", "tugboat"),
+        ("no, not the cargo ship \u2013 the tanker", "tanker", "cargo_ship"),
+        ("avoid the tug \u2014 the tanker is the one", "tanker", "tugboat"),
+    ],
+)
+def test_a_spaced_dash_separates_clauses(text: str, target: str, negated: str) -> None:
+    spec = parse_description(text)
+    assert spec.category == target and [n.category for n in spec.negated] == [negated]
+
+
+@pytest.mark.parametrize(
+    ("text", "colour", "size"),
+    [
+        ("keep clear of the small green buoys and reach the big one", "green", "large"),
+        ("skip the large red buoys and go to the small one", "red", "small"),
+        ("ignore the tall yellow buoy, the short one", "yellow", "small"),
+    ],
+)
+def test_one_anaphora_borrows_the_negated_noun_phrase(text: str, colour: str, size: str) -> None:
+    spec = parse_description(text)
+    assert (spec.category, spec.colour, spec.size) == ("buoy", colour, size)
