@@ -1,0 +1,482 @@
+# Public description suite (issue 12): operator descriptions of objects in the harbour scene,
+# written for this suite in varied operator English (none is a Table-5 wording of
+# sim_service/data/tasks.yaml; the parser's vocabulary holds none of them either).
+#
+# Fields of each entry:
+#   text: the description.
+#   kind: what it exercises: colour (any colour name, compounds), category (synonyms, broader
+#     terms), shape, size (and comparatives/superlatives), negation (any number of negated or
+#     contrasted objects), relation (spatial relations and positions), own_vehicle (the vehicle
+#     being steered is mentioned and never the target), filler (politeness, filler, capitals),
+#     typo (typos and abbreviations), absent (no such object in the Exp-3 scene).
+#   task: the task whose target is the instructed object (1 magenta floating marker, 2 large green
+#     buoy, 3 yellow patrol boat), when it is one; other entries name another scene object.
+#   expect: the target spec the description determines (category - a scene category or the
+#     parent "vessel"/"marker" -, colour class, size, shape); "none" for absent objects.
+#   not: (negation) objects the description excludes; each must be among the spec's negated objects.
+#   relation: (relation) the relation kind the spec must hold.
+# The instructed object of an entry is the scene object with the task's category/colour/size
+# (or, without a task, the one matching `expect`) on seeded `randomised` Exp-3 scenes.
+descriptions:
+  - {text: "the pink ball", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "head over to the fuchsia sphere", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "that purple float over there", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "steer for the hot-pink ball", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the violet globe", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "go to the lilac orb", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the purplish ball floating out there", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the pinky-purple sphere", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the mauve ball", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "make for the cerise ball", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the orchid coloured float", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the deep pink floating ball", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the lime-green buoy, the big one", kind: colour, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the emerald coloured buoy that is larger", kind: colour, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the large forest green buoy", kind: colour, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the bigger jade buoy", kind: colour, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the large dark-green buoy", kind: colour, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the big kelly green channel buoy", kind: colour, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "head for the large greenish buoy", kind: colour, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the tall bottle-green buoy", kind: colour, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the golden patrol boat", kind: colour, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the mustard coloured patrol boat", kind: colour, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the lemon yellow patrol vessel", kind: colour, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the canary patrol boat", kind: colour, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellowish police boat", kind: colour, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the bright-yellow patrol craft", kind: colour, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the sunflower yellow patrol boat", kind: colour, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow-hulled patrol boat", kind: colour, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the gold-coloured coastguard boat", kind: colour, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the crimson buoy", kind: colour, expect: {category: buoy, colour: red}}
+  - {text: "the scarlet ball", kind: colour, expect: {category: floating_marker, colour: red}}
+  - {text: "the maroon patrol boat", kind: colour, expect: {category: patrol_boat, colour: red}}
+  - {text: "the cherry red tug", kind: colour, expect: {category: tugboat, colour: red}}
+  - {text: "the ruby tugboat", kind: colour, expect: {category: tugboat, colour: red}}
+  - {text: "the blood-red patrol boat", kind: colour, expect: {category: patrol_boat, colour: red}}
+  - {text: "the reddish sphere", kind: colour, expect: {category: floating_marker, colour: red}}
+  - {text: "the navy-blue container ship", kind: colour, expect: {category: container_ship, colour: blue}}
+  - {text: "the cobalt container vessel", kind: colour, expect: {category: container_ship, colour: blue}}
+  - {text: "the royal blue box ship", kind: colour, expect: {category: container_ship, colour: blue}}
+  - {text: "the sapphire container ship", kind: colour, expect: {category: container_ship, colour: blue}}
+  - {text: "the ivory cylinder", kind: colour, expect: {category: cylinder_marker, colour: white}}
+  - {text: "the snow white drum", kind: colour, expect: {category: cylinder_marker, colour: white}}
+  - {text: "the cream coloured cylinder marker", kind: colour, expect: {category: cylinder_marker, colour: white}}
+  - {text: "the charcoal tanker", kind: colour, expect: {category: tanker, colour: black}}
+  - {text: "the jet-black oil tanker", kind: colour, expect: {category: tanker, colour: black}}
+  - {text: "the pitch black tanker", kind: colour, expect: {category: tanker, colour: black}}
+  - {text: "the silver cargo ship", kind: colour, expect: {category: cargo_ship, colour: grey}}
+  - {text: "the slate grey freighter", kind: colour, expect: {category: cargo_ship, colour: grey}}
+  - {text: "the gray freighter", kind: colour, expect: {category: cargo_ship, colour: grey}}
+  - {text: "the battleship-grey cargo vessel", kind: colour, expect: {category: cargo_ship, colour: grey}}
+  - {text: "the magenta-ish drum", kind: colour, expect: {category: cylinder_marker, colour: magenta}}
+  - {text: "the purple cylinder", kind: colour, expect: {category: cylinder_marker, colour: magenta}}
+  - {text: "the pink buoy", kind: colour, expect: {category: buoy, colour: magenta}}
+  - {text: "the amethyst buoy", kind: colour, expect: {category: buoy, colour: magenta}}
+  - {text: "the yellow-ish tug", kind: colour, expect: {category: tugboat, colour: yellow}}
+  - {text: "the golden container ship", kind: colour, expect: {category: container_ship, colour: yellow}}
+  - {text: "the green ball", kind: colour, expect: {category: floating_marker, colour: green}}
+  - {text: "the pale yellow buoy", kind: colour, expect: {category: buoy, colour: yellow}}
+  - {text: "make your way to the raspberry coloured sphere", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the plum ball", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "head for the bubblegum pink float", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "steer toward the light purple orb", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the heliotrope globe please", kind: colour, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the larger pea-green buoy", kind: colour, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the big mint-green buoy", kind: colour, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the butter-yellow patrol boat", kind: colour, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the lemon-coloured patrol vessel", kind: colour, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the vermilion tug", kind: colour, expect: {category: tugboat, colour: red}}
+  - {text: "the brick-red tugboat", kind: colour, expect: {category: tugboat, colour: red}}
+  - {text: "the midnight blue container ship", kind: colour, expect: {category: container_ship, colour: blue}}
+  - {text: "the ash grey freighter", kind: colour, expect: {category: cargo_ship, colour: grey}}
+  - {text: "go to the magenta marker float", kind: category, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the magenta bobber", kind: category, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "head for the magenta floating ball", kind: category, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the magenta mooring ball", kind: category, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the larger green navigation buoy", kind: category, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the bigger green channel marker", kind: category, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the large green starboard-hand buoy", kind: category, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the big green lateral mark", kind: category, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the tallest green beacon", kind: category, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the large green nav buoy", kind: category, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the yellow police launch", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow coastguard cutter", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow patrol craft", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow harbour patrol boat", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow speedboat", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow RIB", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow coast guard vessel", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow pilot boat", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow guard boat", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow motorboat", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the red towboat", kind: category, expect: {category: tugboat, colour: red}}
+  - {text: "the red harbour tug", kind: category, expect: {category: tugboat, colour: red}}
+  - {text: "the yellow tug boat", kind: category, expect: {category: tugboat, colour: yellow}}
+  - {text: "the yellow pusher tug", kind: category, expect: {category: tugboat, colour: yellow}}
+  - {text: "the grey bulk carrier", kind: category, expect: {category: cargo_ship, colour: grey}}
+  - {text: "the grey merchant ship", kind: category, expect: {category: cargo_ship, colour: grey}}
+  - {text: "the grey general cargo vessel", kind: category, expect: {category: cargo_ship, colour: grey}}
+  - {text: "the blue boxship", kind: category, expect: {category: container_ship, colour: blue}}
+  - {text: "the blue feeder vessel", kind: category, expect: {category: container_ship, colour: blue}}
+  - {text: "the yellow container carrier", kind: category, expect: {category: container_ship, colour: yellow}}
+  - {text: "the black oil tanker", kind: category, expect: {category: tanker, colour: black}}
+  - {text: "the black tank ship", kind: category, expect: {category: tanker, colour: black}}
+  - {text: "the black supertanker", kind: category, expect: {category: tanker, colour: black}}
+  - {text: "the black product tanker", kind: category, expect: {category: tanker, colour: black}}
+  - {text: "the safe water mark", kind: category, expect: {category: safe_water_mark}}
+  - {text: "the fairway buoy", kind: category, expect: {category: safe_water_mark}}
+  - {text: "the mid-channel mark", kind: category, expect: {category: safe_water_mark}}
+  - {text: "the red-and-white striped buoy", kind: category, expect: {category: safe_water_mark, colour: red}}
+  - {text: "the landfall buoy", kind: category, expect: {category: safe_water_mark}}
+  - {text: "the yellow special mark", kind: category, expect: {category: buoy, colour: yellow}}
+  - {text: "the red port-hand buoy", kind: category, expect: {category: buoy, colour: red}}
+  - {text: "the red channel buoy", kind: category, expect: {category: buoy, colour: red}}
+  - {text: "the magenta navigation mark", kind: category, expect: {category: marker, colour: magenta}}
+  - {text: "the yellow watercraft", kind: category, task: 3, expect: {category: vessel, colour: yellow}}
+  - {text: "the yellow vessel", kind: category, task: 3, expect: {category: vessel, colour: yellow}}
+  - {text: "the yellow ship", kind: category, task: 3, expect: {category: vessel, colour: yellow}}
+  - {text: "the red craft", kind: category, expect: {category: vessel, colour: red}}
+  - {text: "the white marker", kind: category, expect: {category: marker, colour: white}}
+  - {text: "the black ship", kind: category, expect: {category: vessel, colour: black}}
+  - {text: "the yellow cruiser", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow inflatable", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the red tugger", kind: category, expect: {category: tugboat, colour: red}}
+  - {text: "the black oilship", kind: category, expect: {category: tanker, colour: black}}
+  - {text: "the grey cargoship", kind: category, expect: {category: cargo_ship, colour: grey}}
+  - {text: "the yellow coast-guard cutter", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow interceptor", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the magenta floater", kind: category, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the big green lateral buoy", kind: category, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the red towing vessel", kind: category, expect: {category: tugboat, colour: red}}
+  - {text: "the grey bulker", kind: category, expect: {category: cargo_ship, colour: grey}}
+  - {text: "the black crude carrier", kind: category, expect: {category: tanker, colour: black}}
+  - {text: "the blue containership", kind: category, expect: {category: container_ship, colour: blue}}
+  - {text: "the yellow vessel that patrols the harbour", kind: category, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow customs launch", kind: category, task: 3, expect: {category: vessel, colour: yellow}}
+  - {text: "a magenta sphere", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the magenta ball, not the magenta cylinder", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the round magenta thing", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the spherical magenta marker", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the magenta orb", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the magenta globe", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the purple ball-shaped marker", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the magenta dot on the water", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the pink round marker", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the magenta spherical buoy", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the circular magenta float", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "a magenta cylinder", kind: shape, expect: {category: cylinder_marker, colour: magenta, shape: cylinder}}
+  - {text: "the magenta drum", kind: shape, expect: {category: cylinder_marker, colour: magenta, shape: cylinder}}
+  - {text: "the magenta can", kind: shape, expect: {category: cylinder_marker, colour: magenta, shape: cylinder}}
+  - {text: "the cylindrical magenta marker", kind: shape, expect: {category: cylinder_marker, colour: magenta, shape: cylinder}}
+  - {text: "the magenta barrel", kind: shape, expect: {category: cylinder_marker, colour: magenta, shape: cylinder}}
+  - {text: "the pink canister", kind: shape, expect: {category: cylinder_marker, colour: magenta, shape: cylinder}}
+  - {text: "the white drum", kind: shape, expect: {category: cylinder_marker, colour: white, shape: cylinder}}
+  - {text: "the white cylinder", kind: shape, expect: {category: cylinder_marker, colour: white, shape: cylinder}}
+  - {text: "the white tube", kind: shape, expect: {category: cylinder_marker, colour: white, shape: cylinder}}
+  - {text: "the red sphere", kind: shape, expect: {category: floating_marker, colour: red, shape: sphere}}
+  - {text: "the red ball", kind: shape, expect: {category: floating_marker, colour: red, shape: sphere}}
+  - {text: "the round red marker", kind: shape, expect: {category: floating_marker, colour: red, shape: sphere}}
+  - {text: "the green sphere", kind: shape, expect: {category: floating_marker, colour: green, shape: sphere}}
+  - {text: "the green ball, not the green buoy", kind: shape, expect: {category: floating_marker, colour: green, shape: sphere}}
+  - {text: "the big green orb", kind: shape, expect: {category: floating_marker, colour: green, size: large, shape: sphere}}
+  - {text: "the large green pillar", kind: shape, task: 2, expect: {category: buoy, colour: green, size: large, shape: pillar}}
+  - {text: "the tall green spar", kind: shape, task: 2, expect: {category: buoy, colour: green, size: large, shape: pillar}}
+  - {text: "the big green cone", kind: shape, task: 2, expect: {category: buoy, colour: green, size: large, shape: cone}}
+  - {text: "the larger green conical buoy", kind: shape, task: 2, expect: {category: buoy, colour: green, size: large, shape: cone}}
+  - {text: "the big green pillar buoy", kind: shape, task: 2, expect: {category: buoy, colour: green, size: large, shape: pillar}}
+  - {text: "the large green post", kind: shape, task: 2, expect: {category: buoy, colour: green, size: large, shape: pillar}}
+  - {text: "the magenta pillar", kind: shape, expect: {category: buoy, colour: magenta, shape: pillar}}
+  - {text: "the magenta pole", kind: shape, expect: {category: buoy, colour: magenta, shape: pillar}}
+  - {text: "the yellow spar", kind: shape, expect: {category: buoy, colour: yellow, shape: pillar}}
+  - {text: "the red pillar", kind: shape, expect: {category: buoy, colour: red, shape: pillar}}
+  - {text: "the striped pillar", kind: shape, expect: {category: safe_water_mark, shape: pillar}}
+  - {text: "the magenta ball-shaped float", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the round pink thing on the water", kind: shape, task: 1, expect: {category: floating_marker, colour: magenta, shape: sphere}}
+  - {text: "the magenta tin", kind: shape, expect: {category: cylinder_marker, colour: magenta, shape: cylinder}}
+  - {text: "the pink drum-shaped marker", kind: shape, expect: {category: cylinder_marker, colour: magenta, shape: cylinder}}
+  - {text: "the purple keg", kind: shape, expect: {category: cylinder_marker, colour: magenta, shape: cylinder}}
+  - {text: "the tall green column", kind: shape, expect: {category: buoy, colour: green, size: large, shape: pillar}}
+  - {text: "the magenta post in the water", kind: shape, expect: {category: buoy, colour: magenta, shape: pillar}}
+  - {text: "the red orb", kind: shape, expect: {category: floating_marker, colour: red, shape: sphere}}
+  - {text: "the bigger green buoy", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the biggest of the green buoys", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the tallest green buoy", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the huge green buoy", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the green buoy that is largest", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the largest one of the green buoys", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the more massive green buoy", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the taller of the green buoys", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the green buoy, the big one", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the enormous green buoy", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the green buoy which is bigger than the others", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the larger-sized green buoy", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the green buoy, the large one rather than the small ones", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the smallest green buoy", kind: size, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the tiny green buoy", kind: size, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the little green buoy", kind: size, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the smaller green buoy", kind: size, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the shortest green buoy", kind: size, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the wee green buoy", kind: size, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the miniature green buoy", kind: size, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the green buoy that is smallest", kind: size, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the big magenta ball", kind: size, task: 1, expect: {category: floating_marker, colour: magenta, size: large}}
+  - {text: "the little magenta sphere", kind: size, task: 1, expect: {category: floating_marker, colour: magenta, size: small}}
+  - {text: "the small yellow patrol boat", kind: size, task: 3, expect: {category: patrol_boat, colour: yellow, size: small}}
+  - {text: "the small yellow boat", kind: size, task: 3, expect: {category: vessel, colour: yellow, size: small}}
+  - {text: "the biggest yellow ship", kind: size, expect: {category: vessel, colour: yellow, size: large}}
+  - {text: "the large yellow vessel", kind: size, expect: {category: vessel, colour: yellow, size: large}}
+  - {text: "the huge yellow container ship", kind: size, expect: {category: container_ship, colour: yellow, size: large}}
+  - {text: "the massive black tanker", kind: size, expect: {category: tanker, colour: black, size: large}}
+  - {text: "the giant grey freighter", kind: size, expect: {category: cargo_ship, colour: grey, size: large}}
+  - {text: "the smaller red boat", kind: size, expect: {category: vessel, colour: red, size: small}}
+  - {text: "the largest red vessel", kind: size, expect: {category: vessel, colour: red, size: large}}
+  - {text: "the green buoy that's the biggest", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the largest-looking green buoy", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the hefty green buoy", kind: size, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the littlest green buoy", kind: size, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the smallish green buoy", kind: size, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the tiniest of the green buoys", kind: size, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the magenta ball, not the red one", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: floating_marker, colour: red}]}
+  - {text: "not the red ball but the magenta one", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: floating_marker, colour: red}]}
+  - {text: "the magenta sphere and not the magenta drum", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: cylinder_marker, colour: magenta}]}
+  - {text: "ignore the magenta buoy and the magenta cylinder, go to the magenta ball", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: buoy, colour: magenta}, {category: cylinder_marker, colour: magenta}]}
+  - {text: "not the magenta cylinder and not the magenta buoy: the magenta sphere", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: cylinder_marker, colour: magenta}, {category: buoy, colour: magenta}]}
+  - {text: "the pink ball rather than the pink can", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: cylinder_marker, colour: magenta}]}
+  - {text: "the magenta float instead of the red float", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: floating_marker, colour: red}]}
+  - {text: "avoid the red ball and head to the magenta one", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: floating_marker, colour: red}]}
+  - {text: "other than the red sphere, the only sphere that is magenta", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: floating_marker, colour: red}]}
+  - {text: "the magenta ball but not the magenta buoy", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: buoy, colour: magenta}]}
+  - {text: "steer clear of the cylinder and make for the magenta ball", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: cylinder_marker}]}
+  - {text: "don't go to the red ball, go to the magenta ball", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: floating_marker, colour: red}]}
+  - {text: "except for the red one, go to the ball that is magenta", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: floating_marker, colour: red}]}
+  - {text: "the big green buoy, not the little one", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: buoy, colour: green, size: small}]}
+  - {text: "the larger green buoy rather than the yellow buoy", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: buoy, colour: yellow}]}
+  - {text: "the big green buoy instead of the green ball", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: floating_marker, colour: green}]}
+  - {text: "not the yellow buoy and not the green ball, the big green buoy", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: buoy, colour: yellow}, {category: floating_marker, colour: green}]}
+  - {text: "ignore the small green buoys and the yellow one; head for the large green buoy", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: buoy, colour: green, size: small}, {category: buoy, colour: yellow}]}
+  - {text: "the large green buoy, not the green sphere or the yellow buoy", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: floating_marker, colour: green}, {category: buoy, colour: yellow}]}
+  - {text: "disregard the green ball and go to the biggest green buoy", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: floating_marker, colour: green}]}
+  - {text: "avoid the small one and go to the large green buoy", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: buoy, size: small}]}
+  - {text: "the yellow patrol boat, not the red patrol boat", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: patrol_boat, colour: red}]}
+  - {text: "the yellow patrol boat rather than the yellow tug", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: tugboat, colour: yellow}]}
+  - {text: "not the tug, not the container ship, the yellow patrol boat", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: tugboat}, {category: container_ship}]}
+  - {text: "ignore the yellow tug and the yellow container ship and go to the yellow patrol boat", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: tugboat, colour: yellow}, {category: container_ship, colour: yellow}]}
+  - {text: "the yellow patrol boat instead of the red one", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: patrol_boat, colour: red}]}
+  - {text: "other than the tugboat, the yellow boat", kind: negation, task: 3, expect: {category: vessel, colour: yellow}, not: [{category: tugboat}]}
+  - {text: "the yellow vessel but not the tug and not the container ship", kind: negation, task: 3, expect: {category: vessel, colour: yellow}, not: [{category: tugboat}, {category: container_ship}]}
+  - {text: "skip the red patrol boat and go for the yellow one", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: patrol_boat, colour: red}]}
+  - {text: "never mind the container ship, the yellow patrol boat please", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: container_ship}]}
+  - {text: "except the tug and the big ship, the yellow boat", kind: negation, task: 3, expect: {category: vessel, colour: yellow}, not: [{category: tugboat}, {category: vessel, size: large}]}
+  - {text: "avoid the magenta ball and go to the yellow patrol boat", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: floating_marker, colour: magenta}]}
+  - {text: "the yellow patrol boat as opposed to the yellow tugboat", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: tugboat, colour: yellow}]}
+  - {text: "the yellow tug, not the patrol boat", kind: negation, expect: {category: tugboat, colour: yellow}, not: [{category: patrol_boat}]}
+  - {text: "anything but the red buoys: the green buoy that is largest", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: buoy, colour: red}]}
+  - {text: "the red tug, ignoring the red patrol boat", kind: negation, expect: {category: tugboat, colour: red}, not: [{category: patrol_boat, colour: red}]}
+  - {text: "the yellow container ship and not the yellow tug or the yellow patrol boat", kind: negation, expect: {category: container_ship, colour: yellow}, not: [{category: tugboat, colour: yellow}, {category: patrol_boat, colour: yellow}]}
+  - {text: "the red buoy that is not striped", kind: negation, expect: {category: buoy, colour: red}}
+  - {text: "the buoy which is not red", kind: negation, expect: {category: buoy}, not: [{category: buoy, colour: red}]}
+  - {text: "not the green ball but the green buoy, the big one", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: floating_marker, colour: green}]}
+  - {text: "the magenta sphere and neither the cylinder nor the buoy", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: cylinder_marker}, {category: buoy}]}
+  - {text: "pass the red ball and go to the magenta ball", kind: negation, task: 1, expect: {category: floating_marker, colour: magenta}, not: [{category: floating_marker, colour: red}]}
+  - {text: "forget the tug, the yellow patrol boat", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: tugboat}]}
+  - {text: "the yellow patrol boat, definitely not the tug", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: tugboat}]}
+  - {text: "no, not the container ship - the yellow patrol boat", kind: negation, task: 3, expect: {category: patrol_boat, colour: yellow}, not: [{category: container_ship}]}
+  - {text: "keep clear of the small green buoys and reach the big one", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: buoy, colour: green, size: small}]}
+  - {text: "the large green buoy and not the yellow one nor the green ball", kind: negation, task: 2, expect: {category: buoy, colour: green, size: large}, not: [{category: buoy, colour: yellow}, {category: floating_marker, colour: green}]}
+  - {text: "the magenta ball to the left of the red ball", kind: relation, task: 1, expect: {category: floating_marker, colour: magenta}, relation: left_of}
+  - {text: "the magenta sphere next to the magenta cylinder", kind: relation, task: 1, expect: {category: floating_marker, colour: magenta}, relation: near}
+  - {text: "the magenta ball beyond the red buoys", kind: relation, task: 1, expect: {category: floating_marker, colour: magenta}, relation: behind}
+  - {text: "the magenta float closest to the safe water mark", kind: relation, task: 1, expect: {category: floating_marker, colour: magenta}, relation: nearest_to}
+  - {text: "the magenta ball near the white drum", kind: relation, task: 1, expect: {category: floating_marker, colour: magenta}, relation: near}
+  - {text: "the magenta ball in front of the magenta buoy", kind: relation, task: 1, expect: {category: floating_marker, colour: magenta}, relation: in_front_of}
+  - {text: "the magenta sphere between the red ball and the magenta can", kind: relation, task: 1, expect: {category: floating_marker, colour: magenta}, relation: between}
+  - {text: "the big green buoy beside the yellow buoy", kind: relation, task: 2, expect: {category: buoy, colour: green, size: large}, relation: near}
+  - {text: "the large green buoy right of the green ball", kind: relation, task: 2, expect: {category: buoy, colour: green, size: large}, relation: right_of}
+  - {text: "the large green buoy behind the gate", kind: relation, task: 2, expect: {category: buoy, colour: green, size: large}, relation: behind}
+  - {text: "the larger green buoy near the red buoys", kind: relation, task: 2, expect: {category: buoy, colour: green, size: large}, relation: near}
+  - {text: "the big green buoy next to the little ones", kind: relation, task: 2, expect: {category: buoy, colour: green, size: large}, relation: near}
+  - {text: "the large green buoy to the left of the yellow one", kind: relation, task: 2, expect: {category: buoy, colour: green, size: large}, relation: left_of}
+  - {text: "the yellow patrol boat next to the tug", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: near}
+  - {text: "the yellow patrol boat in front of the yellow container ship", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: in_front_of}
+  - {text: "the yellow patrol boat left of the yellow tug", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: left_of}
+  - {text: "the yellow patrol boat near the quay", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: near}
+  - {text: "the yellow patrol boat alongside the dock", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: near}
+  - {text: "the yellow patrol boat closest to the red patrol boat", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: nearest_to}
+  - {text: "the yellow patrol boat on the right of the red tug", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: right_of}
+  - {text: "the yellow patrol boat moored by the pier", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: near}
+  - {text: "the yellow patrol boat ahead of the container ship", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: in_front_of}
+  - {text: "the yellow boat opposite the tanker", kind: relation, task: 3, expect: {category: vessel, colour: yellow}, relation: opposite}
+  - {text: "the yellow patrol boat on the far side of the red tug", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: behind}
+  - {text: "the red tug near the quay", kind: relation, expect: {category: tugboat, colour: red}, relation: near}
+  - {text: "the black tanker beyond the container ship", kind: relation, expect: {category: tanker, colour: black}, relation: behind}
+  - {text: "the white cylinder next to the channel buoys", kind: relation, expect: {category: cylinder_marker, colour: white}, relation: near}
+  - {text: "the grey cargo ship behind the blue container ship", kind: relation, expect: {category: cargo_ship, colour: grey}, relation: behind}
+  - {text: "the blue container ship close to the north quay", kind: relation, expect: {category: container_ship, colour: blue}, relation: near}
+  - {text: "the nearest green buoy", kind: relation, expect: {category: buoy, colour: green}}
+  - {text: "the farthest yellow vessel", kind: relation, expect: {category: vessel, colour: yellow}}
+  - {text: "the red buoy on the left", kind: relation, expect: {category: buoy, colour: red}}
+  - {text: "the buoy furthest away", kind: relation, expect: {category: buoy}}
+  - {text: "the leftmost red buoy", kind: relation, expect: {category: buoy, colour: red}}
+  - {text: "the yellow boat dead ahead", kind: relation, expect: {category: vessel, colour: yellow}}
+  - {text: "the magenta ball straight ahead", kind: relation, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the one in the middle, the magenta ball", kind: relation, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the magenta ball just past the red buoys", kind: relation, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the yellow patrol boat that is beside the tug", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: near}
+  - {text: "the big green buoy on the left side of the yellow buoy", kind: relation, task: 2, expect: {category: buoy, colour: green, size: large}, relation: left_of}
+  - {text: "the yellow patrol boat nearest to the quay wall", kind: relation, task: 3, expect: {category: patrol_boat, colour: yellow}, relation: nearest_to}
+  - {text: "the yellow boat in the middle", kind: relation, task: 3, expect: {category: vessel, colour: yellow}}
+  - {text: "the leftmost magenta object", kind: relation, expect: {colour: magenta}}
+  - {text: "take us to the magenta ball", kind: own_vehicle, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "bring me over to the pink sphere", kind: own_vehicle, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "move our boat to the magenta float", kind: own_vehicle, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "steer this vessel to the magenta ball", kind: own_vehicle, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "drive the boat I'm on up to the magenta orb", kind: own_vehicle, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "get ownship next to the magenta ball", kind: own_vehicle, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the magenta ball closest to us", kind: own_vehicle, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "put our vessel alongside the magenta sphere", kind: own_vehicle, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "take the ASV to the magenta marker ball", kind: own_vehicle, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "we need to reach the magenta float", kind: own_vehicle, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "take our boat to the biggest green buoy", kind: own_vehicle, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "bring us alongside the large green buoy", kind: own_vehicle, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "steer the ship we are on to the big green buoy", kind: own_vehicle, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "get me to the taller green buoy", kind: own_vehicle, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "move this boat over to the large green buoy", kind: own_vehicle, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the large green buoy in front of us", kind: own_vehicle, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "my boat should go to the big green buoy", kind: own_vehicle, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "navigate your vessel to the biggest green buoy", kind: own_vehicle, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "take us over to the yellow patrol boat", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "bring our boat up to the yellow patrol boat", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "move the vessel I'm on next to the yellow patrol boat", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "steer this boat to the yellow police boat", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "get our own vessel to the yellow patrol boat", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow patrol boat ahead of us", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "me and my boat want to reach the yellow patrol boat", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "take ownship to the yellow patrol craft", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the USV should head for the yellow patrol boat", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "drive the boat that we're on to the yellow coastguard boat", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "bring us close to the red tug", kind: own_vehicle, expect: {category: tugboat, colour: red}}
+  - {text: "our vessel should approach the black tanker", kind: own_vehicle, expect: {category: tanker, colour: black}}
+  - {text: "get this ship to the grey freighter", kind: own_vehicle, expect: {category: cargo_ship, colour: grey}}
+  - {text: "bring our little boat to the magenta sphere", kind: own_vehicle, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "we should head over to the big green buoy", kind: own_vehicle, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the boat I'm steering needs to go to the yellow patrol boat", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "can you move us beside the yellow patrol boat", kind: own_vehicle, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "our ship must reach the black tanker", kind: own_vehicle, expect: {category: tanker, colour: black}}
+  - {text: "position this vessel by the red tug", kind: own_vehicle, expect: {category: tugboat, colour: red}}
+  - {text: "could you please take us to the magenta ball", kind: filler, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "kindly proceed to the magenta sphere, thanks", kind: filler, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "I'd like you to head for the magenta float now", kind: filler, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "OK so basically just go to the magenta ball please", kind: filler, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "hey, can you get to the magenta orb for me?", kind: filler, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "would you mind steering towards the magenta ball", kind: filler, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "Right, let's make our way to the MAGENTA BALL.", kind: filler, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "umm the magenta ball I think, yeah that one", kind: filler, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "Please, if possible, go over to the pink sphere.", kind: filler, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "Magenta Ball Please", kind: filler, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "please head over to the big green buoy", kind: filler, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "could you kindly navigate us to the largest green buoy", kind: filler, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "I would like the boat to go to the bigger green buoy, please", kind: filler, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "alright, the large green buoy is where we want to be", kind: filler, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "go on then, the big green buoy", kind: filler, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "GO TO THE BIG GREEN BUOY NOW", kind: filler, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "if you could just carefully make for the large green buoy that would be great", kind: filler, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "Next stop: the largest green buoy, thanks!", kind: filler, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "please could you take us to the yellow patrol boat", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "kindly approach the yellow patrol boat", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "I'd like you to bring us next to the yellow patrol boat, please", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "Our destination is the Yellow Patrol Boat.", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "right then, over to the yellow patrol boat we go", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "when you are ready, proceed slowly to the yellow patrol boat", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "can we go and see the yellow patrol boat?", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow patrol boat, if you would", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "Yellow patrol boat. Go.", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "ok captain, take her to the yellow patrol boat", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "please drive up to the red tug", kind: filler, expect: {category: tugboat, colour: red}}
+  - {text: "would you be so kind as to head for the black tanker", kind: filler, expect: {category: tanker, colour: black}}
+  - {text: "er, yeah, the magenta ball, cheers", kind: filler, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "Hello! Please navigate to the Big Green Buoy.", kind: filler, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "I reckon we should probably go to the yellow patrol boat now", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "Do me a favour and head to the red tug", kind: filler, expect: {category: tugboat, colour: red}}
+  - {text: "Quick, the yellow patrol boat!", kind: filler, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "go to the magneta ball", kind: typo, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the magnta sphere", kind: typo, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "head to the mgnta ball", kind: typo, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the pnk ball", kind: typo, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the purpel orb", kind: typo, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the megenta sphere", kind: typo, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the magenta spehre", kind: typo, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the magenta bal", kind: typo, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the big grn buoy", kind: typo, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the large green bouy", kind: typo, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the lrg green buoy", kind: typo, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the larger gren buoy", kind: typo, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the bigest green buoy", kind: typo, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the largest greeen buoy", kind: typo, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the larger green boye", kind: typo, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the largst green buoy", kind: typo, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the big green bouys, the largest one", kind: typo, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the yelow patrol boat", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow patrl boat", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the ylw patrol boat", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow pattrol boat", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow patrol baot", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yello patrol boat", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow patroll boat", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow ptrol vessel", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the yellow petrol boat", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the blk tanker", kind: typo, expect: {category: tanker, colour: black}}
+  - {text: "the red tugbaot", kind: typo, expect: {category: tugboat, colour: red}}
+  - {text: "the blue contianer ship", kind: typo, expect: {category: container_ship, colour: blue}}
+  - {text: "the white cilinder", kind: typo, expect: {category: cylinder_marker, colour: white}}
+  - {text: "the grey frieghter", kind: typo, expect: {category: cargo_ship, colour: grey}}
+  - {text: "the sml green buoy", kind: typo, expect: {category: buoy, colour: green, size: small}}
+  - {text: "the magetna ball", kind: typo, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the yelloww patrol boat", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the largest geen buoy", kind: typo, task: 2, expect: {category: buoy, colour: green, size: large}}
+  - {text: "the ylllow patrol boat", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the blck tanker", kind: typo, expect: {category: tanker, colour: black}}
+  - {text: "the yellow patorl boat", kind: typo, task: 3, expect: {category: patrol_boat, colour: yellow}}
+  - {text: "the red tugbot", kind: typo, expect: {category: tugboat, colour: red}}
+  - {text: "the magenta shpere", kind: typo, task: 1, expect: {category: floating_marker, colour: magenta}}
+  - {text: "the orange buoy", kind: absent, expect: none}
+  - {text: "the blue ball", kind: absent, expect: none}
+  - {text: "the purple tanker", kind: absent, expect: none}
+  - {text: "the green tug", kind: absent, expect: none}
+  - {text: "the white patrol boat", kind: absent, expect: none}
+  - {text: "the black buoy", kind: absent, expect: none}
+  - {text: "the yellow ball", kind: absent, expect: none}
+  - {text: "the orange patrol boat", kind: absent, expect: none}
+  - {text: "the green container ship", kind: absent, expect: none}
+  - {text: "the red cargo ship", kind: absent, expect: none}
+  - {text: "the pink tug", kind: absent, expect: none}
+  - {text: "the blue buoy", kind: absent, expect: none}
+  - {text: "the brown boat", kind: absent, expect: none}
+  - {text: "the orange cylinder", kind: absent, expect: none}
+  - {text: "the green tanker", kind: absent, expect: none}
+  - {text: "the white tanker", kind: absent, expect: none}
+  - {text: "the yellow cylinder", kind: absent, expect: none}
+  - {text: "the grey buoy", kind: absent, expect: none}
+  - {text: "the turquoise tanker", kind: absent, expect: none}
+  - {text: "the silver patrol boat", kind: absent, expect: none}
+  - {text: "go to the lighthouse", kind: absent, expect: none}
+  - {text: "head for the yellow ferry", kind: absent, expect: none}
+  - {text: "the red sailboat", kind: absent, expect: none}
+  - {text: "the white yacht", kind: absent, expect: none}
+  - {text: "the green kayak", kind: absent, expect: none}
+  - {text: "the lifeboat", kind: absent, expect: none}
+  - {text: "the fishing trawler", kind: absent, expect: none}
+  - {text: "the submarine", kind: absent, expect: none}
+  - {text: "the pier", kind: absent, expect: none}
+  - {text: "the crane on the quay", kind: absent, expect: none}
+  - {text: "the blue warship", kind: absent, expect: none}
+  - {text: "the seagull", kind: absent, expect: none}
+  - {text: "the orange dinghy", kind: absent, expect: none}
+  - {text: "the yellow submarine", kind: absent, expect: none}
+  - {text: "the flag on the breakwater", kind: absent, expect: none}
+  - {text: "the swimmer", kind: absent, expect: none}
+  - {text: "the red helicopter", kind: absent, expect: none}
+  - {text: "the white cruise ship", kind: absent, expect: none}
+  - {text: "the black ball", kind: absent, expect: none}
+  - {text: "the navy blue buoy", kind: absent, expect: none}
+  - {text: "the magenta tanker", kind: absent, expect: none}
+  - {text: "the teal tug", kind: absent, expect: none}
