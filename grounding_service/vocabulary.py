@@ -485,15 +485,14 @@ ATTRIBUTE_WORDS: Final[dict[str, str]] = {
     "lateral": "navigation", "channel": "navigation",
     "dark": "dark", "pale": "pale", "light": "pale",
     # spatial qualifiers, resolved among verified candidates
-    "left": "left", "leftmost": "left", "left-hand": "left", "lefthand": "left", "port": "left",
+    "left": "left", "leftmost": "left", "left-hand": "left", "lefthand": "left",
     "right": "right", "rightmost": "right", "right-hand": "right", "righthand": "right",
-    "starboard": "right",
     "nearest": "nearest", "closest": "nearest", "nearer": "nearest", "closer": "nearest",
     "near": "nearest", "close": "nearest", "nearby": "nearest",
     "farthest": "farthest", "furthest": "farthest", "distant": "farthest", "farther": "farthest",
     "further": "farthest", "far": "farthest", "remote": "farthest",
     "central": "centre", "middle": "centre", "center": "centre", "centre": "centre",
-    "ahead": "centre", "front": "centre", "forward": "centre", "straight": "centre",
+    "ahead": "centre", "front": "centre",
 }
 #: Attributes that select among candidates by position in the image (see verification).
 SPATIAL_ATTRIBUTES: Final[frozenset[str]] = frozenset(("left", "right", "nearest", "farthest", "centre"))

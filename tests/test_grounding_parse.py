@@ -727,3 +727,13 @@ def test_a_spaced_dash_separates_clauses(text: str, target: str, negated: str) -
 def test_one_anaphora_borrows_the_negated_noun_phrase(text: str, colour: str, size: str) -> None:
     spec = parse_description(text)
     assert (spec.category, spec.colour, spec.size) == ("buoy", colour, size)
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["go straight to the red buoy", "move forward to the red buoy", "head to port and find the red buoy"],
+)
+def test_motion_words_are_not_positions(text: str) -> None:
+    spec = parse_description(text)
+    assert (spec.category, spec.colour) == ("buoy", "red")
+    assert not set(spec.attributes) & V.SPATIAL_ATTRIBUTES
