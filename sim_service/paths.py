@@ -35,6 +35,8 @@ NODE_OFFSET_M = 0.05
 #: Spacing (m) of the goal-boundary sample points, and their most.
 GOAL_SAMPLE_SPACING_M = 1.0
 GOAL_SAMPLES_MAX = 96
+#: Heuristic weight of :func:`reference_path`'s search (a path at most this times the shortest).
+REFERENCE_GREED = 2.0
 #: Slack (m) on a known upper bound, so rounding never prunes the optimal path.
 BOUND_SLACK_M = 1e-6
 _CACHE_SIZE = 16
@@ -90,13 +92,16 @@ def shortest_path(
     start: tuple[float, float],
     goal_region: BaseGeometry,
     upper_bound_m: float = math.inf,
+    greed: float = 1.0,
 ) -> tuple[float, list[tuple[float, float]]]:
     """:func:`shortest_path_length` and the path itself: ``(length_m, [start, ..., end])``.
 
     The polyline begins at ``start`` (then the nearest free point, if ``start`` is not free) and
     ends on the goal region; it is empty when the goal cannot be reached (length ``inf``).
     ``upper_bound_m``: the length of some known feasible path; edges that cannot lead to a path
-    shorter than it are never tested (the same result, found faster).
+    shorter than it are never tested (the same result, found faster). ``greed`` above 1 weights
+    the heuristic (weighted A*): a feasible path, at most ``greed`` times the shortest, found
+    with fewer expansions; for checking that a path exists, not for the metric.
     """
     goal = goal_region.intersection(free)
     if goal.is_empty:
@@ -120,11 +125,12 @@ def shortest_path(
     is_goal = np.zeros(len(nodes), dtype=bool)
     is_goal[len(nodes) - len(samples) :] = True
     heuristic = shapely.distance(goal, shapely.points(nodes))
+    rank = heuristic if greed == 1.0 else greed * heuristic  # what orders the search
     best = np.full(len(nodes), math.inf)
     best[0] = 0.0
     parent = np.full(len(nodes), -1, dtype=np.int64)
     closed = np.zeros(len(nodes), dtype=bool)
-    heap: list[tuple[float, float, int]] = [(heuristic[0], 0.0, 0)]
+    heap: list[tuple[float, float, int]] = [(rank[0], 0.0, 0)]
     # A heap entry -1 - i means "reached the goal straight from node i" (below every node index,
     # so it pops before a node entry of equal cost, as a single marker would).
     direct_to: dict[int, tuple[float, float]] = {}
@@ -150,7 +156,7 @@ def shortest_path(
         target = nearest_points(goal, Point(here))[0]
         if free.covers(shapely.linestrings([here, target.coords[0]])):
             direct_to[i] = (float(target.x), float(target.y))
-            heapq.heappush(heap, (g + heuristic[i], g + heuristic[i], -1 - i))
+            heapq.heappush(heap, (g + rank[i], g + heuristic[i], -1 - i))
         open_idx = np.flatnonzero(~closed)
         if upper_bound_m < math.inf and len(open_idx):
             reach = g + np.hypot(*(nodes[open_idx] - here).T) + heuristic[open_idx]
@@ -164,7 +170,7 @@ def shortest_path(
             if cost < best[j]:
                 best[j] = cost
                 parent[j] = i
-                heapq.heappush(heap, (cost + heuristic[j], cost, int(j)))
+                heapq.heappush(heap, (cost + rank[j], cost, int(j)))
     return math.inf, []
 
 
@@ -205,8 +211,8 @@ def reference_path(
     with few vertices (round footprints as circumscribed octagons, other corners mitred, so the
     free space is never larger than the exact one), only inside the bounding box of start and
     target grown by ``window_margin_m`` (a path that would have to leave it counts as none), with
-    the straight run to the goal tried first. The length is therefore an upper bound of the
-    exact shortest path's at the same clearance.
+    the straight run to the goal tried first, and a weighted-A* search (``REFERENCE_GREED``). The
+    length is therefore an upper bound of the exact shortest path's at the same clearance.
     """
     from shapely.ops import unary_union
 
@@ -248,7 +254,7 @@ def reference_path(
         end = nearest_points(reachable, start_pt)[0]
         if free.covers(shapely.linestrings([start, end.coords[0]])):
             return start_pt.distance(end), [start, (float(end.x), float(end.y))]
-    return shortest_path(free, start, goal)
+    return shortest_path(free, start, goal, greed=REFERENCE_GREED)
 
 
 def shortest_path_m(
