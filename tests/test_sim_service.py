@@ -31,6 +31,7 @@ from services.contract import (
 )
 from sim_service.env import EnvConfig, HarbourEnv
 from sim_service.service import SimService, SimServiceConfig
+from sim_service.world import build_scene
 from tests.conftest import SGNAV_EXE, free_port
 
 WAIT_S = 20.0  # generous bound for one message on a loaded 2-core machine
@@ -182,6 +183,24 @@ def test_bad_commands_are_ignored_counted_and_the_service_keeps_running() -> Non
         assert peer.state().seq == seq + 2  # still serving
 
 
+def test_randomised_protocol_episodes_report_their_placements() -> None:
+    env = EnvConfig(compute_shortest_path=False, max_episode_steps=2)
+    with running_service(seed=5, episodes=1, env=env, protocol="randomised", layout="B") as (service, peer):
+        reset = peer.reset(seed=5)
+        assert reset.info["protocol"] == "randomised"
+        seq = reset.info["state_seq"]
+        assert peer.episode().event == "reset"
+        for _ in range(2):
+            peer.send(seq, 0.0, 0.5)
+            seq += 1
+        done = peer.episode()
+        assert done.event == "done" and done.info["protocol"] == "randomised"
+        scene = build_scene(1, "B", "none", 5, protocol="randomised")
+        assert done.info["placements"] == scene.placements()
+        assert done.info["start_pose"] == pytest.approx(list(scene.start_pose), abs=1e-3)
+    assert service.stats.episodes == 1
+
+
 def test_episode_end_event_then_next_episode_and_stop_after_n() -> None:
     env = EnvConfig(compute_shortest_path=False, max_episode_steps=4)
     with running_service(seed=10, episodes=2, env=env, encoding="jpeg") as (service, peer):
@@ -194,6 +213,8 @@ def test_episode_end_event_then_next_episode_and_stop_after_n() -> None:
         done = peer.episode()
         assert done.event == "done" and done.outcome == "timeout" and done.step == 4
         assert done.info["steps"] == 4 and done.info["path_length_m"] > 0
+        assert done.info["protocol"] == "paper" and len(done.info["start_pose"]) == 3
+        assert "large_green_buoy" in done.info["placements"]
         assert peer.state(seq).done
         nxt = peer.episode()
         assert nxt.event == "reset" and nxt.seed == 11
