@@ -42,6 +42,7 @@ from services.contract import (
     DescriptionMessage,
     GroundingMessage,
     decode_frame,
+    decode_frame_header,
     decode_message,
     encode_message,
     grounding_key,
@@ -49,6 +50,7 @@ from services.contract import (
     vehicle_from_key,
 )
 from services.errors import ContractError, SGNavError
+from services.images import large_image_turn
 
 log = logging.getLogger("sgnav.stream")
 
@@ -516,10 +518,13 @@ class GroundingStream:
                     vehicle,
                 )
                 return
-            header, image = decode_frame(payload)
+            header, _ = decode_frame_header(payload)  # every size checked, nothing decoded yet
             if header.vehicle != vehicle:
                 raise ContractError(f"frame on {key!r} names vehicle {header.vehicle!r}")
-            result = self.sessions.ground(image, description, vehicle)
+            with large_image_turn(header.width, header.height):  # one large frame per process at a time
+                _, image = decode_frame(payload)
+                result = self.sessions.ground(image, description, vehicle)
+                del image
             message = GroundingMessage(
                 vehicle=vehicle, frame_seq=header.seq, frame_stamp_s=header.stamp_s, result=result
             )

@@ -11,7 +11,10 @@ the decoded array must have the size the header declared.
 
 from __future__ import annotations
 
+import contextlib
 import struct
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Literal
 
@@ -25,8 +28,12 @@ MAX_IMAGE_PIXELS = 4096 * 4096
 MAX_IMAGE_SIDE = 8192
 #: Largest encoded image file (PNG/JPEG bytes) any decoder accepts.
 MAX_IMAGE_FILE_BYTES = 16 * 1024 * 1024
-#: Bytes of the largest array a decoder can produce: a 16-bit RGBA image of MAX_IMAGE_PIXELS pixels.
-MAX_DECODED_BYTES = MAX_IMAGE_PIXELS * 4 * 2
+#: Bytes of the largest frame the server and the stream hold decoded: MAX_IMAGE_PIXELS as 8-bit RGB
+#: (:func:`decode_rgb8`; OpenCV briefly holds a second buffer of that size while decoding).
+MAX_DECODED_BYTES = MAX_IMAGE_PIXELS * 3
+#: Images above this many pixels are decoded and grounded one at a time per process
+#: (:func:`large_image_turn`), so that concurrent requests never hold more than one such frame at once.
+LARGE_IMAGE_PIXELS = 2048 * 2048
 
 ImageKind = Literal["png", "jpeg"]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -166,9 +173,12 @@ def decode(data: bytes, limits: ImageLimits = DEFAULT_LIMITS, source: str = "ima
 
 
 def decode_rgb8(data: bytes, limits: ImageLimits = DEFAULT_LIMITS, source: str = "image") -> np.ndarray:
-    """The pixels of PNG/JPEG bytes as contiguous HxWx3 uint8 RGB, converted as the Grounder converts
-    (grayscale replicated, alpha dropped, 16 bits divided by 257), one channel at a time: the largest
-    temporary is one channel, not a 32-bit copy of the whole image."""
+    """The pixels of PNG/JPEG bytes as contiguous HxWx3 uint8 RGB: grayscale replicated and alpha dropped,
+    as the Grounder converts, by the decoder itself (libpng/libjpeg write 8-bit BGR rows, turned to RGB in
+    place). The peak is twice the 8-bit result whatever the file holds; a 4096x4096 16-bit RGBA PNG read
+    as it is and converted afterwards peaks at 256 MiB, this way at 96 MiB. The one difference from the
+    Grounder's own conversion: 16-bit samples keep their high byte (v >> 8) instead of v // 257, at most
+    one level apart."""
     header = probe(data, limits, source)
     return _decode_checked(data, header, source, rgb8=True)
 
@@ -184,9 +194,11 @@ def _decode_checked(data: bytes, header: ImageHeader, source: str, rgb8: bool) -
     # end means the file was cut short, which libjpeg only warns about before returning grey rows.
     if header.kind == "jpeg" and _JPEG_EOI not in data[-_JPEG_TAIL_BYTES:]:
         raise InputError(f"{source}: the JPEG data is truncated (no end-of-image marker)")
+    # OpenCV releases the GIL while decoding. UNCHANGED keeps grayscale, alpha and 16-bit pixels; COLOR has
+    # the codec write 8-bit BGR (EXIF orientation ignored: the size stays the header's).
+    flags = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION if rgb8 else cv2.IMREAD_UNCHANGED
     try:
-        # OpenCV releases the GIL while decoding; UNCHANGED keeps grayscale, alpha and 16-bit pixels.
-        image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     except cv2.error as error:  # a header checked above can still hide a stream OpenCV refuses
         raise InputError(f"{source}: the {kind} data could not be decoded ({_first_line(error)})") from None
     if image is None:
@@ -197,7 +209,7 @@ def _decode_checked(data: bytes, header: ImageHeader, source: str, rgb8: bool) -
             f"{header.width}x{header.height}"
         )
     if rgb8:
-        return to_rgb8(image)
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB, dst=image)  # in place: no second frame
     if image.ndim == 3 and image.shape[2] == 3:
         return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
     if image.ndim == 3 and image.shape[2] == 4:
@@ -205,30 +217,19 @@ def _decode_checked(data: bytes, header: ImageHeader, source: str, rgb8: bool) -
     return np.ascontiguousarray(image)
 
 
-def to_rgb8(image: np.ndarray) -> np.ndarray:
-    """An OpenCV-decoded array (BGR/BGRA/gray, uint8/uint16) as HxWx3 uint8 RGB, one channel at a time."""
-    import cv2
+_large_image_lock = threading.Lock()
 
-    if image.ndim == 3 and image.shape[2] == 1:
-        image = image[:, :, 0]
-    if image.dtype == np.uint8:  # cvtColor: one pass, ~10x faster than copying a reversed view
-        if image.ndim == 2:
-            return cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
-        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB if image.shape[2] == 3 else cv2.COLOR_BGRA2RGB)
-    height, width = image.shape[:2]
-    out = np.empty((height, width, 3), np.uint8)
-    if image.ndim == 2:
-        planes = [image, image, image]
-    else:
-        planes = [image[:, :, 2], image[:, :, 1], image[:, :, 0]]  # BGR(A) -> RGB, alpha dropped
-    for channel, plane in enumerate(planes):
-        if plane.dtype == np.uint8:
-            out[:, :, channel] = plane
-        elif plane.dtype == np.uint16:
-            np.floor_divide(plane, 257, out=out[:, :, channel], casting="unsafe")
-        else:
-            raise InputError(f"image pixels of type {plane.dtype} are not supported (8 or 16 bits)")
-    return out
+
+@contextlib.contextmanager
+def large_image_turn(width: int, height: int) -> Iterator[None]:
+    """Hold the process's one turn for an image over :data:`LARGE_IMAGE_PIXELS` (decode it and ground it
+    inside); smaller images pass at once. Concurrent requests or stream workers then hold at most one
+    large decoded frame at a time: the memory ceiling counts one."""
+    if width * height <= LARGE_IMAGE_PIXELS:
+        yield
+        return
+    with _large_image_lock:
+        yield
 
 
 def _first_line(error: Exception) -> str:

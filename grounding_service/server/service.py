@@ -23,6 +23,7 @@ from grounding_service.server.sessions import GroundingSessions
 from grounding_service.server.settings import ServerConfig
 from services.contract import GroundingResult
 from services.errors import InputError, SGNavError
+from services.images import large_image_turn
 
 if TYPE_CHECKING:
     from grounding_service.stream import GroundingStream
@@ -182,25 +183,26 @@ class GroundingService:
 
     def _ground_jobs(self, sessions: GroundingSessions, jobs: list[GroundJob]) -> list[GroundingResult]:
         limits = self.config.limits
-        if len(jobs) > 1:
-            # Every frame's base64 and header (format, size) first, decoding no pixel: a bad frame refuses
-            # the batch before any frame is grounded.
-            for job in jobs:
-                check_image(_job_bytes(job), limits, job.field)
+        # Every frame's base64 and header (format, size) first, decoding no pixel: a bad frame refuses the
+        # batch before any frame is grounded.
+        headers = [check_image(_job_bytes(job), limits, job.field) for job in jobs]
         results = []
         # Then one frame at a time, decoded, grounded and let go: a batch never holds more than one decoded
-        # frame (sixteen 4096x4096 16-bit PNGs would be 2 GB at once).
-        for index, job in enumerate(jobs):
-            image = decode_image(_job_bytes(job), limits, job.field, rgb8=True)
-            try:
-                results.append(sessions.ground(image, job.description, job.session))
-            except RequestInputError:
-                raise
-            except InputError as error:
-                if len(jobs) == 1:
+        # frame (sixteen 4096x4096 16-bit PNGs would be 2 GB at once), and a large frame waits for the
+        # process's one large-image turn, so concurrent requests never hold two.
+        for index, (job, header) in enumerate(zip(jobs, headers, strict=True)):
+            with large_image_turn(header.width, header.height):
+                image = decode_image(_job_bytes(job), limits, job.field, rgb8=True)
+                try:
+                    results.append(sessions.ground(image, job.description, job.session))
+                except RequestInputError:
                     raise
-                raise RequestInputError(f"frame {index}: {error}") from None
-            del image
+                except InputError as error:
+                    if len(jobs) == 1:
+                        raise
+                    raise RequestInputError(f"frame {index}: {error}") from None
+                finally:
+                    del image
         return results
 
 
