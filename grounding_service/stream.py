@@ -281,7 +281,7 @@ class GroundingStream:
         session, self._session = self._session, None
         try:
             if session is not None:
-                self._exit.close()  # undeclares the token (DELETE to vehicles), subscribers and publishers
+                self._exit.close()  # closing the session undeclares the token (DELETE) and subscribers
         finally:
             with self._condition:
                 workers = [*self._workers, *self._abandoned]
