@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from grounding_service.backends.hf_config import HFBackendConfig
 from grounding_service.lite.config import LiteConfig
 from grounding_service.vocabulary import CATEGORIES, COLOUR_CLASSES, PARENT_CATEGORIES
+from services.images import MAX_IMAGE_PIXELS
 from services.target_state import DEFAULT_CACHE_MAX_AGE_STEPS, DEFAULT_REFRESH_INTERVAL_STEPS
 
 
@@ -173,7 +174,7 @@ class GroundingConfig(_Strict):
         steps_per_refresh: Control steps between two grounding refreshes (cache ageing per miss).
         session_ttl_s: A session's cache is dropped after this many seconds without a request.
         prompt_cache_size: Descriptions whose prompt sets and text features stay cached (LRU).
-        max_image_pixels: Larger images are refused (InputError), pixels.
+        max_image_pixels: Larger images are refused (InputError), pixels; at most the one image limit, ``services.images.MAX_IMAGE_PIXELS``.
         hf: Settings of the hf backend.
         lite: Settings of the lite backend.
     """
@@ -186,6 +187,6 @@ class GroundingConfig(_Strict):
     steps_per_refresh: int = Field(DEFAULT_REFRESH_INTERVAL_STEPS, ge=1)
     session_ttl_s: float = Field(300.0, gt=0.0)
     prompt_cache_size: int = Field(256, ge=1, le=100_000)
-    max_image_pixels: int = Field(40_000_000, ge=1)
+    max_image_pixels: int = Field(MAX_IMAGE_PIXELS, ge=1, le=MAX_IMAGE_PIXELS)
     hf: HFBackendConfig = Field(default_factory=HFBackendConfig)
     lite: LiteConfig = Field(default_factory=LiteConfig)
