@@ -174,7 +174,8 @@ class GroundingConfig(_Strict):
         steps_per_refresh: Control steps between two grounding refreshes (cache ageing per miss).
         session_ttl_s: A session's cache is dropped after this many seconds without a request.
         prompt_cache_size: Descriptions whose prompt sets and text features stay cached (LRU).
-        max_image_pixels: Larger images are refused (InputError), pixels; at most the one image limit, ``services.images.MAX_IMAGE_PIXELS``.
+        max_image_pixels: Larger images are refused (InputError), pixels; at most the one image
+            limit, ``services.images.MAX_IMAGE_PIXELS``.
         hf: Settings of the hf backend.
         lite: Settings of the lite backend.
     """
