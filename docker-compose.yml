@@ -1,12 +1,16 @@
 # The full SGNav loop in containers: a Zenoh router, the grounding server, the simulator and the controller.
 #   docker compose up --build            # CPU: lite grounding backend, one seeded Task-1 episode
 #   docker compose --profile gpu up      # adds the hf (GroundingDINO + CLIP) grounding server on a GPU
+# Compose v2 or docker-compose 1.29 (which builds with BuildKit only when COMPOSE_DOCKER_CLI_BUILD=1
+# DOCKER_BUILDKIT=1 are set); the project name is the folder's unless -p/COMPOSE_PROJECT_NAME say otherwise.
+# Environment: SGNAV_IMAGE (image of the CPU services, default sgnav:latest), SGNAV_ZENOH_PORT and
+# SGNAV_GROUNDING_PORT (host ports, on 127.0.0.1, of the router and the grounding server; default 7447, 8000).
 # The service commands are the ones `sgnav up` starts on loopback (built by sgnav/loop.py from
-# services/deploy/loop.yaml); tests/test_deploy_compose.py keeps the two in step.
-name: sgnav
+# services/deploy/loop.yaml); tests/test_deploy_compose.py keeps the two in step, and tests/test_deploy_docker.py
+# builds the image and runs this file (with tests/data/compose.test.yml) for one episode.
 
 x-sgnav-image: &sgnav-image
-  image: sgnav:latest
+  image: ${SGNAV_IMAGE:-sgnav:latest}
   build:
     context: .
     dockerfile: services/docker/Dockerfile
@@ -20,7 +24,7 @@ services:
       - ./services/zenoh/router.json5:/etc/zenoh/router.json5:ro
     ports:
       # External vehicles join the bus here (loopback only; widen deliberately).
-      - "127.0.0.1:7447:7447"
+      - "127.0.0.1:${SGNAV_ZENOH_PORT:-7447}:7447"
     healthcheck:
       test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://127.0.0.1:8000/@/router/local"]
       interval: 5s
@@ -32,7 +36,7 @@ services:
     <<: *sgnav-image
     command: ["sgnav", "serve", "--host", "0.0.0.0", "--port", "8000", "--backend", "lite", "--zenoh", "--connect", "tcp/zenoh-router:7447"]
     ports:
-      - "127.0.0.1:8000:8000"
+      - "127.0.0.1:${SGNAV_GROUNDING_PORT:-8000}:8000"
     depends_on:
       zenoh-router:
         condition: service_healthy
@@ -78,7 +82,13 @@ services:
       - ${SGNAV_MODEL_CACHE:-./models}:/models
     ports:
       - "127.0.0.1:8001:8000"
-    gpus: all
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              count: all
+              capabilities: [gpu]
     depends_on:
       zenoh-router:
         condition: service_healthy
