@@ -1,7 +1,7 @@
 """``sgnav control run`` (heavy imports happen inside the command).
 
-Option defaults are :class:`ControlConfig`'s and :class:`BusConfig`'s, and the config checks live on those
-models; this module only maps options onto them.
+Option defaults are :class:`ControlConfig`'s (the bus: ``BusConfig``'s, or a ``--bus-config`` file), and
+the config checks live on those models; this module only maps options onto them.
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from typing import Annotated
 import typer
 
 from control_client.config import ControlConfig
-from services.bus import BusConfig
 
 #: ``ControlConfig``'s field defaults: the options' defaults.
 DEFAULTS = {name: field.default for name, field in ControlConfig.model_fields.items()}
@@ -70,19 +69,23 @@ def control_run(
     connect: Annotated[
         str | None, typer.Option(help="Zenoh endpoints to connect to, comma-separated")
     ] = None,
-    mode: Annotated[str, typer.Option(help="Zenoh mode: peer | client")] = BusConfig.model_fields[
-        "mode"
-    ].default,
+    mode: Annotated[str | None, typer.Option(help="Zenoh mode: peer | client (default: peer)")] = None,
+    bus_config: Annotated[
+        Path | None,
+        typer.Option(
+            help="YAML of the bus settings (BusConfig: tls, user, password_file...); flags override"
+        ),
+    ] = None,
     ros2: Annotated[
         bool, typer.Option("--ros2", help="Drive a ROS 2 vehicle: its Image, Odometry in, Twist out (CDR)")
     ] = False,
 ) -> None:
     """Drive a vehicle: camera and state from Zenoh in, commands out."""
     from control_client.client import run_control
-    from services.bus import parse_endpoints
+    from services.bus import bus_config_from
     from services.config import validate
 
-    bus = {"mode": mode, "listen": parse_endpoints(listen), "connect": parse_endpoints(connect)}
+    bus = bus_config_from(bus_config, "control run --bus-config", mode=mode, listen=listen, connect=connect)
     cfg = validate(
         ControlConfig,
         {
@@ -98,7 +101,7 @@ def control_run(
             "lockstep": lockstep,
             "grounding_timeout_s": grounding_timeout_s,
             "max_steps": max_steps,
-            "bus": validate(BusConfig, bus, "bus"),
+            "bus": bus,
         },
         "control run",
     )

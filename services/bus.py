@@ -173,6 +173,33 @@ def parse_endpoints(text: str | None) -> list[str]:
     return [part.strip() for part in (text or "").split(",") if part.strip()]
 
 
+def bus_config_from(
+    path: Path | None,
+    source: str,
+    *,
+    mode: str | None = None,
+    listen: str | None = None,
+    connect: str | None = None,
+    defaults: dict[str, Any] | None = None,
+) -> BusConfig:
+    """A command's ``BusConfig``: ``defaults``, then the ``--bus-config`` file (YAML or JSON: TLS, user,
+    password_file...), then the endpoint flags that were given (comma-separated), each over the last.
+
+    Raises:
+        ConfigError: the file is missing or invalid, or the result is (the message names the field).
+    """
+    from services.config import load_file, validate
+
+    data: dict[str, Any] = dict(defaults or {})
+    if path is not None:
+        data.update(load_file(BusConfig, path).model_dump(exclude_unset=True))
+    flags = {"mode": mode, "listen": listen, "connect": connect}
+    for key, value in flags.items():
+        if value is not None:
+            data[key] = value if key == "mode" else parse_endpoints(value)
+    return validate(BusConfig, data, source)
+
+
 @contextlib.contextmanager
 def open_session(config: BusConfig) -> Iterator[Any]:
     """Open a Zenoh session and always close it: an unclosed session with a callback

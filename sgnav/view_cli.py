@@ -15,12 +15,16 @@ def register(app: typer.Typer) -> None:
     @app.command("view")
     def view_command(
         connect: Annotated[
-            str, Opt(help="Comma-separated Zenoh endpoints to connect to (the simulator or a router)")
-        ] = "tcp/127.0.0.1:7447",
+            str | None,
+            Opt(help="Comma-separated Zenoh endpoints to connect to (default: tcp/127.0.0.1:7447)"),
+        ] = None,
         vehicle: Annotated[str, Opt(help="Vehicle id whose keys are relayed")] = "asv0",
         port: Annotated[int, Opt(min=0, max=65535, help="Foxglove WebSocket port (0: any free port)")] = 8765,
         host: Annotated[str, Opt(help="Address the Foxglove server binds")] = "127.0.0.1",
         record: Annotated[Path | None, Opt(help="Also record what is relayed to this MCAP file")] = None,
+        bus_config: Annotated[
+            Path | None, Opt(help="YAML of the bus settings (BusConfig: tls, user, password_file...)")
+        ] = None,
     ) -> None:
         """Serve a running loop live to Foxglove: camera with grounded boxes, odometry, commands, z_t, map.
 
@@ -32,12 +36,18 @@ def register(app: typer.Typer) -> None:
 
         from rich.console import Console
 
-        from services.bus import BusConfig, parse_endpoints
+        from services.bus import DEFAULT_ENDPOINT, bus_config_from
         from services.config import validate
         from sgnav.view import LiveView, ViewConfig
 
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-        endpoints = parse_endpoints(connect)
+        bus = bus_config_from(
+            bus_config,
+            "sgnav view --bus-config",
+            connect=connect,
+            defaults={"connect": [DEFAULT_ENDPOINT], "connect_timeout_ms": -1},
+        )
+        endpoints = bus.connect
         config = validate(
             ViewConfig,
             {
@@ -45,7 +55,7 @@ def register(app: typer.Typer) -> None:
                 "host": host,
                 "port": port,
                 "record": record,
-                "bus": BusConfig(mode="peer", connect=endpoints, connect_timeout_ms=-1).model_dump(),
+                "bus": bus.model_dump(),
             },
             "sgnav view",
         )
