@@ -18,8 +18,10 @@ x-sgnav-image: &sgnav-image
 services:
   zenoh-router:
     image: eclipse/zenoh:1.10.2
-    # The image's entrypoint is zenohd: `command` holds zenohd's arguments.
-    command: ["-c", "/etc/zenoh/router.json5"]
+    # The image's entrypoint is zenohd: `command` holds zenohd's arguments. The REST plugin listens on the
+    # container's loopback only (the health check below), never on the compose network: its puts are
+    # unauthenticated.
+    command: ["-c", "/etc/zenoh/router.json5", "--rest-http-port", "127.0.0.1:8000"]
     volumes:
       - ./services/zenoh/router.json5:/etc/zenoh/router.json5:ro
     ports:
