@@ -67,6 +67,22 @@ def train(
         bool, typer.Option("--all", help="Train the whole Exp-1 set: 4 methods x 3 seeds")
     ] = False,
     parallel: Annotated[int, typer.Option(min=1, max=8, help="With --all: runs side by side")] = 1,
+    ray: Annotated[
+        bool,
+        typer.Option(
+            "--ray",
+            help="With --all: every run a Ray task, on a local Ray instance (--parallel runs at a time) "
+            "or on --ray-address (pip install -e '.[ray]')",
+        ),
+    ] = False,
+    ray_address: Annotated[
+        str | None,
+        typer.Option(
+            help="With --all --ray (implies --ray): auto, ray://HOST:10001 or local "
+            "(default: $RAY_ADDRESS if set, else local)"
+        ),
+    ] = None,
+    ray_dashboard: Annotated[bool, typer.Option(help="Start Ray's dashboard with a local instance")] = False,
 ) -> None:
     """Train PPO policies (one method and seed, or --all) with perception in the loop."""
     from training.ppo.config import build_config
@@ -85,11 +101,18 @@ def train(
     cfg = build_config(
         preset, base, **overrides, method=None if all_ else method, seed=None if all_ else seed
     )
+    if (ray or ray_address is not None) and not all_:
+        raise ConfigError("--ray trains the whole set: use it with --all")
     setup_logging()
     if all_:
         from training.ppo.train_all import run_all
 
-        manifest = run_all(preset, base, overrides, parallel=parallel, resume=resume)
+        settings = None
+        if ray or ray_address is not None:
+            from services.ray_cluster import RaySettings
+
+            settings = RaySettings(address=ray_address, dashboard=ray_dashboard)
+        manifest = run_all(preset, base, overrides, parallel=parallel, resume=resume, ray=settings)
         from training.ppo.train_all import manifest_table
 
         typer.echo(manifest_table(manifest))

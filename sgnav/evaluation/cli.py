@@ -53,6 +53,22 @@ def eval_command(
         Path | None, typer.Option(help="Also regenerate DOCS/results.md and DOCS/images/results/")
     ] = None,
     progress: Annotated[bool, typer.Option(help="Show the progress bar")] = True,
+    ray: Annotated[
+        bool,
+        typer.Option(
+            "--ray",
+            help="Run the episodes as Ray tasks: on a local Ray instance with --workers CPUs, "
+            "or on --ray-address (pip install -e '.[ray]')",
+        ),
+    ] = False,
+    ray_address: Annotated[
+        str | None,
+        typer.Option(
+            help="With --ray (implies it): auto (this machine's cluster), ray://HOST:10001 or local "
+            "(default: $RAY_ADDRESS if set, else local)"
+        ),
+    ] = None,
+    ray_dashboard: Annotated[bool, typer.Option(help="Start Ray's dashboard with a local instance")] = False,
 ) -> None:
     """Run the paper's experiments (section 4.2 protocol) and write CSVs, tables, figures and a gallery."""
     from services.config import validate
@@ -83,7 +99,13 @@ def eval_command(
         "sgnav eval",
     )
     command = "sgnav " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["eval"] else None
-    result = run(config, command=command)
+    ray_options = None
+    if ray or ray_address is not None:
+        from services.ray_cluster import RaySettings
+        from sgnav.evaluation.ray_backend import RayOptions
+
+        ray_options = RayOptions(RaySettings(address=ray_address, dashboard=ray_dashboard))
+    result = run(config, command=command, ray=ray_options)
     if not result.complete:
         typer.echo(
             f"stopped after {result.new_episodes} new episodes; {result.missing} to go: "

@@ -117,13 +117,24 @@ def _progress(enabled: bool, total: int) -> Any:
     )
 
 
-def execute(config: EvalConfig, jobs: Sequence[Job], store: EpisodeStore, runner: EpisodeRunner) -> int:
-    """Run ``jobs`` (at most ``config.limit`` of them), writing each record as it finishes."""
+def execute(
+    config: EvalConfig, jobs: Sequence[Job], store: EpisodeStore, runner: EpisodeRunner, ray: Any = None
+) -> int:
+    """Run ``jobs`` (at most ``config.limit`` of them), writing each record as it finishes; with ``ray``
+    (``sgnav.evaluation.ray_backend.RayOptions``) the episodes run as Ray tasks."""
     if config.limit is not None:
         jobs = list(jobs)[: config.limit]
     done = 0
     with _progress(config.progress, len(jobs)) as progress:
         bar = progress.add_task("", total=len(jobs))
+        if ray is not None:
+            from sgnav.evaluation.ray_backend import run_jobs
+
+            for job, record in run_jobs(ray, jobs, _runner_kwargs(config), local_cpus=config.workers):
+                store.write(job.folder, record)
+                done += 1
+                progress.update(bar, advance=1, description=job.folder.rsplit("-", 1)[0])
+            return done
         if config.workers == 1 or len(jobs) <= 1:
             for job in jobs:
                 progress.update(bar, description=job.folder.rsplit("-", 1)[0])
@@ -184,7 +195,9 @@ def _rows_for(
     return rows
 
 
-def run(config: EvalConfig, runner: EpisodeRunner | None = None, command: str | None = None) -> RunResult:
+def run(
+    config: EvalConfig, runner: EpisodeRunner | None = None, command: str | None = None, ray: Any = None
+) -> RunResult:
     """Run (or resume) the configured experiments; once every episode is present, write their CSVs,
     ``run.json``, figures, gallery and ``results.md`` under ``config.out``.
 
@@ -192,6 +205,7 @@ def run(config: EvalConfig, runner: EpisodeRunner | None = None, command: str | 
         config: The run.
         runner: Episode runner to use (one is built from ``config`` if None).
         command: The command line to record in ``run.json`` and ``results.md``.
+        ray: ``sgnav.evaluation.ray_backend.RayOptions`` to run the episodes as Ray tasks (None: here).
     """
     import time
 
@@ -213,7 +227,7 @@ def run(config: EvalConfig, runner: EpisodeRunner | None = None, command: str | 
     pending = [job for job in jobs if not store.has(job.folder, job.seed, job.index)]
     new = 0
     try:
-        new = execute(config, pending, store, runner) if pending else 0
+        new = execute(config, pending, store, runner, ray) if pending else 0
     finally:  # a run stopped by limit, error or Ctrl-C still counts its time
         counted = time.monotonic() - started
         add_wall_time(config, counted, episodes=new)

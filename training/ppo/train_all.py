@@ -31,6 +31,7 @@ def run_all(
     seeds: tuple[int, ...] = SEEDS,
     parallel: int = 1,
     resume: bool = False,
+    ray: Any = None,
 ) -> dict[str, Any]:
     """Train every (method, seed) into one output directory; then write the manifest there.
 
@@ -42,6 +43,8 @@ def run_all(
         seeds: Seeds per method.
         parallel: 1 trains one run at a time; 2 runs two processes side by side.
         resume: Continue each run from its newest periodic checkpoint.
+        ray: ``services.ray_cluster.RaySettings`` to run every training as a Ray task (a local Ray
+            instance gets ``parallel`` runs' CPUs); None trains here.
     """
     from rich.console import Console
     from rich.progress import Progress
@@ -49,7 +52,19 @@ def run_all(
     console = Console(stderr=True)
     shared = {k: v for k, v in (overrides or {}).items() if k not in ("method", "seed")}
     configs = [build_config(preset, base, **shared, method=m, seed=s) for m in methods for s in seeds]
-    if parallel <= 1:
+    if ray is not None:
+        from training.ppo.ray_runs import run_cpus, train_on_ray
+
+        with Progress(console=console) as progress:
+            bar = progress.add_task(f"Exp-1 training on {ray.describe()}", total=len(configs))
+
+            def done(record: dict[str, Any]) -> None:
+                progress.console.log(_summary(record))
+                progress.advance(bar)
+
+            cpus = parallel * max(run_cpus(c) for c in configs)
+            train_on_ray(configs, resume, ray, local_cpus=cpus, on_done=done)
+    elif parallel <= 1:
         for config in configs:
             record = run_training(config, resume=resume)
             console.log(_summary(record))
