@@ -79,6 +79,13 @@ def control_run(
     ros2: Annotated[
         bool, typer.Option("--ros2", help="Drive a ROS 2 vehicle: its Image, Odometry in, Twist out (CDR)")
     ] = False,
+    record: Annotated[
+        Path | None,
+        typer.Option(
+            help="Record the run to this MCAP file (ROS 2 profile: camera, odometry, cmd_vel, grounding, "
+            "events; open it in Foxglove)"
+        ),
+    ] = DEFAULTS["record"],
 ) -> None:
     """Drive a vehicle: camera and state from Zenoh in, commands out."""
     from control_client.client import run_control
@@ -102,6 +109,7 @@ def control_run(
             "grounding_timeout_s": grounding_timeout_s,
             "max_steps": max_steps,
             "bus": bus,
+            "record": record,
         },
         "control run",
     )

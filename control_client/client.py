@@ -13,6 +13,8 @@ Two modes:
 * lockstep: exactly one command per simulator state (the simulator steps once per command), at most
   ``rate_hz`` commands a second; grounding on refresh steps is awaited, and time is the simulator's:
   episodes are deterministic.
+
+With ``record`` the run is also written to an MCAP file (:mod:`control_client.recorder`).
 """
 
 from __future__ import annotations
@@ -87,6 +89,8 @@ class ControlClient:
         self._publisher: Any = None
         self._session: Any = None
         self._last_command: c.Command | None = None
+        self._recorder: Any = None
+        self._grounded_now = False
         #: Counters and the actual control periods (s), for tests and the benchmark.
         self.stats: dict[str, Any] = {
             "commands": 0,
@@ -109,6 +113,7 @@ class ControlClient:
                 config.ground_size,
                 config.grounding_timeout_s,
                 self.stats,
+                on_result=self._on_grounding,
             )
         )
 
@@ -124,6 +129,11 @@ class ControlClient:
         restore = self._install_signals()
         bus = contextlib.ExitStack()
         try:
+            if self.config.record is not None:
+                from control_client.recorder import ControlRecorder
+
+                self._recorder = ControlRecorder(self.config.record, self.config.vehicle).open()
+                bus.callback(self._close_recorder)
             session = self._open_bus(bus)
             if session is None:
                 return self.stats
@@ -152,14 +162,30 @@ class ControlClient:
                     self.config.vehicle,
                     self.stats["commands"],
                 )
-                bus.close()  # closes the session
+                bus.close()  # closes the session (and finishes the recording)
         finally:
+            bus.close()  # already closed unless the session never opened
             if self.link is not None:
                 self.link.close()
             restore()
         return self.stats
 
     # ------------------------------------------------------------------ bus
+    def _close_recorder(self) -> None:
+        recorder, self._recorder = self._recorder, None
+        if recorder is not None:
+            recorder.close()
+            self.stats["recorded"] = recorder.counts
+
+    def _now(self) -> float:
+        """Sim (vehicle) time of the newest state, for what the recording logs between states."""
+        return float(self._state.stamp_s) if self._state is not None else 0.0
+
+    def _on_grounding(self, result: c.GroundingResult, frame_stamp_s: float | None) -> None:
+        if self._recorder is not None:
+            self._recorder.grounding(self._now(), result, frame_stamp_s)
+            self._grounded_now = True
+
     def _open_bus(self, bus: contextlib.ExitStack) -> Any:
         """Open the Zenoh session on ``bus`` (``services.bus.open_session``), retrying every second until
         it opens or the client is stopped."""
@@ -196,12 +222,13 @@ class ControlClient:
             try:
                 self._state = c.decode_message(c.VehicleState, sample.payload.to_bytes())
                 self._state_t = self._clock()
+                if self._recorder is not None:
+                    self._recorder.state(self._state)
             except c.ContractError as error:
                 log.warning("control: dropped a bad state message: %s", error)
         sample = self._camera.try_recv()
         if sample is not None:
-            self._frame_raw = sample.payload.to_bytes()
-            self._frame = None
+            self._take_frame(sample.payload.to_bytes())
         while True:
             try:
                 kind, payload = self._events.get_nowait()
@@ -218,6 +245,8 @@ class ControlClient:
         try:
             if kind == "episode":
                 event = c.decode_message(c.EpisodeEvent, payload)
+                if self._recorder is not None:
+                    self._recorder.event(self._now(), event)
                 if event.event == "reset" and not self.config.lockstep:
                     log.info(
                         "control %s: new episode (task %s, seed %s)",
@@ -232,6 +261,12 @@ class ControlClient:
                 self._new_episode(None if self.config.lockstep else self._clock())
         except c.ContractError as error:
             log.warning("control: dropped a bad %s message: %s", kind, error)
+
+    def _take_frame(self, raw: bytes) -> None:
+        """A new camera frame off the bus (decoded only when used)."""
+        self._frame_raw, self._frame = raw, None
+        if self._recorder is not None:
+            self._recorder.frame(raw)
 
     def _frame_image(self) -> tuple[c.FrameHeader, np.ndarray] | None:
         """The newest frame, decoded on first use."""
@@ -271,7 +306,7 @@ class ControlClient:
             if self._step % self.config.refresh_every == 0:
                 frame = self._frame_image()
                 if frame is not None:
-                    self.target.submit(frame[1], self.description, self._step)
+                    self.target.submit(frame[1], self.description, self._step, frame[0].stamp_s)
         if self.config.method == "vision_only" and self._step % self.config.refresh_every == 0:
             self._update_image()
         self._step += 1
@@ -368,7 +403,7 @@ class ControlClient:
                 self.config.frame_timeout_s,
             )
             return
-        self.target.ground_now(frame[1], self.description)
+        self.target.ground_now(frame[1], self.description, frame[0].stamp_s)
 
     def _wait_frame(self, state: c.VehicleState) -> tuple[c.FrameHeader, np.ndarray] | None:
         """Lockstep: the frame of this state (the simulator publishes both with the same ``seq``)."""
@@ -382,7 +417,7 @@ class ControlClient:
             self._stop.wait(LOCKSTEP_POLL_S)
             sample = self._camera.try_recv()
             if sample is not None:
-                self._frame_raw, self._frame = sample.payload.to_bytes(), None
+                self._take_frame(sample.payload.to_bytes())
         return None
 
     def _update_image(self) -> None:
@@ -437,6 +472,10 @@ class ControlClient:
             log.error("control %s: %s", self.config.vehicle, error)
             self._publish(0.0, 0.0, "safe_stop", state.seq)
             return
+        if self._recorder is not None and self.target is not None:
+            if not self._grounded_now:  # a result just recorded carries its own z_t
+                self._recorder.z_t(self._now(), self.target.z)
+            self._grounded_now = False
         started = time.perf_counter()
         action = self.runner.act(observation)
         self.stats["act_s"].append(time.perf_counter() - started)
@@ -451,6 +490,8 @@ class ControlClient:
         self._publisher.put(c.encode_message(command))
         self._last_command = command
         self.stats["commands"] += 1
+        if self._recorder is not None:
+            self._recorder.command(self._now(), command)
 
     # ------------------------------------------------------------------ misc
     @staticmethod

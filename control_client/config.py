@@ -46,6 +46,9 @@ class ControlConfig(BaseModel):
     state_timeout_s: float = Field(1.0, gt=0, description="Real time: state older than this is stale (s)")
     max_steps: int | None = Field(None, ge=1, description="Stop after this many commands (tests, benchmarks)")
     bus: BusConfig = Field(default_factory=BusConfig)
+    record: Path | None = Field(
+        None, description="Also write the run (frames, states, commands, grounding, events) to this MCAP file"
+    )
 
     @field_validator("grounding")
     @classmethod

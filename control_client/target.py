@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any
 
 import numpy as np
 
 from control_client.grounding_link import GroundingLink
+from services.contract import GroundingResult
 from services.target_state import TargetState, age_state
 
 log = logging.getLogger("sgnav.control")
@@ -32,6 +34,7 @@ class GroundedTarget:
         ground_size: (W, H) in pixels frames are resized to before grounding (None: as they are).
         timeout_s: Per-request timeout (s).
         stats: Counters to update (``grounded``, ``grounding_errors``, ``busy_refreshes``, ``grounding_s``).
+        on_result: Called with each result taken and its frame's stamp (the one given when it was sent).
     """
 
     def __init__(
@@ -42,6 +45,7 @@ class GroundedTarget:
         ground_size: tuple[int, int] | None,
         timeout_s: float,
         stats: dict[str, Any],
+        on_result: Callable[[GroundingResult, float | None], None] | None = None,
     ) -> None:
         self.link = link
         self.session = session
@@ -49,10 +53,12 @@ class GroundedTarget:
         self.ground_size = ground_size
         self.timeout_s = timeout_s
         self.stats = stats
+        self.on_result = on_result
         self.state = TargetState.null()
         self._pending: Future | None = None
         self._pending_step = 0
         self._pending_t = 0.0
+        self._pending_stamp: float | None = None
         self._last_error = ""
 
     @property
@@ -81,14 +87,16 @@ class GroundedTarget:
         """Age the cached z_t by ``steps`` control steps."""
         self.state = age_state(self.state, steps, self.max_age_steps)
 
-    def submit(self, image: np.ndarray, description: str, step: int) -> None:
-        """Send ``image`` (taken at control step ``step``) unless a request is still in flight."""
+    def submit(self, image: np.ndarray, description: str, step: int, stamp_s: float | None = None) -> None:
+        """Send ``image`` (taken at control step ``step``, its frame stamped ``stamp_s``) unless a request
+        is still in flight."""
         if self._pending is not None:
             self.stats["busy_refreshes"] += 1
             return
         self._pending = self.link.submit(self._resize(image), description, self.session)
         self._pending_step = step
         self._pending_t = time.perf_counter()
+        self._pending_stamp = stamp_s
 
     def poll(self, step: int) -> None:
         """Take the request's result if it has finished (never waits)."""
@@ -96,16 +104,16 @@ class GroundedTarget:
             return
         future, self._pending = self._pending, None
         self.stats["grounding_s"].append(time.perf_counter() - self._pending_t)
-        self._take(future, step - self._pending_step)
+        self._take(future, step - self._pending_step, self._pending_stamp)
 
-    def ground_now(self, image: np.ndarray, description: str) -> None:
+    def ground_now(self, image: np.ndarray, description: str, stamp_s: float | None = None) -> None:
         """Lockstep refresh: ground ``image`` and wait for the answer (bounded by the timeout)."""
         future = self.link.submit(self._resize(image), description, self.session)
         try:
             future.result(timeout=self.timeout_s + LOCKSTEP_GRACE_S)
         except Exception:  # noqa: BLE001 - reported by _take
             pass
-        self._take(future, 0)
+        self._take(future, 0, stamp_s)
 
     def _resize(self, image: np.ndarray) -> np.ndarray:
         size = self.ground_size
@@ -115,7 +123,7 @@ class GroundedTarget:
 
         return cv2.resize(image, tuple(size), interpolation=cv2.INTER_AREA)
 
-    def _take(self, future: Future, steps_old: int) -> None:
+    def _take(self, future: Future, steps_old: int, stamp_s: float | None = None) -> None:
         if not future.done():
             future.cancel()
         try:
@@ -132,3 +140,5 @@ class GroundedTarget:
             self._last_error = ""
         self.stats["grounded"] += 1
         self.state = age_state(TargetState.from_vector(result.z_t), max(0, steps_old), self.max_age_steps)
+        if self.on_result is not None:
+            self.on_result(result, stamp_s)

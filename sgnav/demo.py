@@ -3,7 +3,7 @@
 Lite grounding backend, shipped SGNav checkpoint, no server. Writes ``trajectory.png`` (top-down),
 ``onboard.mp4`` (or ``.gif``: the grounded box, its phrase and z_t drawn on each frame) and
 ``episode.json`` (outcome, metrics and the per-step log); with ``record``, also an MCAP recording of
-the episode (:mod:`sgnav.recording`: camera, grounding, odometry, commands, z_t, events and the map).
+the episode (:mod:`services.recording`: camera, grounding, odometry, commands, z_t, events and the map).
 """
 
 from __future__ import annotations
@@ -156,7 +156,7 @@ def run_demo(config: DemoConfig) -> dict:
 
 
 def _recorder(path: Path, env):
-    """The demo's MCAP recorder (sgnav.recording.EnvRecorder), a context manager."""
-    from sgnav.recording import EnvRecorder
+    """The demo's MCAP recorder (services.recording.EnvRecorder), a context manager."""
+    from services.recording import EnvRecorder
 
     return EnvRecorder(path, env)

@@ -2,8 +2,8 @@
 
 Subscribes to one vehicle's keys on the Zenoh bus (camera, state, cmd_vel, grounding target and
 episode, :mod:`services.contract`) and relays them to a Foxglove WebSocket server (foxglove-sdk) as
-the ROS 2 messages of a recording (:mod:`sgnav.recording`: same topics, ``ros2msg`` schemas, CDR).
-With ``record``, the same messages also go to an MCAP recording (:class:`sgnav.recording.Recorder`,
+the ROS 2 messages of a recording (:mod:`services.recording`: same topics, ``ros2msg`` schemas, CDR).
+With ``record``, the same messages also go to an MCAP recording (:class:`services.recording.Recorder`,
 the messages' sim time as log time); ``serve=False`` records without a server (``sgnav up --record``).
 On an episode reset the harbour is rebuilt from the event's task, layout, distractors and seed and
 sent as the ``scene`` markers, again every :data:`SCENE_REPEAT_S` so that a client connecting later
@@ -41,7 +41,7 @@ from services.contract import (
     state_key,
 )
 from services.errors import SGNavError
-from sgnav.recording import CHANNELS, EpisodeMessages, Out, Recorder, topic
+from services.recording import CHANNELS, EpisodeMessages, Out, Recorder, topic
 
 log = logging.getLogger("sgnav.view")
 

@@ -7,19 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
+from services.colours import FALLBACK_FILL, STRUCTURE_COLOURS
 from services.files import atomic_path
 from services.target_state import Z_FIELDS, is_valid
 
-#: Structure fills by kind (objects are filled with the simulator palette's colour, as rendered).
-STRUCTURE_COLOURS = {
-    "land": "#c9b98f",
-    "quay": "#9a9a9a",
-    "dock": "#8b7355",
-    "pier": "#8b7355",
-    "berth": "#b0b0b0",
-    "breakwater": "#7f7f7f",
-}
-FALLBACK_FILL = "#999999"
 WATER_FILL = "#dbe9f6"
 STANDOFF_COLOUR = "#009E73"
 OVERLAY_BOX_BGR = (40, 255, 40)

@@ -1,4 +1,5 @@
-"""MCAP recordings (sgnav.recording) read back with third-party readers: mcap + mcap-ros2-support, rosbags."""
+"""MCAP recordings (services.recording) read back with third-party readers: mcap + mcap-ros2-support,
+rosbags."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from services.contract import (
     TargetOut,
     VehicleState,
 )
-from sgnav.recording import CHANNELS, Recorder, SceneOutline, scene_outline, topic
+from services.recording import CHANNELS, Recorder, SceneOutline, scene_outline, topic
 
 VEHICLE = "asv0"
 STEPS = 24

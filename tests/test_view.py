@@ -26,7 +26,7 @@ from services.contract import (
     episode_key,
     state_key,
 )
-from sgnav.recording import CHANNELS, topic
+from services.recording import CHANNELS, topic
 from sgnav.view import LiveView, ViewConfig
 from tests.conftest import free_port
 

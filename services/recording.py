@@ -34,6 +34,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from services import ros2
+from services.colours import FALLBACK_FILL, STRUCTURE_COLOURS
 from services.contract import (
     DEFAULT_VEHICLE,
     Command,
@@ -72,6 +73,16 @@ WATER_COLOUR = (0.86, 0.91, 0.96, 1.0)
 WATER_EDGE = (0.12, 0.31, 0.47, 1.0)
 STANDOFF_COLOUR = (0.0, 0.62, 0.45, 1.0)
 TRAJECTORY_COLOUR = (0.9, 0.4, 0.0, 1.0)
+
+
+def _version() -> str:
+    """The installed sgnav distribution's version (``unknown`` when run from an uninstalled tree)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("sgnav")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def topic(vehicle: str, channel: str) -> str:
@@ -120,8 +131,6 @@ def _hex_rgb(colour: str) -> tuple[float, float, float]:
 
 def scene_outline(scene: Any, t: float = 0.0) -> SceneOutline:
     """The outline of a ``sim_service.world.Scene`` at time ``t`` (moving traffic where it is then)."""
-    from sgnav.visuals import FALLBACK_FILL, STRUCTURE_COLOURS
-
     structures = [
         Outline(
             id=s.id,
@@ -510,8 +519,6 @@ class Recorder:
     def open(self) -> Recorder:
         from mcap.writer import CompressionType, Writer
 
-        from sgnav import __version__
-
         if self._stack is not None:
             raise RuntimeError(f"recorder for {self.path} is already open")
         stack = contextlib.ExitStack()
@@ -519,7 +526,7 @@ class Recorder:
             tmp = stack.enter_context(atomic_path(self.path))
             handle: IO[bytes] = stack.enter_context(open(tmp, "wb"))
             writer = Writer(handle, compression=CompressionType.ZSTD)
-            writer.start(profile="ros2", library=f"sgnav {__version__}")
+            writer.start(profile="ros2", library=f"sgnav {_version()}")
         except BaseException:
             stack.close()
             raise
