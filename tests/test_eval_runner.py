@@ -201,6 +201,27 @@ def test_reduced_exp1_with_the_shipped_checkpoints(tmp_path):
     assert record.checkpoint.startswith("sha256:")  # the episode names the policy file it ran
 
 
+#: ``sgnav eval --experiment 1 --episodes 2 --seeds 0`` (shipped checkpoints, lite grounding, full
+#: 600-step episodes) as written at d9783f0. The same seeds must keep giving these tables; a change
+#: that means to alter them (new weights, checkpoints, dynamics) regenerates the file with that command.
+GOLDEN_EXP1 = ROOT / "tests" / "data" / "eval_exp1_2ep_seed0.csv"
+
+
+@pytest.mark.slow
+def test_short_exp1_gives_the_recorded_tables(tmp_path):
+    from control_client.methods import METHODS
+    from control_client.policies import checkpoint_path
+
+    missing = [m for m in METHODS if not checkpoint_path(m, 0).is_file()]
+    if missing:
+        pytest.skip(f"no shipped seed-0 checkpoints for {missing} (control_client/checkpoints)")
+    config = EvalConfig(
+        experiments=["exp1"], episodes=2, seeds=(0,), out=tmp_path, plots=False, gallery=False, progress=False
+    )
+    assert run(config).complete
+    assert (tmp_path / "exp1.csv").read_text() == GOLDEN_EXP1.read_text()
+
+
 def test_cell_keys_follow_the_scene_files_they_are_built_from(tmp_path):
     import shutil
 
