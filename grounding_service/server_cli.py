@@ -33,10 +33,11 @@ def build_server_config(
     instance: str | None = None,
     log_level: str | None = None,
     public_docs: bool | None = None,
+    ros2: bool | None = None,
 ) -> Any:
     """A validated ``ServerConfig``: the file's values (or defaults) with the given flags on top.
 
-    Giving ``listen`` or ``connect`` without ``zenoh`` turns the stream on.
+    Giving ``listen``, ``connect`` or ``ros2`` without ``zenoh`` turns the stream on.
     """
     from grounding_service.server.settings import ServerConfig, load_server_config
     from services.bus import parse_endpoints
@@ -66,7 +67,9 @@ def build_server_config(
         data["stream"]["bus"]["connect"] = parse_endpoints(connect)
     if instance is not None:
         data["stream"]["instance"] = instance
-    if zenoh is None and (listen or connect):
+    if ros2 is not None:
+        data["stream"]["ros2"] = ros2
+    if zenoh is None and (listen or connect or ros2):
         data["zenoh"] = True  # bus endpoints only make sense with the stream on
     return validate(ServerConfig, data, "sgnav serve")
 
@@ -124,6 +127,13 @@ def register(app: typer.Typer) -> None:
                 help="/docs, /redoc, /openapi.json without the token (default) or behind it",
             ),
         ] = None,
+        ros2: Annotated[
+            bool | None,
+            typer.Option(
+                "--ros2/--no-ros2",
+                help="With the stream, also serve ROS 2 vehicles: CDR on the zenoh-bridge-ros2dds keys",
+            ),
+        ] = None,
     ) -> None:
         """Serve POST /ground (frame + description -> box and z_t), /readyz, /metrics; OpenAPI at /docs."""
         from grounding_service.server.runner import run_server
@@ -143,5 +153,6 @@ def register(app: typer.Typer) -> None:
             instance,
             log_level,
             public_docs,
+            ros2,
         )
         run_server(server_config)

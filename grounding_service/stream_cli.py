@@ -74,7 +74,7 @@ def run(
 
     with (
         GroundingStream(config.stream, grounder) as stream,
-        grounding_bridge(config.stream.bus) if ros2 else contextlib.nullcontext(),
+        grounding_bridge(config.stream.bus) if ros2 or config.stream.ros2 else contextlib.nullcontext(),
     ):
         console.print(
             f"grounding stream [bold]{config.stream.instance}[/] up "

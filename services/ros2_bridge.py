@@ -372,11 +372,14 @@ def _undeclaring(entity: Any):
 # --------------------------------------------------------------------------- the services' --ros2
 def companion_bus(bus: BusConfig) -> BusConfig:
     """The bridge's bus beside a service's: connect where the service listens (wildcard addresses as
-    loopback) and where it connects; never listen, so the service keeps its ports."""
+    loopback) and where it connects; never listen, so the service keeps its ports. Everything else is
+    the service's own (TLS, user and password, message size, timeouts): on a locked bus the bridge logs
+    in as its service does, and a service in ``client`` mode (a locked bus's) has a ``client`` bridge."""
     endpoints = [e.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]") for e in bus.listen] + list(
         bus.connect
     )
-    return BusConfig(mode="peer", connect=endpoints, connect_timeout_ms=bus.connect_timeout_ms)
+    mode = "client" if bus.mode == "client" else "peer"
+    return bus.model_copy(update={"mode": mode, "listen": [], "connect": endpoints}, deep=True)
 
 
 def simulator_bridge(bus: BusConfig, vehicle: str) -> Ros2Bridge:

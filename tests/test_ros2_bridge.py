@@ -317,3 +317,103 @@ def test_sim_run_ros2_publishes_odometry_and_steps_on_twist(tmp_path) -> None:
         process.terminate()
         process.wait(timeout=30)
         log.close()
+
+
+def test_serve_zenoh_ros2_answers_a_ros2_vehicle() -> None:
+    """``sgnav serve --zenoh --ros2``: the server's own stream and the stream's translator answer a ROS 2
+    vehicle's CDR Image and String description with Detection2DArray and z_t; closing stops both."""
+    from grounding_service.server_cli import build_server_config
+    from tests.test_server_support import serve
+
+    endpoint = _endpoint()
+    config = build_server_config(listen=endpoint, instance="ros2serve", ros2=True, log_level="warning")
+    assert config.zenoh and config.stream.ros2  # --ros2 turns the stream on, as --listen does
+    store = _store()
+    description = bytes(
+        store.serialize_cdr(store.types["std_msgs/msg/String"](data=DESCRIPTION), "std_msgs/msg/String")
+    )
+    with open_session(BusConfig(connect=[endpoint], connect_timeout_ms=-1)) as vehicle:
+        with serve(config, backend=synth_backend()) as running:
+            detections = Inbox(vehicle, ros2.ros2_key("boat9", ros2.DETECTIONS))
+            z_ts = Inbox(vehicle, ros2.ros2_key("boat9", ros2.Z_T))
+            sent = {"n": 0}
+
+            def send() -> None:
+                n = sent["n"] = sent["n"] + 1
+                vehicle.put(ros2.ros2_key("boat9", ros2.DESCRIPTION), description)
+                header = FrameHeader(vehicle="boat9", seq=0, stamp_s=50.0 + n, width=640, height=480)
+                vehicle.put(
+                    ros2.ros2_key("boat9", ros2.CAMERA_COMPRESSED),
+                    ros2.encode_compressed_image(header, harbour_frame(seed=n)),
+                )
+
+            key, payload = detections.until(send, "a Detection2DArray from sgnav serve --ros2")
+            _, z_payload = z_ts.items.get(timeout=WAIT_S)
+            assert running.service.stream is not None and running.service.stream.stats.frames_grounded >= 1
+        # The server stopped: nothing answers the vehicle on the ROS 2 keys any more.
+        while not detections.items.empty():
+            detections.items.get_nowait()
+        send()
+        with pytest.raises(queue.Empty):
+            detections.items.get(timeout=1.5)
+    assert key == "boat9/grounding/detections"
+    array = store.deserialize_cdr(payload, "vision_msgs/msg/Detection2DArray")
+    assert array.header.stamp.sec >= 50
+    assert (
+        array.detections[0].id == "target"
+        and "patrol boat" in array.detections[0].results[0].hypothesis.class_id
+    )
+    z = store.deserialize_cdr(z_payload, "std_msgs/msg/Float32MultiArray")
+    assert z.layout.dim[0].label == "chi,x,y,w,h,rho,q,eta" and z.data[0] == 1.0
+
+
+def test_the_bridges_bus_keeps_the_services_tls_and_login(tmp_path) -> None:
+    """The translator beside a service joins the bus as the service does: same TLS files, user and
+    password, message size; only its endpoints change (connect where the service listens, never listen)."""
+    from services.bus import TlsConfig
+    from services.ros2_bridge import companion_bus, control_bridge, grounding_bridge, simulator_bridge
+
+    password = tmp_path / "password"
+    password.write_text("s3cret\n")
+    tls = TlsConfig(
+        root_ca_certificate=tmp_path / "ca.pem",
+        listen_certificate=tmp_path / "sim.pem",
+        listen_private_key=tmp_path / "sim.key",
+        verify_name_on_connect=False,
+    )
+    listening = BusConfig(
+        listen=["tls/0.0.0.0:7447"],
+        connect=["tls/router.example:7448"],
+        tls=tls,
+        user="asv0",
+        password_file=password,
+        max_message_bytes=32 * 1024 * 1024,
+        connect_timeout_ms=-1,
+    )
+    client = BusConfig(
+        mode="client",
+        connect=["tls/router.example:7448"],
+        tls=TlsConfig(root_ca_certificate=tmp_path / "ca.pem"),
+        user="grounding",
+        password_file=password,
+    )
+    for service_bus in (listening, client):
+        for bus in (
+            companion_bus(service_bus),
+            simulator_bridge(service_bus, "asv0").config.bus,
+            grounding_bridge(service_bus).config.bus,
+            control_bridge(service_bus, "asv0", lambda state, command: []).config.bus,
+        ):
+            assert bus.listen == []
+            assert bus.tls == service_bus.tls and bus.tls is not service_bus.tls
+            assert (bus.user, bus.password_file, bus.secret()) == (service_bus.user, password, "s3cret")
+            assert bus.locked and bus.max_message_bytes == service_bus.max_message_bytes
+            assert bus.connect_timeout_ms == service_bus.connect_timeout_ms
+            settings = bus.zenoh_settings()
+            assert settings["transport/auth/usrpwd/user"] == service_bus.user
+            assert settings["transport/link/tls/root_ca_certificate"] == str(tmp_path / "ca.pem")
+            assert "listen/endpoints" not in settings
+    assert companion_bus(listening).connect == ["tls/127.0.0.1:7447", "tls/router.example:7448"]
+    assert companion_bus(listening).mode == "peer"
+    # A locked bus's services are clients of the router: so is their bridge (no peer-to-peer links).
+    assert companion_bus(client).mode == "client" and companion_bus(client).connect == client.connect

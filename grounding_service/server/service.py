@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import gc
 import logging
 import threading
@@ -55,6 +56,8 @@ class GroundingService:
         self.grounder: Grounder | None = None
         self.sessions: GroundingSessions | None = None
         self.stream: GroundingStream | None = None
+        #: The stream's ROS 2 translator (``stream.ros2``), held open until ``close``.
+        self._ros2 = contextlib.ExitStack()
         self.ready = False
         #: Set once the backend is warmed up (or failed): lets callers wait without polling.
         self.settled = threading.Event()
@@ -98,9 +101,21 @@ class GroundingService:
                     self.config.stream, grounder, sessions=sessions, metrics=self.metrics
                 )
                 self.stream.start()
+                if self.config.stream.ros2:
+                    self._start_ros2()
             self.ready = True
         self.metrics.ready.set(1)
         log.info("grounding backend %r ready in %.1f s", grounder.backend_name, time.perf_counter() - started)
+
+    def _start_ros2(self) -> None:
+        """``sgnav serve --zenoh --ros2``: the grounding stream's ROS 2 translator (the one of ``sgnav
+        ground stream --ros2``) beside the stream, started in the background, retrying while the bus is
+        not there: a bridge that cannot join never fails the server."""
+        from services.ros2_bridge import grounding_bridge, started_when
+
+        up = threading.Event()
+        up.set()  # the stream's session is open
+        self._ros2.enter_context(started_when(grounding_bridge(self.config.stream.bus), up))
 
     async def sweep_forever(self) -> None:
         """Expire idle sessions every ``session_sweep_s`` seconds."""
@@ -124,6 +139,7 @@ class GroundingService:
             self.ready = False
             stream, self.stream = self.stream, None
         self.metrics.ready.set(0)
+        self._ros2.close()
         if stream is not None:
             stream.stop()
         self.metrics.close()

@@ -110,6 +110,10 @@ class StreamConfig(BaseModel):
     heartbeat_s: float = Field(default=HEARTBEAT_S, gt=0, le=60)
     stuck_after_s: float = Field(default=STUCK_AFTER_S, gt=0)
     max_pending_vehicles: int = Field(default=MAX_PENDING_VEHICLES, ge=1, le=100_000)
+    ros2: bool = Field(
+        default=False,
+        description="Also answer ROS 2 vehicles: CDR on the zenoh-bridge-ros2dds keys (services.ros2_bridge)",
+    )
 
 
 class ServerConfig(BaseModel):
