@@ -1,9 +1,12 @@
-"""The embedded CPU grounding backend: pixel proposals + a small crop classifier.
+"""The embedded CPU grounding backend: a small instance detector + a small crop classifier.
 
 Nothing here reads scene data: ``detect`` and ``verify`` see only the frame's pixels and the
-prompt words. One ``detect`` call segments the frame once (:mod:`.proposals`), classifies every
-proposal crop once (:mod:`.model`), and scores each crop against every phrase of P+ and P-
-together (:func:`.concept.match_scores`); each box goes to its single best phrase.
+prompt words. One ``detect`` call runs the instance detector once on a shrunk frame
+(:mod:`.detector`: one box per object centre, whatever its colour), classifies every instance's
+full-resolution crop once (:mod:`.model`: category, colour, localisation quality and a box
+correction, applied and scored once more), and scores each crop against every phrase of P+ and P-
+together (:func:`.concept.match_scores`); each box goes to its single best phrase. ``embed_text``
+is the sentence encoder (:mod:`grounding_service.text_encoder`, all-MiniLM-L6-v2).
 """
 
 from __future__ import annotations
@@ -19,13 +22,13 @@ from grounding_service.backends.base import Detection
 from grounding_service.lite import concept
 from grounding_service.lite.config import LiteConfig
 from grounding_service.lite.crops import CropOutputs, apply_deltas, extract_crops
-from grounding_service.lite.proposals import propose
 from grounding_service.vocabulary import PARENT_CATEGORIES
 from services.errors import InputError
 from services.geometry import Box, area, clip_box_min_size, iou_matrix, paired_iou
 
 if TYPE_CHECKING:
     from grounding_service.config import GroundingConfig
+    from grounding_service.lite.detector import LoadedDetector
     from grounding_service.lite.model import LoadedModel
 #: When assigning a box to one phrase, a phrase that leaves the category at parent level ("boat")
 #: or names no colour is multiplied by this per missing attribute, so the most specific true
@@ -111,19 +114,19 @@ class LiteBackend:
         lite: Overrides ``config.lite`` (tests, benchmarks).
 
     Note:
-        Loading the model sets torch's intra-op threads to ``lite.num_threads`` (process-wide),
-        because a few 32x32 crops run fastest, and least disruptively, on one core.
+        Loading the models sets torch's intra-op threads to ``lite.num_threads`` (process-wide),
+        because one small frame and a few 24x24 crops run fastest, and least disruptively, on one core.
     """
 
     name = "lite"
     #: Thresholds calibrated for this backend's similarity scale (see ``verify``): a verified
-    #: crop needs p(match) > 0.5; text cosines of conflicting phrases sit near 0.6, of
-    #: generalisations near 0.77, of near-duplicates above 0.9.
+    #: crop needs p(match) > 0.5. ``tau_excl`` applies to sentence-encoder cosines (``embed_text``).
     threshold_defaults: dict[str, float] = {"tau_s": 0.0, "tau_excl": 0.9}
 
     def __init__(self, config: GroundingConfig | None = None, lite: LiteConfig | None = None):
         self.settings: LiteConfig = lite or (config.lite if config is not None else LiteConfig())
         self._model: LoadedModel | None = None
+        self._detector: LoadedDetector | None = None
         self._lock = threading.Lock()
         self._recent: dict[tuple, _FrameMemo] = {}
 
@@ -142,12 +145,29 @@ class LiteBackend:
                     self._model = load_model(self.settings.weights)
         return self._model
 
+    @property
+    def detector(self) -> LoadedDetector:
+        """The instance detector, loaded on first use."""
+        if self._detector is None:
+            with self._lock:
+                if self._detector is None:
+                    import torch
+
+                    from grounding_service.lite.detector import load_detector
+
+                    torch.set_num_threads(self.settings.num_threads)
+                    self._detector = load_detector(self.settings.detector_weights)
+        return self._detector
+
     def warmup(self) -> None:
-        """Load the weights and run one pass over a synthetic frame."""
+        """Load the weights and the text encoder, and run one pass over a synthetic frame."""
+        from grounding_service import text_encoder
+
         frame = np.zeros((96, 128, 3), np.uint8)
         frame[48:, :] = (30, 60, 90)
         frame[40:60, 60:70] = (230, 20, 200)
         self.detect(frame, ["magenta floating marker"], ["red floating marker"])
+        text_encoder.load()
 
     def classify(self, image: np.ndarray, boxes: list[Box]) -> CropOutputs:
         """Crop-model outputs for boxes (pixels).
@@ -174,27 +194,37 @@ class LiteBackend:
             return CropOutputs.empty(len(self.model.categories), len(self.model.colours))
         return memo.gather(wanted)
 
-    def candidates(self, image: np.ndarray) -> tuple[list[Box], list[str], CropOutputs, float]:
-        """Every scored box of a frame: proposals, then the model's refinements of the object-like ones.
+    def instances(self, image: np.ndarray) -> tuple[list[Box], np.ndarray]:
+        """The detector's instance boxes (pixels, clipped, at least 2 px a side) and their objectness."""
+        image = _check_image(image)
+        settings = self.settings.detector
+        boxes, objectness = self.detector.detect(
+            image,
+            settings.input_scale,
+            settings.max_input_side,
+            settings.min_objectness,
+            settings.max_instances,
+        )
+        height, width = image.shape[:2]
+        return [clip_box_min_size(tuple(b), width, height) for b in boxes.tolist()], objectness
+
+    def candidates(self, image: np.ndarray) -> tuple[list[Box], list[str], CropOutputs, np.ndarray]:
+        """Every scored box of a frame: the detector's instances, then the crop model's refinements.
 
         Returns:
-            ``(boxes, sources, outputs, horizon_y)``: pixels, where each box came from, the crop
-            model's outputs for each box, and the proposal stage's horizon row.
+            ``(boxes, sources, outputs, objectness)``: pixels, where each box came from
+            ("detector" or "detector+refined"), the crop model's outputs for each box, and the
+            detector objectness of the instance each box stands for.
         """
 
         image = _check_image(image)
-        result = propose(image, self.settings.proposals)
-        boxes = [p.box for p in result.proposals]
-        sources = [p.source for p in result.proposals]
+        boxes, objectness = self.instances(image)
         if not boxes:
-            return (
-                [],
-                [],
-                CropOutputs.empty(len(self.model.categories), len(self.model.colours)),
-                result.horizon_y,
-            )
+            empty = CropOutputs.empty(len(self.model.categories), len(self.model.colours))
+            return [], [], empty, np.zeros(0, np.float32)
         height, width = image.shape[:2]
-        all_boxes, all_sources = list(boxes), list(sources)
+        all_boxes, all_sources = list(boxes), ["detector"] * len(boxes)
+        all_objectness = list(objectness.tolist())
         rounds = [self.classify(image, boxes)]
         latest = list(range(len(boxes)))  # indices (into all_boxes) of the last round's boxes
         for _ in range(self.settings.refine_rounds):
@@ -226,9 +256,10 @@ class LiteBackend:
                 break
             latest = list(range(len(all_boxes), len(all_boxes) + len(refined)))
             all_boxes += refined
-            all_sources += [f"{all_sources[k]}+refined" for k in refined_from]
+            all_sources += ["detector+refined"] * len(refined)
+            all_objectness += [all_objectness[k] for k in refined_from]
             rounds.append(self.classify(image, refined))
-        return all_boxes, all_sources, CropOutputs.stack(rounds), result.horizon_y
+        return all_boxes, all_sources, CropOutputs.stack(rounds), np.asarray(all_objectness, np.float32)
 
     # ------------------------------------------------------------------ protocol
     def detect(
@@ -243,20 +274,22 @@ class LiteBackend:
 
         Returns:
             ``(B+, B-)``: boxes in pixels, each assigned to its single best phrase (ties go to P+),
-            score = p(phrase matches crop) x predicted localisation IoU, at least ``min_score``,
-            overlapping duplicates suppressed across all phrases (greedy NMS, best score kept).
+            score = p(phrase matches crop) x predicted localisation IoU x detector objectness to the
+            power ``objectness_power``, at least ``min_score``, overlapping duplicates suppressed
+            across all phrases (greedy NMS, best score kept).
         """
         image = _check_image(image)
         phrases = list(positive) + list(negative)
         if not phrases:
             return [], []
-        boxes, sources, outputs, horizon_y = self.candidates(image)
+        boxes, sources, outputs, objectness = self.candidates(image)
         if not boxes:
             return [], []
         match = concept.match_scores(
             outputs.p_category, outputs.p_colour, phrases, self.settings.unknown_category_weight
         )
-        scores = match * outputs.iou[:, None]
+        quality = outputs.iou * np.power(objectness, self.settings.objectness_power)
+        scores = match * quality[:, None]
         best = (scores * self._specificity(tuple(phrases))[None, :]).argmax(axis=1)  # first max: P+ wins ties
         best_score = scores[np.arange(len(boxes)), best]
         # One box per object: duplicates (a seed and its refinement) are suppressed whatever
@@ -279,7 +312,7 @@ class LiteBackend:
                     "match": float(match[i, j]),
                     "iou": float(outputs.iou[i]),
                     "source": sources[i],
-                    "horizon_y": horizon_y,
+                    "objectness": float(objectness[i]),
                 },
             )
             (negatives if detection.negative else positives).append(detection)
@@ -307,8 +340,14 @@ class LiteBackend:
         return (2.0 * match - 1.0).astype(np.float32)
 
     def embed_text(self, texts: list[str]) -> np.ndarray:
-        """L2-normalised concept vectors of texts (:mod:`.concept`), (len(texts), CONCEPT_DIM)."""
-        return concept.text_vectors(list(texts))
+        """L2-normalised sentence embeddings (all-MiniLM-L6-v2), (len(texts), 384).
+
+        The pipeline caches them per string (prompt sets are cached per description), so a
+        refresh with a known description never runs the encoder.
+        """
+        from grounding_service import text_encoder
+
+        return np.asarray(text_encoder.encode(list(texts)), np.float32)
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
