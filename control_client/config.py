@@ -19,7 +19,7 @@ class ControlConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     description: str = Field(min_length=1, max_length=2000, description="The operator's target description")
-    vehicle: str = Field(c.DEFAULT_VEHICLE, pattern=c.VEHICLE_ID_PATTERN)
+    vehicle: c.VehicleId = c.DEFAULT_VEHICLE
     grounding: str = Field("inproc", description="'inproc' or the grounding server's URL")
     grounding_timeout_s: float = Field(2.0, gt=0, description="Per-request timeout (s)")
     grounding_token: str | None = None

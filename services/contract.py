@@ -29,7 +29,7 @@ import struct
 from typing import Annotated, Literal, TypeVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from services.errors import ContractError, InputError
 from services.images import MAX_IMAGE_PIXELS
@@ -42,6 +42,23 @@ from services.target_state import NULL_TARGET_STATE, Z_DIM, Z_FIELDS, null_targe
 ROOT = "sgnav"
 VEHICLE_ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 DEFAULT_VEHICLE = "asv0"
+#: Ids that name a namespace of ``sgnav/`` itself, so never a vehicle: ``sgnav/alive/...`` holds the
+#: liveliness tokens, and a vehicle called ``alive`` would share its keys (``reset_key('alive')`` is
+#: ``sim_liveliness_key('reset')``).
+RESERVED_VEHICLE_IDS: frozenset[str] = frozenset({"alive"})
+
+
+def check_vehicle_id(vehicle: str) -> str:
+    """``vehicle`` if it is a valid, unreserved vehicle id (pydantic validator form: raises ValueError)."""
+    if vehicle in RESERVED_VEHICLE_IDS:
+        raise ValueError(
+            f"vehicle id {vehicle!r} is reserved (sgnav/{vehicle}/ is not a vehicle's namespace)"
+        )
+    return vehicle
+
+
+#: A vehicle id in messages and configs: the pattern, and not reserved.
+VehicleId = Annotated[str, Field(pattern=VEHICLE_ID_PATTERN), AfterValidator(check_vehicle_id)]
 
 
 def _vehicle(vehicle: str) -> str:
@@ -51,7 +68,10 @@ def _vehicle(vehicle: str) -> str:
         raise ContractError(
             f"vehicle id {vehicle!r} is invalid: use 1-64 letters, digits, '_' or '-' (e.g. 'asv0')"
         )
-    return vehicle
+    try:
+        return check_vehicle_id(vehicle)
+    except ValueError as error:
+        raise ContractError(str(error)) from None
 
 
 def camera_key(vehicle: str) -> str:
@@ -121,7 +141,7 @@ class _Message(BaseModel):
 class FrameHeader(_Message):
     """Header of one camera frame. ``stamp_s`` is simulation (or vehicle) time in seconds."""
 
-    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    vehicle: VehicleId
     seq: int = Field(ge=0)
     stamp_s: float = Field(allow_inf_nan=False)
     width: int = Field(gt=0, le=8192)
@@ -133,7 +153,7 @@ class FrameHeader(_Message):
 class VehicleState(_Message):
     """Vehicle state in the east-north frame (metres, radians, m/s, rad/s)."""
 
-    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    vehicle: VehicleId
     seq: int = Field(ge=0)
     stamp_s: float = Field(allow_inf_nan=False)
     east_m: float
@@ -150,7 +170,7 @@ class VehicleState(_Message):
 class Command(_Message):
     """Normalised action ``u_t = [delta, v_cmd]``: yaw-rate and forward-speed commands in [-1, 1]."""
 
-    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    vehicle: VehicleId
     seq: int = Field(ge=0, description="Sequence of the state this command answers")
     delta: UnitFloat
     v_cmd: UnitFloat
@@ -160,7 +180,7 @@ class Command(_Message):
 class EpisodeEvent(_Message):
     """Episode start or end, published by the simulator."""
 
-    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    vehicle: VehicleId
     event: Literal["reset", "done"]
     task: int | None = None
     layout: str | None = None
@@ -184,7 +204,7 @@ class ResetRequest(_Message):
 class DescriptionMessage(_Message):
     """The operator's target description for one vehicle."""
 
-    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    vehicle: VehicleId
     description: str = Field(min_length=1, max_length=2000)
 
 
@@ -240,7 +260,7 @@ class GroundingResult(_Message):
 class GroundingMessage(_Message):
     """A grounding result on the bus, tied to the frame it came from."""
 
-    vehicle: str = Field(pattern=VEHICLE_ID_PATTERN)
+    vehicle: VehicleId
     frame_seq: int
     frame_stamp_s: float
     result: GroundingResult

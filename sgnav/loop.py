@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from control_client.config import ControlConfig
 from services.config import load_file
-from services.contract import DEFAULT_VEHICLE, VEHICLE_ID_PATTERN
+from services.contract import DEFAULT_VEHICLE, VehicleId
 from services.target_state import DEFAULT_REFRESH_INTERVAL_STEPS
 
 #: The loop configuration shipped with the project (also mounted by docker-compose.yml).
@@ -26,7 +26,7 @@ class LoopConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    vehicle: str = Field(default=DEFAULT_VEHICLE, pattern=VEHICLE_ID_PATTERN)
+    vehicle: VehicleId = DEFAULT_VEHICLE
     task: int = Field(default=1, ge=1, le=3)
     layout: Literal["A", "B", "C", "D"] = "A"
     distractors: Literal["none", "colour", "shape", "semantic", "all"] = "none"

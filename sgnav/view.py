@@ -27,10 +27,10 @@ from services import ros2
 from services.bus import DEFAULT_ENDPOINT, BusConfig, open_session
 from services.contract import (
     DEFAULT_VEHICLE,
-    VEHICLE_ID_PATTERN,
     Command,
     EpisodeEvent,
     GroundingMessage,
+    VehicleId,
     VehicleState,
     camera_key,
     command_key,
@@ -59,7 +59,7 @@ class ViewConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    vehicle: str = Field(DEFAULT_VEHICLE, pattern=VEHICLE_ID_PATTERN)
+    vehicle: VehicleId = DEFAULT_VEHICLE
     host: str = DEFAULT_HOST
     port: int = Field(DEFAULT_PORT, ge=0, le=65535, description="0: any free port")
     bus: BusConfig = Field(

@@ -35,11 +35,11 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.bus import DEFAULT_ENDPOINT, BusConfig, open_session
 from services.contract import (
     DEFAULT_VEHICLE,
-    VEHICLE_ID_PATTERN,
     Command,
     EpisodeEvent,
     FrameHeader,
     ResetRequest,
+    VehicleId,
     VehicleState,
     camera_key,
     command_key,
@@ -86,7 +86,7 @@ class SimServiceConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    vehicle: str = Field(DEFAULT_VEHICLE, pattern=VEHICLE_ID_PATTERN)
+    vehicle: VehicleId = DEFAULT_VEHICLE
     task: int = Field(1, ge=1, le=3)
     layout: str = "A"
     distractors: Literal["none", "colour", "shape", "semantic", "all"] = "none"

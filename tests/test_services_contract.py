@@ -112,15 +112,26 @@ def test_vehicle_from_key_refuses_other_keys(key: str, message: str) -> None:
         c.vehicle_from_key(key)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="contract bug: vehicle id 'alive' is accepted, so its keys share the sgnav/alive/ namespace "
-    "with the liveliness tokens (reset_key('alive') == sim_liveliness_key('reset'))",
-)
 def test_no_vehicle_key_collides_with_a_liveliness_key() -> None:
-    vehicle_keys = {f(v) for f in VEHICLE_KEYS.values() for v in ("alive", "asv0")}
+    for make_key in VEHICLE_KEYS.values():
+        with pytest.raises(ContractError, match="reserved"):
+            make_key("alive")
+    vehicle_keys = {f(v) for f in VEHICLE_KEYS.values() for v in ("asv0", "reset", "state")}
     liveliness_keys = {f(v) for f in LIVELINESS_KEYS.values() for v in ("reset", "asv0", "state")}
     assert not vehicle_keys & liveliness_keys
+
+
+def test_reserved_vehicle_id_refused_in_messages_and_configs() -> None:
+    from pydantic import ValidationError
+
+    from control_client.config import ControlConfig
+
+    with pytest.raises(ValidationError, match="reserved"):
+        c.DescriptionMessage(vehicle="alive", description="the red buoy")
+    with pytest.raises(ValidationError, match="reserved"):
+        ControlConfig(description="the red buoy", vehicle="alive")
+    with pytest.raises(ContractError, match="reserved"):
+        c.vehicle_from_key("sgnav/alive/sim/asv0")
 
 
 # --------------------------------------------------------------------------- messages
