@@ -55,7 +55,13 @@ def measure(backend: str, workers: int, episodes: int, root: Path) -> dict:
 
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         started = time.perf_counter()
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        ray.init(
+            address="local",
+            num_cpus=workers,
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+        )
         startup = time.perf_counter() - started
         try:
             started = time.perf_counter()

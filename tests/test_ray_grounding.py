@@ -56,7 +56,9 @@ def grounding_yaml(hf_settings: dict, tmp_path_factory: pytest.TempPathFactory) 
 
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    ray.init(
+        address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False
+    )
     yield ray
     ray.shutdown()
 
@@ -135,3 +137,28 @@ def test_exp5_through_the_grounding_actor_writes_the_local_rows(local_ray, groun
     remote = run(config(tmp_path / "ray"), ray=RayOptions())
     assert local.complete and remote.complete and remote.new_episodes == local.new_episodes > 0
     assert (tmp_path / "ray" / "exp5.csv").read_bytes() == (tmp_path / "local" / "exp5.csv").read_bytes()
+
+
+def test_missing_weights_stop_the_run_in_one_line(local_ray, tmp_path):
+    from services.errors import ModelNotFoundError
+
+    config_path = tmp_path / "grounding.yaml"
+    hf = HFBackendConfig(cache_dir=str(tmp_path / "empty-cache"), device="cpu")
+    config_path.write_text(yaml.safe_dump({"hf": hf.model_dump()}), encoding="utf-8")
+    config = EvalConfig(
+        experiments=["exp5"],
+        episodes=1,
+        seeds=(0,),
+        out=tmp_path / "out",
+        backend="hf",
+        grounding_config=config_path,
+        policy_factory=SCRIPTED,
+        max_episode_steps=30,
+        plots=False,
+        gallery=False,
+        progress=False,
+    )
+    with pytest.raises(ModelNotFoundError, match="grounding actor") as error:
+        run(config, ray=RayOptions())
+    assert "\n" not in str(error.value)
+    assert not list((tmp_path / "out").glob("episodes/*/*.json"))  # no episode record

@@ -111,7 +111,9 @@ def run_jobs(
     """
     if not jobs:
         return
-    with ray_session(options.settings, num_cpus=local_cpus) as ray:
+    pooled = runner_kwargs.get("backend") == "hf" and options.grounding_actor
+    # a local instance gets a CPU more for the grounding actor, so --workers N still runs N episodes
+    with ray_session(options.settings, num_cpus=local_cpus + int(pooled)) as ray:
         size = chunk_size(len(jobs), cluster_cpus(ray), options.chunk)
         task = ray.remote(run_chunk).options(
             num_cpus=1,
@@ -120,7 +122,7 @@ def run_jobs(
             name="sgnav-eval-episodes",
         )
         grounding = None
-        if runner_kwargs.get("backend") == "hf" and options.grounding_actor:
+        if pooled:
             from sgnav.evaluation.ray_grounding import start_grounding_pool
 
             grounding = start_grounding_pool(ray, runner_kwargs, options.settings)

@@ -42,9 +42,16 @@ class GroundingServer:
     def __init__(self, hf_config_json: str, max_batch: int = MAX_BATCH, batch_wait_s: float = BATCH_WAIT_S):
         from grounding_service.backends.hf import HFBackend
         from grounding_service.backends.hf_config import HFBackendConfig
+        from services.errors import SGNavError
 
+        #: Why the models could not be loaded (missing weights ...): the driver reports it in one line
+        #: instead of Ray restarting an actor that can only fail again.
+        self.error: tuple[type, str] | None = None
         self.backend = HFBackend(HFBackendConfig.model_validate_json(hf_config_json))
-        self.backend.warmup()
+        try:
+            self.backend.warmup()
+        except SGNavError as error:
+            self.error = (type(error), str(error))
         self.max_batch = int(max_batch)
         self.batch_wait_s = float(batch_wait_s)
         self._queue: asyncio.Queue | None = None
@@ -53,6 +60,8 @@ class GroundingServer:
         self.batch_sizes: list[int] = []
 
     def info(self) -> dict[str, Any]:
+        if self.error is not None:
+            return {"error": self.error}
         return {
             "name": self.backend.name,
             "threshold_defaults": dict(getattr(self.backend, "threshold_defaults", None) or {}),
@@ -211,7 +220,8 @@ def start_grounding_pool(
     gpus = int(cluster_gpus(ray))
     count = actors if actors is not None else max(1, gpus)
     server = ray.remote(GroundingServer).options(
-        num_cpus=1,
+        # on a GPU the actor mostly waits for the device: it takes no CPU from the episode workers
+        num_cpus=0 if gpus >= 1 else 1,
         num_gpus=1 if gpus >= 1 else 0,
         max_restarts=settings.max_retries,
         max_task_retries=settings.max_retries,
@@ -221,7 +231,13 @@ def start_grounding_pool(
     hf_json = config.hf.model_dump_json()
     handles = tuple(server.remote(hf_json) for _ in range(count))
     infos = ray.get([h.info.remote() for h in handles])
-    return GroundingPool(handles, infos[0], uuid.uuid4().hex)
+    pool = GroundingPool(handles, infos[0], uuid.uuid4().hex)
+    failed = next((info["error"] for info in infos if "error" in info), None)
+    if failed is not None:
+        stop_grounding_pool(ray, pool)
+        kind, message = failed
+        raise kind(f"the grounding actor could not load the hf models: {message}")
+    return pool
 
 
 def stop_grounding_pool(ray: Any, pool: GroundingPool) -> None:
