@@ -4,10 +4,13 @@ Runs the same sample of the paper's protocol with each back end: every cell of E
 cells, the runtime table aside) for ``--episodes`` episodes of policy seed 0 with the shipped
 checkpoints, lite grounding and full-length episodes, into a fresh folder each time (the per-episode
 records must be equal across back ends; the benchmark checks it). Ray's start-up (a local instance
-with ``workers`` CPUs) is timed apart from the episodes. From the measured rates it prints the
-expected wall time of the full protocol (12,900 episodes) on N nodes like this one.
+with ``workers`` CPUs) is timed apart from the episodes. ``--workers 1`` locally is the runner's
+in-process path (no pool), as ``sgnav eval --workers 1`` runs. With ``--rounds N`` every set-up is
+measured N times in alternating order and the best rate kept (the machine is shared: the load average
+at the start and end of each measurement is printed). From the measured rates it prints the expected
+wall time of the full protocol (12,900 episodes) on N nodes like this one.
 
-    .venv/bin/python benchmarks/bench_ray.py [--episodes 2] [--workers 1,2]
+    .venv/bin/python benchmarks/bench_ray.py [--episodes 2] [--workers 1,2] [--rounds 2]
 """
 
 from __future__ import annotations
@@ -95,49 +98,65 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=2, help="episodes per cell (seed 0)")
     parser.add_argument("--workers", default="1,2", help="worker counts, comma-separated")
+    parser.add_argument(
+        "--rounds", type=int, default=1, help="measure each set-up this often (order alternating); best kept"
+    )
     parser.add_argument("--nodes", default="1,2,4,8,16", help="cluster sizes for the projection")
     args = parser.parse_args()
     workers = [int(w) for w in args.workers.split(",")]
     cores = os.cpu_count() or 1
     print(f"machine: {cores} CPU cores; load average at start {os.getloadavg()[0]:.2f}")
-    results = []
+    runs: dict[tuple[str, int], list[dict]] = {}
+    reference: dict[str, bytes] | None = None
+    same = True
     with tempfile.TemporaryDirectory(prefix="bench-ray-") as tmp:
-        for count in workers:
-            for backend in ("local", "ray"):
-                row = measure(backend, count, args.episodes, Path(tmp))
-                results.append(row)
-                print(
-                    f"  {backend:5s} x{count}: {row['episodes']} episodes in {row['seconds']:.1f} s "
-                    f"({row['rate']:.2f}/s), load {row['load'][0]:.2f} -> {row['load'][1]:.2f}",
-                    flush=True,
-                )
-    reference = results[0]["records"]
-    same = all(r["records"] == reference for r in results)
+        for round_ in range(args.rounds):
+            order = ("local", "ray") if round_ % 2 == 0 else ("ray", "local")
+            for count in workers:
+                for backend in order:
+                    row = measure(backend, count, args.episodes, Path(tmp) / f"r{round_}")
+                    records = row.pop("records")
+                    reference = records if reference is None else reference
+                    same = same and records == reference
+                    runs.setdefault((backend, count), []).append(row)
+                    print(
+                        f"  round {round_ + 1} {backend:5s} x{count}: {row['episodes']} episodes in "
+                        f"{row['seconds']:.1f} s ({row['rate']:.2f}/s), load {row['load'][0]:.2f} -> "
+                        f"{row['load'][1]:.2f}",
+                        flush=True,
+                    )
+    print()
+    print(f"best of {args.rounds} round(s) per set-up:")
     print()
     print("| back end | workers | episodes | wall s | episodes/s | Ray start-up s | load (start -> end) |")
     print("|---|---:|---:|---:|---:|---:|---|")
-    for r in results:
-        start = f"{r['startup']:.1f}" if r["backend"] == "ray" else "-"
-        name = "local pool" if r["backend"] == "local" else "Ray tasks"
-        print(
-            f"| {name} | {r['workers']} | {r['episodes']} | {r['seconds']:.1f} | {r['rate']:.2f} | {start} | "
-            f"{r['load'][0]:.2f} -> {r['load'][1]:.2f} |"
-        )
+    best: dict[tuple[str, int], dict] = {}
+    for count in workers:
+        for backend in ("local", "ray"):
+            r = best[(backend, count)] = max(runs[(backend, count)], key=lambda row: row["rate"])
+            start = f"{r['startup']:.1f}" if backend == "ray" else "-"
+            name = (
+                ("local (in process)" if count == 1 else "local pool") if backend == "local" else "Ray tasks"
+            )
+            print(
+                f"| {name} | {count} | {r['episodes']} | {r['seconds']:.1f} | {r['rate']:.2f} | {start} | "
+                f"{r['load'][0]:.2f} -> {r['load'][1]:.2f} |"
+            )
     print()
-    print(f"episode records identical across back ends: {'yes' if same else 'NO'}")
-    best = max((r for r in results if r["backend"] == "ray"), key=lambda r: r["workers"])
-    rate = best["rate"]
+    print(f"episode records identical across back ends and rounds: {'yes' if same else 'NO'}")
+    node = best[("ray", max(workers))]
+    rate = node["rate"]
     print()
     print(
         f"Expected wall time of the full protocol ({PROTOCOL_EPISODES:,} episodes) on N nodes like this one "
-        f"({cores} cores, Ray x{best['workers']} at {rate:.2f} episodes/s a node, linear scaling):"
+        f"({cores} cores, Ray x{max(workers)} at {rate:.2f} episodes/s a node, linear scaling):"
     )
     print()
     print("| nodes | CPUs | episodes/s | expected time |")
     print("|---:|---:|---:|---|")
     for nodes in (int(n) for n in args.nodes.split(",")):
         print(
-            f"| {nodes} | {nodes * best['workers']} | {rate * nodes:.1f} | "
+            f"| {nodes} | {nodes * max(workers)} | {rate * nodes:.1f} | "
             f"{_duration(PROTOCOL_EPISODES / (rate * nodes))} |"
         )
 

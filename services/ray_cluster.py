@@ -21,7 +21,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
-from services.errors import ConfigError
+from services.errors import ConfigError, SGNavError
 
 #: Retries of a task whose worker process died (killed, out of memory, node lost). A retried task runs
 #: again from its start; results reach the store only from a finished task, so none is counted twice.
@@ -113,15 +113,26 @@ def cluster_gpus(ray: Any) -> float:
 def completed(ray: Any, pending: dict[Any, Any]) -> Iterator[tuple[Any, Any]]:
     """``(tag, result)`` of each object ref of ``pending`` (ref -> tag) as its task finishes.
 
-    A task that failed for good (its retries spent, or an exception in the task) raises here. When the
-    caller stops early (an error, Ctrl-C, ``break``) the tasks not yet finished are cancelled.
+    A task that failed for good (its retries spent, or an exception in the task) raises here; a
+    project error raised in a task (a missing checkpoint, a bad config) is raised as itself, so the CLI
+    reports it in one line. When the caller stops early (an error, Ctrl-C, ``break``) the tasks not yet
+    finished are cancelled.
     """
+    from ray.exceptions import RayTaskError
+
     try:
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
                 tag = pending.pop(ref)
-                yield tag, ray.get(ref)
+                try:
+                    result = ray.get(ref)
+                except RayTaskError as error:
+                    cause = getattr(error, "cause", None)
+                    if isinstance(cause, SGNavError):
+                        raise cause from None
+                    raise
+                yield tag, result
     finally:
         for ref in pending:
             try:

@@ -166,3 +166,13 @@ def test_chunks_and_addresses(monkeypatch):
     assert _target(RaySettings()) == "10.0.0.1:6379" and _target(RaySettings("local")) is None
     with pytest.raises(ConfigError, match="--ray-address"):
         _target(RaySettings("somewhere"))
+
+
+def test_an_error_in_a_task_is_the_project_error_in_one_line(local_ray, tmp_path):
+    from services.errors import ModelNotFoundError
+
+    empty = tmp_path / "no-checkpoints"
+    empty.mkdir()
+    with pytest.raises(ModelNotFoundError) as error:  # raised in a worker, not retried
+        run(_config(tmp_path / "E", checkpoint_dir=empty), ray=RayOptions())
+    assert "\n" not in str(error.value) and "sgnav train" in str(error.value)

@@ -20,6 +20,7 @@ import json
 import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from services.ray_cluster import RaySettings, cluster_cpus, completed, ray_session
@@ -111,6 +112,11 @@ def run_jobs(
     """
     if not jobs:
         return
+    # workers may run elsewhere than the driver's folder: give them absolute paths
+    runner_kwargs = {
+        k: Path(v).resolve() if isinstance(v, Path) and Path(v).exists() else v
+        for k, v in runner_kwargs.items()
+    }
     pooled = runner_kwargs.get("backend") == "hf" and options.grounding_actor
     # a local instance gets a CPU more for the grounding actor, so --workers N still runs N episodes
     with ray_session(options.settings, num_cpus=local_cpus + int(pooled)) as ray:
