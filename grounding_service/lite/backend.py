@@ -22,6 +22,7 @@ from grounding_service.backends.base import Detection
 from grounding_service.lite import concept
 from grounding_service.lite.config import LiteConfig
 from grounding_service.lite.crops import CropOutputs, apply_deltas, extract_crops
+from grounding_service.lite.horizon import estimate_horizon
 from grounding_service.vocabulary import PARENT_CATEGORIES
 from services.errors import InputError
 from services.geometry import Box, area, clip_box_min_size, iou_matrix, paired_iou
@@ -194,34 +195,44 @@ class LiteBackend:
             return CropOutputs.empty(len(self.model.categories), len(self.model.colours))
         return memo.gather(wanted)
 
-    def instances(self, image: np.ndarray) -> tuple[list[Box], np.ndarray]:
-        """The detector's instance boxes (pixels, clipped, at least 2 px a side) and their objectness."""
+    def instances(self, image: np.ndarray) -> tuple[list[Box], np.ndarray, float]:
+        """The detector's instance boxes (pixels, clipped, at least 2 px a side), their objectness,
+        and the horizon row (pixels) estimated on the detector's shrunk frame."""
+        from grounding_service.lite.detector import input_scale, shrink
+
         image = _check_image(image)
         settings = self.settings.detector
-        boxes, objectness = self.detector.detect(
-            image,
-            settings.input_scale,
-            settings.max_input_side,
-            settings.min_objectness,
-            settings.max_instances,
-        )
         height, width = image.shape[:2]
-        return [clip_box_min_size(tuple(b), width, height) for b in boxes.tolist()], objectness
+        factor = input_scale(width, height, settings.input_scale, settings.max_input_side)
+        small = shrink(image, factor)
+        boxes, objectness = self.detector.detect_shrunk(
+            small, factor, settings.min_objectness, settings.max_instances
+        )
+        horizon = estimate_horizon(small) * height / small.shape[0]
+        return [clip_box_min_size(tuple(b), width, height) for b in boxes.tolist()], objectness, horizon
 
-    def candidates(self, image: np.ndarray) -> tuple[list[Box], list[str], CropOutputs, np.ndarray]:
+    def candidates(
+        self, image: np.ndarray, phrases: list[str] | None = None
+    ) -> tuple[list[Box], list[str], CropOutputs, np.ndarray, float]:
         """Every scored box of a frame: the detector's instances, then the crop model's refinements.
 
+        Args:
+            image: HxWx3 uint8 RGB frame.
+            phrases: the prompt phrases of this call, if any: boxes are refined in the order of
+                their best phrase score (boxes no phrase describes are not worth a second crop);
+                without phrases, the most object-like first.
+
         Returns:
-            ``(boxes, sources, outputs, objectness)``: pixels, where each box came from
-            ("detector" or "detector+refined"), the crop model's outputs for each box, and the
-            detector objectness of the instance each box stands for.
+            ``(boxes, sources, outputs, objectness, horizon_y)``: pixels, where each box came from
+            ("detector" or "detector+refined"), the crop model's outputs for each box, the
+            detector objectness of the instance each box stands for, and the horizon row.
         """
 
         image = _check_image(image)
-        boxes, objectness = self.instances(image)
+        boxes, objectness, horizon_y = self.instances(image)
         if not boxes:
             empty = CropOutputs.empty(len(self.model.categories), len(self.model.colours))
-            return [], [], empty, np.zeros(0, np.float32)
+            return [], [], empty, np.zeros(0, np.float32), horizon_y
         height, width = image.shape[:2]
         all_boxes, all_sources = list(boxes), ["detector"] * len(boxes)
         all_objectness = list(objectness.tolist())
@@ -235,10 +246,18 @@ class LiteBackend:
                 outputs.iou < self.settings.refine_max_iou
             )
             rows = np.flatnonzero(wanted)
-            # At most refine_max_boxes of them (the budget of a refresh), the most object-like first.
-            rows = rows[np.argsort(outputs.p_category[rows, -1], kind="stable")][
-                : self.settings.refine_max_boxes
-            ]
+            # At most refine_max_boxes of them (the budget of a refresh), the most promising first.
+            if phrases:
+                match = concept.match_scores(
+                    outputs.p_category[rows],
+                    outputs.p_colour[rows],
+                    phrases,
+                    self.settings.unknown_category_weight,
+                )
+                rank = -match.max(axis=1)
+            else:
+                rank = outputs.p_category[rows, -1]
+            rows = rows[np.argsort(rank, kind="stable")][: self.settings.refine_max_boxes]
             origins = np.asarray([all_boxes[latest[row]] for row in rows], np.float64).reshape(-1, 4)
             moved = [
                 clip_box_min_size(
@@ -259,7 +278,13 @@ class LiteBackend:
             all_sources += ["detector+refined"] * len(refined)
             all_objectness += [all_objectness[k] for k in refined_from]
             rounds.append(self.classify(image, refined))
-        return all_boxes, all_sources, CropOutputs.stack(rounds), np.asarray(all_objectness, np.float32)
+        return (
+            all_boxes,
+            all_sources,
+            CropOutputs.stack(rounds),
+            np.asarray(all_objectness, np.float32),
+            horizon_y,
+        )
 
     # ------------------------------------------------------------------ protocol
     def detect(
@@ -282,7 +307,7 @@ class LiteBackend:
         phrases = list(positive) + list(negative)
         if not phrases:
             return [], []
-        boxes, sources, outputs, objectness = self.candidates(image)
+        boxes, sources, outputs, objectness, horizon_y = self.candidates(image, phrases)
         if not boxes:
             return [], []
         match = concept.match_scores(
@@ -313,6 +338,7 @@ class LiteBackend:
                     "iou": float(outputs.iou[i]),
                     "source": sources[i],
                     "objectness": float(objectness[i]),
+                    "horizon_y": horizon_y,
                 },
             )
             (negatives if detection.negative else positives).append(detection)

@@ -56,7 +56,7 @@ class LiteConfig(BaseModel):
         1, ge=0, le=5, description="Box-regression rounds after the first pass (each scores its new boxes)"
     )
     refine_max_boxes: int = Field(
-        12, ge=0, le=256, description="At most this many boxes are refined per round"
+        8, ge=0, le=256, description="At most this many boxes are refined per round"
     )
     refine_min_object: float = Field(
         0.3, ge=0.0, le=1.0, description="Proposals at least this likely an object get a regressed second box"

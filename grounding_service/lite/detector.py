@@ -80,13 +80,19 @@ def input_scale(width: int, height: int, scale: float, max_side: int) -> float:
     return min(scale, max_side / max(width, height))
 
 
-def to_input(image: np.ndarray, factor: float) -> torch.Tensor:
-    """HxWx3 uint8 RGB -> (1, 3, h, w) float32 in [-1, 1] at ``factor`` of the frame's size (area resize)."""
+def shrink(image: np.ndarray, factor: float) -> np.ndarray:
+    """HxWx3 uint8 RGB at ``factor`` of its size (area resize), as the detector sees it."""
     height, width = image.shape[:2]
     size = (max(8, int(round(width * factor))), max(8, int(round(height * factor))))
-    small = cv2.resize(image, size, interpolation=cv2.INTER_AREA) if size != (width, height) else image
+    return cv2.resize(image, size, interpolation=cv2.INTER_AREA) if size != (width, height) else image
+
+
+def to_input(image: np.ndarray, factor: float = 1.0) -> torch.Tensor:
+    """HxWx3 uint8 RGB -> (1, 3, h, w) float32 in [-1, 1] at ``factor`` of the frame's size (area resize)."""
+    small = shrink(image, factor)
     tensor = torch.from_numpy(np.ascontiguousarray(small)).permute(2, 0, 1)[None].float()
-    return tensor.mul_(2.0 / 255.0).sub_(1.0)
+    # NHWC in memory: small convolutions run about twice as fast on the CPU in channels-last.
+    return tensor.mul_(2.0 / 255.0).sub_(1.0).contiguous(memory_format=torch.channels_last)
 
 
 def decode(
@@ -104,14 +110,17 @@ def decode(
         ``(boxes (K, 4) float64 full-resolution pixels x1 y1 x2 y2, objectness (K,) float32)``.
     """
     logits = outputs[0]
-    # 3x3 local maxima of the logit map (same peaks as of the probability map).
-    padded = np.pad(logits, 1, constant_values=-np.inf)
-    h, w = logits.shape
-    neighbours = np.max(
-        np.stack([padded[dy : dy + h, dx : dx + w] for dy in range(3) for dx in range(3)]), axis=0
-    )
+    # 3x3 local maxima of the logit map (same peaks as of the probability map), only where the
+    # objectness clears the threshold; the 3x3 maximum is separable (rows, then columns).
     floor = float(np.log(threshold / (1.0 - threshold)))
-    rows, cols = np.nonzero((logits >= neighbours) & (logits >= floor))
+    rows, cols = np.nonzero(logits >= floor)
+    if len(rows) == 0:
+        return np.zeros((0, 4)), np.zeros(0, np.float32)
+    padded = np.pad(logits, 1, constant_values=-np.inf)
+    across = np.maximum(np.maximum(padded[:, :-2], padded[:, 1:-1]), padded[:, 2:])
+    neighbours = np.maximum(np.maximum(across[:-2], across[1:-1]), across[2:])
+    peak = logits[rows, cols] >= neighbours[rows, cols]
+    rows, cols = rows[peak], cols[peak]
     if len(rows) == 0:
         return np.zeros((0, 4)), np.zeros(0, np.float32)
     order = np.argsort(-logits[rows, cols], kind="stable")[:max_instances]
@@ -144,6 +153,12 @@ class LoadedDetector:
         """Instance boxes (full-resolution pixels) and objectness of one frame; see :func:`decode`."""
         factor = input_scale(image.shape[1], image.shape[0], scale, max_side)
         return decode(self.raw(image, factor), factor, threshold, max_instances)
+
+    def detect_shrunk(
+        self, small: np.ndarray, factor: float, threshold: float, max_instances: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`detect` of a frame already shrunk by ``factor`` (:func:`shrink`)."""
+        return decode(self.raw(small, 1.0), factor, threshold, max_instances)
 
 
 def save_detector(net: DetectorNet, path: Path, metadata: dict) -> None:
@@ -178,6 +193,13 @@ def fold_batchnorm(module: nn.Module) -> None:
             fold_batchnorm(child)
 
 
+def prepare_for_inference(net: DetectorNet) -> DetectorNet:
+    """Eval mode, BatchNorm folded, weights in channels-last layout (as :func:`to_input` makes inputs)."""
+    net.eval()
+    fold_batchnorm(net)
+    return net.to(memory_format=torch.channels_last)
+
+
 def load_detector(path: Path) -> LoadedDetector:
     """Load shipped or trained detector weights for inference.
 
@@ -200,6 +222,4 @@ def load_detector(path: Path) -> LoadedDetector:
         raise ModelNotFoundError(
             f"{path} is not a lite detector file ({error}); retrain with 'sgnav models train-lite'"
         ) from None
-    net.eval()
-    fold_batchnorm(net)
-    return LoadedDetector(net=net, metadata=dict(payload.get("metadata", {})))
+    return LoadedDetector(net=prepare_for_inference(net), metadata=dict(payload.get("metadata", {})))

@@ -134,7 +134,7 @@ def augment(
         occluder, rgb = _occluder(height, width, rng)
         out[occluder] = rgb[occluder]
     # Exposure, white balance, contrast, saturation, gamma.
-    out *= _uniform(rng, 0.45, 1.5) * _uniform(rng, 0.8, 1.2, 3)
+    out *= _uniform(rng, 0.45, 1.5) * _uniform(rng, 0.86, 1.14, 3)
     mean = out.mean()
     out = (out - mean) * _uniform(rng, 0.6, 1.35) + mean
     grey = out.mean(axis=2, keepdims=True)

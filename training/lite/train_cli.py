@@ -16,7 +16,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("train-lite")
     def train_lite(
-        frames: Annotated[int, typer.Option(help="Rendered training frames (validation adds 15 %).")] = 2400,
+        frames: Annotated[int, typer.Option(help="Rendered training frames (validation adds 15 %).")] = 3600,
         seed: Annotated[int, typer.Option(help="Seed of scenes, poses, randomisation and training.")] = 0,
         out: Annotated[
             Path, typer.Option(help="Crop-model weights file to write (atomically).")
@@ -27,7 +27,7 @@ def register(app: typer.Typer) -> None:
         epochs: Annotated[int, typer.Option(help="Passes over the training crops (crop model).")] = 10,
         detector_epochs: Annotated[
             int, typer.Option(help="Passes over the training frames (detector).")
-        ] = 14,
+        ] = 24,
         work_dir: Annotated[
             Path, typer.Option(help="Folder for rendered frames and per-epoch checkpoints.")
         ] = DEFAULT_WORK_DIR,
