@@ -2,7 +2,8 @@
 
 Lite grounding backend, shipped SGNav checkpoint, no server. Writes ``trajectory.png`` (top-down),
 ``onboard.mp4`` (or ``.gif``: the grounded box, its phrase and z_t drawn on each frame) and
-``episode.json`` (outcome, metrics and the per-step log); with ``record``, also an MCAP recording of
+``episode.json`` (outcome, metrics, the scene as placed: protocol, start pose, object positions,
+current and wind, and the per-step log); with ``record``, also an MCAP recording of
 the episode (:mod:`services.recording`: camera, grounding, odometry, commands, z_t, events and the map).
 """
 
@@ -28,6 +29,8 @@ class DemoConfig(BaseModel):
     description: str | None = Field(default=None, max_length=2000)
     task: int = Field(default=1, ge=1, le=3)
     layout: Literal["A", "B", "C", "D"] = "A"
+    #: Scene protocol: the paper's placements, or placements, start and weather drawn from the seed.
+    protocol: Literal["paper", "randomised"] = "paper"
     seed: int = Field(default=0, ge=0)
     distractors: Literal["none", "colour", "shape", "semantic", "all"] = "none"
     out: Path = Path("sgnav-demo")
@@ -54,7 +57,9 @@ def run_demo(config: DemoConfig) -> dict:
     console = Console()
     description = config.description or TASK_DESCRIPTIONS[config.task]
     model = load_policy("sgnav", config.policy_seed)
-    env = make_env("sgnav", config.seed, layout=config.layout, distractors=config.distractors)
+    env = make_env(
+        "sgnav", config.seed, layout=config.layout, distractors=config.distractors, protocol=config.protocol
+    )
     source = env.target_source
     frames: list[np.ndarray] = []
     steps: list[dict] = []
@@ -133,6 +138,8 @@ def run_demo(config: DemoConfig) -> dict:
         "seed": config.seed,
         "policy": f"sgnav seed {config.policy_seed}",
         "target_id": info["target_id"],
+        # The scene as placed (HarbourEnv.scene_record): the same as an evaluation record carries.
+        **{k: info.get(k) for k in ("protocol", "start_pose", "placements", "current_mps", "wind_drift_mps")},
         "log": steps,
     }
     out = Path(config.out)

@@ -30,6 +30,14 @@ def demo(
     distractors: Annotated[
         str, typer.Option("--distractors", help="none|colour|shape|semantic|all")
     ] = "none",
+    protocol: Annotated[
+        str,
+        typer.Option(
+            "--protocol",
+            help="Scene protocol: paper (the paper's placements) or randomised (placements, start, "
+            "traffic and weather drawn from the seed)",
+        ),
+    ] = "paper",
     out: Annotated[Path, typer.Option("--out", help="Output folder.")] = Path("sgnav-demo"),
     policy_seed: Annotated[
         int, typer.Option("--policy-seed", min=0, help="Which shipped SGNav checkpoint.")
@@ -49,6 +57,7 @@ def demo(
         "layout": layout,
         "seed": seed,
         "distractors": distractors,
+        "protocol": protocol,
         "out": out,
         "policy_seed": policy_seed,
         "video": video,

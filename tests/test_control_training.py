@@ -103,10 +103,9 @@ def test_config_errors_name_the_field(tmp_path: Path) -> None:
         build_config("quick", ppo={"learning_rate": -1.0})
     with pytest.raises(ConfigError, match="method 'bogus'"):
         build_config("quick", method="bogus")
-    assert build_config("quick", method="oracle").timesteps == 100_000
-    assert build_config("quick", method="sgnav").timesteps == 200_000
-    vision = build_config("quick", method="vision_only")
-    assert (vision.timesteps, vision.ppo.n_epochs) == (50_000, 4)
+    # equal budgets: every method the same episodes and hyper-parameters (issue 11)
+    quick = {m: build_config("quick", method=m) for m in ("sgnav", "oracle", "no_target", "vision_only")}
+    assert all((c.episodes, c.timesteps, c.ppo) == (1000, None, quick["sgnav"].ppo) for c in quick.values())
     paper = build_config("paper")
     assert paper.episodes == 9000 and paper.timesteps is None
     assert build_config("paper", timesteps=10).episodes is None

@@ -13,8 +13,8 @@ from sgnav.evaluation.episodes import (
     EpisodeRecord,
     RefreshRecord,
     box_from_z,
+    grounded_ids,
     identify,
-    selected_object,
 )
 
 TARGET = (100.0, 100.0, 140.0, 140.0)
@@ -79,55 +79,124 @@ def test_success_rate():
     assert metrics.success_rate([]).value is None
 
 
+#: The three visibility cases of the STA rule, by the target's ground truth alone.
+OUT_OF_VIEW = dict(target=None, visible=0.0)
+MARGINAL_FRACTION = dict(visible=0.1)  # a true box, but below VISIBLE_MIN_FRACTION
+MARGINAL_SIZE = dict(target=(0.0, 0.0, 2.0, 9.0))  # 2 px wide: below VISIBLE_MIN_SIDE_PX
+
+
+def test_target_visibility_from_the_ground_truth_alone():
+    assert metrics.target_visibility(refresh()) == "visible"
+    assert metrics.target_visibility(refresh(**OUT_OF_VIEW)) == "out_of_view"
+    assert metrics.target_visibility(refresh(target=TARGET, visible=0.0)) == "out_of_view"
+    assert metrics.target_visibility(refresh(**MARGINAL_FRACTION)) == "marginal"
+    assert metrics.target_visibility(refresh(**MARGINAL_SIZE)) == "marginal"
+    # exactly at the thresholds: visible
+    at = refresh(target=(0.0, 0.0, metrics.VISIBLE_MIN_SIDE_PX, 9.0), visible=metrics.VISIBLE_MIN_FRACTION)
+    assert metrics.target_visibility(at) == "visible"
+    # what was grounded never changes the case
+    for grounded in (None, TARGET, ELSEWHERE):
+        assert metrics.target_visibility(refresh(grounded=grounded, **MARGINAL_FRACTION)) == "marginal"
+
+
 def test_semantic_target_accuracy_rules():
     r = [
-        refresh(),  # correct
-        refresh(grounded=ELSEWHERE, matched="D"),  # wrong box
-        refresh(grounded=None),  # target visible, nothing grounded: wrong
-        refresh(grounded=None, target=None, visible=0.0),  # not visible, nothing grounded: not counted
-        refresh(grounded=ELSEWHERE, target=None, visible=0.0, matched=None),  # box while invisible: wrong
-        refresh(grounded=None, visible=0.1),  # barely visible (below fraction): not counted
-        refresh(grounded=None, target=(0.0, 0.0, 2.0, 9.0)),  # 2 px wide: not visible, not counted
-        refresh(grounded=(101.0, 101.0, 141.0, 141.0), visible=0.1),  # partial target, good box: correct
+        refresh(),  # visible, grounded on the target: correct
+        refresh(grounded=ELSEWHERE, matched="D"),  # visible, another box: wrong
+        refresh(grounded=None),  # visible, nothing grounded: wrong
+        refresh(grounded=(100.0, 100.0, 140.0, 200.0), matched=None),  # IoU 0.4 < 0.5: wrong
+        refresh(grounded=None, **OUT_OF_VIEW),  # out of view, nothing grounded: correct
+        refresh(grounded=ELSEWHERE, matched="D", **OUT_OF_VIEW),  # out of view, a box: wrong
+        refresh(grounded=None, **MARGINAL_FRACTION),  # marginal: not counted
+        refresh(grounded=None, **MARGINAL_SIZE),  # marginal: not counted
     ]
-    assert [metrics.refresh_correct(x) for x in r] == [True, False, False, None, False, None, None, True]
-    # pooled over episodes: 2 correct of 5 evaluated here, plus 3 of 3 in the second episode
+    assert [metrics.refresh_correct(x) for x in r] == [True, False, False, False, True, False, None, None]
+    # pooled over episodes: 2 correct of 6 counted here, plus 3 of 3 in the second episode
     value = metrics.semantic_target_accuracy([episode(refreshes=r), episode(refreshes=[refresh()] * 3)])
-    assert value == metrics.MetricValue(100.0 * 5 / 8, 8)
+    assert value == metrics.MetricValue(100.0 * 5 / 9, 9)
 
 
-def test_grounding_accuracy_uses_first_evaluated_refresh():
-    invisible = refresh(grounded=None, target=None, visible=0.0)
+def test_sta_treats_a_hard_refresh_alike_whatever_was_grounded():
+    """The asymmetry of the old rule: a hard-to-see refresh entered K only when it was grounded
+    correctly. Now K follows from the truth: grounded right, wrong or not at all, a marginal refresh
+    is left out, and a visible one is counted either way."""
+    easy = [refresh()] * 3
+    for hard in (MARGINAL_FRACTION, MARGINAL_SIZE):
+        box = TARGET if "target" not in hard else hard["target"]
+        grounded_right = refresh(grounded=box, **hard)
+        grounded_wrong = refresh(grounded=ELSEWHERE, matched="D", **hard)
+        not_grounded = refresh(grounded=None, **hard)
+        values = {
+            metrics.semantic_target_accuracy([episode(refreshes=[*easy, r])])
+            for r in (grounded_right, grounded_wrong, not_grounded)
+        }
+        assert values == {metrics.MetricValue(100.0, 3)}
+    # a visible refresh is in K whether it was grounded correctly or not at all
+    hit = metrics.semantic_target_accuracy([episode(refreshes=[*easy, refresh()])])
+    miss = metrics.semantic_target_accuracy([episode(refreshes=[*easy, refresh(grounded=None)])])
+    assert (hit.n, miss.n) == (4, 4) and (hit.value, miss.value) == (100.0, 75.0)
+
+
+def test_grounding_accuracy_uses_the_first_visible_refresh():
+    out_of_view = refresh(grounded=None, **OUT_OF_VIEW)
+    marginal_hit = refresh(**MARGINAL_FRACTION)
     eps = [
-        episode(refreshes=[refresh(), refresh(grounded=ELSEWHERE)]),  # first correct
-        episode(refreshes=[invisible, refresh(grounded=ELSEWHERE), refresh()]),  # first evaluated wrong
-        episode(refreshes=[invisible, invisible]),  # never evaluable: left out
-        episode(refreshes=[invisible, refresh()]),  # correct
+        episode(refreshes=[refresh(), refresh(grounded=ELSEWHERE)]),  # first visible correct
+        episode(refreshes=[out_of_view, refresh(grounded=ELSEWHERE), refresh()]),  # first visible wrong
+        episode(refreshes=[out_of_view, marginal_hit]),  # never visible: left out
+        episode(refreshes=[marginal_hit, out_of_view, refresh()]),  # correct
+        episode(refreshes=[refresh(grounded=None), refresh()]),  # visible, nothing grounded: wrong
     ]
-    assert metrics.grounding_accuracy(eps) == metrics.MetricValue(100.0 * 2 / 3, 3)
+    assert metrics.grounding_accuracy(eps) == metrics.MetricValue(100.0 * 2 / 4, 4)
 
 
-def test_selected_object_majority_and_tie_break():
-    ep = episode(refreshes=[refresh(matched="D"), refresh(matched="T"), refresh(matched="D")])
-    assert selected_object(ep) == "D"
-    tie = episode(refreshes=[refresh(matched="D"), refresh(matched="T")])
-    assert selected_object(tie) == "T"  # the later one
-    none_grounded = episode(refreshes=[refresh(grounded=None)])
-    assert selected_object(none_grounded) is None
-    background = episode(refreshes=[refresh(grounded=ELSEWHERE, matched=None)] * 2 + [refresh()])
-    assert selected_object(background) is None
+def test_grounded_ids_by_the_truth():
+    ep = episode(
+        refreshes=[
+            refresh(matched="D"),
+            refresh(matched="T"),
+            refresh(grounded=ELSEWHERE, matched=None),  # a box on no object
+            refresh(grounded=None),
+        ]
+    )
+    assert grounded_ids(ep) == {"D", "T"}
+    assert grounded_ids(episode(refreshes=[refresh(grounded=None)])) == set()
 
 
-def test_wrong_target_and_correct_target_rates():
+def test_wrong_target_rate_is_selected_or_reached():
     eps = [
-        episode("success", refreshes=[refresh()]),  # correct target
-        episode("wrong_target", wrong_target_id="D", refreshes=[refresh()]),  # reached D: wrong
-        episode("timeout", refreshes=[refresh(matched="D")] * 2),  # selected D: wrong
-        episode("timeout", refreshes=[refresh(grounded=None)]),  # nothing selected: neither
-        episode("collision", refreshes=[refresh()] * 3),  # selected T, not reached: correct
+        episode("success", refreshes=[refresh()] * 4),  # right all along
+        episode("wrong_target", wrong_target_id="D", refreshes=[refresh()]),  # reached D
+        # one refresh of twenty on another object is a wrong selection (no majority vote)
+        episode("success", refreshes=[refresh()] * 19 + [refresh(grounded=ELSEWHERE, matched="D")]),
+        episode("wrong_target", wrong_target_id="D", refreshes=[refresh(matched="D")]),  # both
+        episode("timeout", refreshes=[refresh(grounded=None)]),  # nothing grounded: neither
+        episode("timeout", refreshes=[refresh(grounded=ELSEWHERE, matched=None)]),  # background box
+        # out of view, another object grounded: selected whatever the target's visibility
+        episode("collision", refreshes=[refresh(grounded=ELSEWHERE, matched="D", **OUT_OF_VIEW)]),
+        episode("success", refreshes=[refresh(matched="D", **MARGINAL_FRACTION)]),  # marginal, on D
     ]
-    assert metrics.wrong_target_rate(eps) == metrics.MetricValue(40.0, 5)
-    assert metrics.correct_target_rate(eps) == metrics.MetricValue(40.0, 5)
+    assert [metrics.wrong_target_selected(e) for e in eps] == [0, 0, 1, 1, 0, 0, 1, 1]
+    assert [metrics.wrong_target_reached(e) for e in eps] == [0, 1, 0, 1, 0, 0, 0, 0]
+    assert metrics.wrong_target_rate(eps) == metrics.MetricValue(100.0 * 5 / 8, 8)
+    assert metrics.wrong_target_selected_rate(eps) == metrics.MetricValue(50.0, 8)
+    assert metrics.wrong_target_reached_rate(eps) == metrics.MetricValue(25.0, 8)
+    assert metrics.compute("WTR_selected", [eps]).mean == 50.0
+    assert metrics.compute("WTR_reached", [eps]).mean == 25.0
+
+
+def test_correct_target_rate():
+    eps = [
+        episode("success", refreshes=[refresh()]),  # reached and grounded: correct
+        episode("success"),  # reached, nothing grounded (a blind method): correct
+        episode("collision", refreshes=[refresh()] * 3),  # grounded, not reached, no wrong: correct
+        episode("wrong_target", wrong_target_id="D", refreshes=[refresh()]),  # reached D: not
+        episode("success", refreshes=[refresh(), refresh(matched="D")]),  # also selected D: not
+        episode("timeout", refreshes=[refresh(grounded=None)]),  # neither found nor wrong: not
+    ]
+    assert metrics.correct_target_rate(eps) == metrics.MetricValue(50.0, 6)
+    # CTR + WTR <= 100, equal when every episode found something
+    assert metrics.correct_target_rate(eps).value + metrics.wrong_target_rate(eps).value <= 100.0
 
 
 def test_distractor_rejection_rate_pooled_and_per_kind():
@@ -135,13 +204,69 @@ def test_distractor_rejection_rate_pooled_and_per_kind():
     eps = [
         episode("success", refreshes=[refresh()], distractor_refs=refs),  # both rejected
         episode("wrong_target", wrong_target_id="C", distractor_refs=refs),  # C reached
-        episode("timeout", refreshes=[refresh(matched="S")], distractor_refs=refs),  # S selected
+        episode("timeout", refreshes=[refresh(matched="S")], distractor_refs=refs),  # S grounded once
         episode("success", refreshes=[refresh()], distractor_refs=refs[:1]),  # C rejected
     ]
     assert metrics.distractor_rejection_rate(eps) == metrics.MetricValue(100.0 * 5 / 7, 7)
     assert metrics.distractor_rejection_rate(eps, "colour") == metrics.MetricValue(75.0, 4)
     assert metrics.distractor_rejection_rate(eps, "shape") == metrics.MetricValue(100.0 * 2 / 3, 3)
     assert metrics.distractor_rejection_rate(eps, "semantic").value is None
+
+
+def test_drr_counts_every_refresh_not_a_majority():
+    """A distractor grounded at one refresh of many is not rejected (the old majority vote let it
+    pass), also when the target was reached in the end."""
+    refs = [DistractorRef(id="C", kind="colour")]
+    once = episode("success", refreshes=[refresh()] * 9 + [refresh(matched="C")], distractor_refs=refs)
+    assert metrics.distractor_rejection_rate([once]) == metrics.MetricValue(0.0, 1)
+    # a box on the distractor's spot that matches no object (IoU < 0.5) does not count against it
+    near = episode("success", refreshes=[refresh(grounded=ELSEWHERE, matched=None)], distractor_refs=refs)
+    assert metrics.distractor_rejection_rate([near]) == metrics.MetricValue(100.0, 1)
+    # reached another object: only that one is not rejected
+    two = [DistractorRef(id="C", kind="colour"), DistractorRef(id="X", kind="other_target")]
+    reached = episode("wrong_target", wrong_target_id="X", distractor_refs=two)
+    assert metrics.distractor_rejection_rate([reached]) == metrics.MetricValue(50.0, 2)
+
+
+def test_exp3_and_exp5_drr_count_their_own_distractors():
+    refs = [
+        DistractorRef(id="C", kind="colour"),
+        DistractorRef(id="S", kind="semantic"),
+        DistractorRef(id="X", kind="other_target"),
+        DistractorRef(id="L1", kind="lookalike"),
+        DistractorRef(id="L2", kind="lookalike"),
+    ]
+    # grounded a look-alike once, reached the other target
+    ep = episode("wrong_target", wrong_target_id="X", refreshes=[refresh(matched="L1")], distractor_refs=refs)
+    # Exp 3: C, S, X -> X reached: 2 of 3; look-alikes are not Exp 3's distractors
+    assert metrics.compute("DRR", [[ep]]).mean == pytest.approx(100.0 * 2 / 3)
+    assert metrics.compute("DRR", [[ep]]).n == 3
+    # Exp 5: X and the look-alikes -> X reached, L1 grounded: 1 of 3
+    assert metrics.compute("DRR_lookalike", [[ep]]).mean == pytest.approx(100.0 / 3)
+    from sgnav.evaluation.experiments import EXPERIMENTS
+
+    assert EXPERIMENTS["exp5"].metric_key("DRR") == "DRR_lookalike"
+    assert EXPERIMENTS["exp3"].metric_key("DRR") == "DRR"
+
+
+def test_blind_methods_reduce_to_outcomes():
+    """A method that grounds nothing: WTR is WTR_reached, CTR is SR, a distractor is rejected iff
+    not reached."""
+    refs = [DistractorRef(id="X", kind="other_target")]
+    eps = [
+        episode("success", distractor_refs=refs),
+        episode("wrong_target", wrong_target_id="X", distractor_refs=refs),
+        episode("timeout", distractor_refs=refs),
+        episode("collision", distractor_refs=refs),
+    ]
+    assert (
+        metrics.wrong_target_rate(eps)
+        == metrics.wrong_target_reached_rate(eps)
+        == metrics.MetricValue(25.0, 4)
+    )
+    assert metrics.correct_target_rate(eps) == metrics.success_rate(eps) == metrics.MetricValue(25.0, 4)
+    assert metrics.distractor_rejection_rate(eps) == metrics.MetricValue(75.0, 4)
+    assert metrics.semantic_target_accuracy(eps).value is None
 
 
 def test_collision_rate():
@@ -188,8 +313,11 @@ def test_compute_by_name_covers_every_paper_metric():
         "STA",
         "GA",
         "WTR",
+        "WTR_selected",
+        "WTR_reached",
         "CTR",
         "DRR",
+        "DRR_lookalike",
         "ColR",
         "CT",
         "PE",

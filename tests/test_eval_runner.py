@@ -1,7 +1,9 @@
 """The evaluation runner on the real environment and grounder, with a scripted steering policy.
 
-A reduced run (2 episodes, seed 0) checks the outputs' shape and that every metric is in range;
-a run stopped part way (``limit``) and resumed gives byte-identical tables to an uninterrupted one.
+A reduced run (2 episodes, seed 0) checks the outputs' shape and that every metric is in range, and
+that ``sgnav eval report --from`` rebuilds the same tables from the compressed records alone; a run
+stopped part way (``limit``) and resumed gives byte-identical tables to an uninterrupted one; the
+blind baselines cannot pass the randomised protocol.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import pytest
 
 from services.errors import ConfigError
 from sgnav.evaluation.config import EPISODES_DIR, EvalConfig
-from sgnav.evaluation.episodes import EpisodeStore
+from sgnav.evaluation.episodes import RECORDS_DIR, EpisodeStore, read_records
 from sgnav.evaluation.results import read_csv
 from sgnav.evaluation.runner import run
 from tests.conftest import wait_until
@@ -29,6 +31,8 @@ RANGES = {
     "STA": (0, 100),
     "GA": (0, 100),
     "WTR": (0, 100),
+    "WTR_selected": (0, 100),
+    "WTR_reached": (0, 100),
     "CTR": (0, 100),
     "DRR": (0, 100),
     "DRR_colour": (0, 100),
@@ -124,14 +128,21 @@ def test_reduced_run_of_all_experiments_through_the_cli(tmp_path):
     result = CliRunner().invoke(build_app(), args)
     assert result.exit_code == 0, result.output + repr(result.exception)
     store = EpisodeStore(out / EPISODES_DIR)
-    # unique cells: exp1 12, exp2 12 (its 'seen' cells are exp1's), exp3 3, exp4 12 (layout A is
-    # exp1's task 1), exp5 4 (full SGNav is exp1's) -> 43 cells x 2 episodes
-    assert store.count() == 86
+    # unique cells: exp1 18 (with tape and random), exp2 12 (its 'seen' cells are exp1's), exp3 9,
+    # exp4 18 (layout A is exp1's task 1), exp5 4 (full SGNav is exp1's) -> 61 cells x 2 episodes
+    assert store.count() == 122
     rows = {name: read_csv(out / f"{name}.csv") for name in ("exp1", "exp2", "exp3", "exp4", "exp5")}
+    methods = ("tape", "random", "sgnav", "oracle_ppo", "no_target_ppo", "vision_only_ppo")
     assert {(r.task, r.method) for r in rows["exp1"] if r.metric == "SR"} == {
-        (t, m) for t in "123" for m in ("sgnav", "oracle_ppo", "no_target_ppo", "vision_only_ppo")
+        (t, m) for t in "123" for m in methods
     }
-    assert not [r for r in rows["exp1"] if r.metric in ("STA", "WTR") and r.method != "sgnav"]
+    # the grounder's own metrics are SGNav's only; WTR (reached, for the others) is everyone's
+    assert not [r for r in rows["exp1"] if r.metric in ("STA", "WTR_selected") and r.method != "sgnav"]
+    assert {r.method for r in rows["exp1"] if r.metric == "WTR"} == set(methods)
+    assert {(r.task, r.method) for r in rows["exp3"] if r.metric == "CTR"} == {
+        (t, m) for t in "123" for m in ("tape", "random", "sgnav")
+    }
+    assert {r.method for r in rows["exp4"] if r.metric == "SR"} == set(methods)
     assert {(r.task, r.setting) for r in rows["exp2"] if r.metric == "SR"} == {
         (t, k) for t in ("1", "2", "3", "all") for k in ("seen", "synonym", "attribute", "context", "long")
     }
@@ -174,6 +185,33 @@ def test_reduced_run_of_all_experiments_through_the_cli(tmp_path):
         assert f"images/results/plots/{image}" in markdown
     assert list((docs / "images" / "results" / "gallery").glob("*.png"))
 
+    # every episode is in the compressed records, one file per cell and seed
+    records = read_records(out)
+    assert len(records) == 122 and len(list((out / RECORDS_DIR).glob("*.jsonl.gz"))) == 61
+    assert all(r.protocol == "paper" and r.placements and r.start_pose for r in records)
+    # `sgnav eval report --from` gives the run's tables again from the records alone
+    records_only = tmp_path / "records-only"
+    (records_only / RECORDS_DIR).mkdir(parents=True)
+    for path in (out / RECORDS_DIR).iterdir():
+        (records_only / RECORDS_DIR / path.name).write_bytes(path.read_bytes())
+    for name in ("run.json", "checkpoints.json"):  # what names the run, not what it measured
+        (records_only / name).write_bytes((out / name).read_bytes())
+    again = tmp_path / "again"
+    result = CliRunner().invoke(
+        build_app(), ["eval", "report", "--from", str(records_only), "--out", str(again), "--no-plots"]
+    )
+    assert result.exit_code == 0, result.output + repr(result.exception)
+    for name in ("exp1", "exp2", "exp3", "exp4", "exp5"):
+        assert (again / f"{name}.csv").read_bytes() == (out / f"{name}.csv").read_bytes(), name
+    assert _tables(again / "results.md") == _tables(out / "results.md")
+
+
+def _tables(path: Path) -> list[str]:
+    """The table lines of a results page, up to the runtime table (a timing the episode records do
+    not hold: ``report --from`` carries it over only when the run folder has ``runtime.csv``)."""
+    text = path.read_text().split("## Runtime")[0]
+    return [line for line in text.splitlines() if line.startswith("|")]
+
 
 @pytest.mark.slow
 def test_reduced_exp1_with_the_shipped_checkpoints(tmp_path):
@@ -187,6 +225,8 @@ def test_reduced_exp1_with_the_shipped_checkpoints(tmp_path):
     assert result.complete
     rows = result.rows["exp1"]
     assert {r.method for r in rows if r.metric == "SR"} == {
+        "tape",
+        "random",
         "sgnav",
         "oracle_ppo",
         "no_target_ppo",
@@ -196,14 +236,38 @@ def test_reduced_exp1_with_the_shipped_checkpoints(tmp_path):
         low, high = RANGES[row.metric]
         assert low <= row.mean <= high, row
     record = EpisodeStore(tmp_path / EPISODES_DIR).read(
-        next(p.parent.name for p in (tmp_path / EPISODES_DIR).glob("sgnav-t1-*/*.json")), 0, 0
+        next(p.parent.name for p in (tmp_path / EPISODES_DIR).glob("paper-sgnav-t1-*/*.json")), 0, 0
     )
     assert record.checkpoint.startswith("sha256:")  # the episode names the policy file it ran
 
 
+@pytest.mark.slow
+def test_blind_baselines_cannot_pass_the_randomised_protocol():
+    """The issue's done-when, at 20 episodes of seed 0: tape and random <= 10 % SR on every task of
+    the randomised protocol; on the paper protocol the tape (a memorised route) passes."""
+    from sgnav.evaluation.episode_loop import EpisodeRunner
+    from sgnav.evaluation.experiments import Cell
+
+    randomised = EpisodeRunner(protocol="randomised")
+    for method in ("tape", "random"):
+        for task in (1, 2, 3):
+            cell = Cell("exp1", method, task, "layoutA")
+            wins = sum(randomised.run(cell, 0, i, key=f"{method}/{i}").record.success for i in range(20))
+            assert wins <= 2, (method, task, wins)
+    paper = EpisodeRunner(protocol="paper")
+    tape = Cell("exp1", "tape", 1, "layoutA")
+    assert sum(paper.run(tape, 0, i, key=f"tape/{i}").record.success for i in range(5)) >= 4
+    # blind: the same episode twice is the same record
+    first = randomised.run(Cell("exp1", "random", 2, "layoutA"), 1, 3, key="r").record
+    assert randomised.run(Cell("exp1", "random", 2, "layoutA"), 1, 3, key="r").record == first
+    assert first.protocol == "randomised" and first.current_mps is not None
+
+
 #: ``sgnav eval --experiment 1 --episodes 2 --seeds 0`` (shipped checkpoints, lite grounding, full
-#: 600-step episodes) as written at d9783f0. The same seeds must keep giving these tables; a change
-#: that means to alter them (new weights, checkpoints, dynamics) regenerates the file with that command.
+#: 600-step episodes) as written at the commit that last changed the file (``git log`` on it; last:
+#: issue 11's blind baselines and truth-decided metrics, with the lite detector then shipped). The same
+#: seeds must keep giving these tables; a change that means to alter them (new weights, checkpoints,
+#: dynamics, metric definitions) regenerates the file with that command.
 GOLDEN_EXP1 = ROOT / "tests" / "data" / "eval_exp1_2ep_seed0.csv"
 
 
@@ -244,3 +308,27 @@ def test_cell_keys_follow_the_scene_files_they_are_built_from(tmp_path):
     assert runners[0].world_label("A", "none") != runners[0].world_label("B", "none")
     packaged = EpisodeRunner().world_label("A", "none")
     assert runners[0].world_label("A", "none") == packaged
+    # the randomised protocol is built from randomised.yaml too: only its labels see an edit of it
+    path = edited / "randomised.yaml"
+    path.write_text(path.read_text().replace("min_spacing_m: 3.0", "min_spacing_m: 3.5"))
+    randomised = []
+    for world in (original, edited):
+        runner = EpisodeRunner(policy_factory=SCRIPTED, protocol="randomised")
+        runner.env_overrides["world_dir"] = world
+        randomised.append(runner)
+    assert randomised[0].world_label("A", "none") != randomised[1].world_label("A", "none")
+    assert randomised[0].world_label("A", "none") != runners[0].world_label("A", "none")
+    # the protocol is part of every cell's key and folder
+    from sgnav.evaluation.experiments import Cell
+
+    cell = Cell("", "sgnav", 1, "")
+    assert EpisodeRunner(policy_factory=SCRIPTED).cell_key(cell, 0) != EpisodeRunner(
+        policy_factory=SCRIPTED, protocol="randomised"
+    ).cell_key(cell, 0)
+    assert (
+        EpisodeRunner(policy_factory=SCRIPTED, protocol="randomised")
+        .cell_folder(cell, 0)
+        .startswith("randomised-sgnav-t1-A-none-seen-s0-")
+    )
+    with pytest.raises(ConfigError, match="protocol"):
+        EpisodeRunner(protocol="jittered")

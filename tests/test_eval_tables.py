@@ -61,7 +61,24 @@ def test_exp1_table_puts_paper_figures_beside_ours_and_na_for_baselines():
     assert "| 50.0 ± 10.0 | 97.0 ± 1.2 | 91.23 ± 0.50 | 98.59 ± 0.64 |" in sgnav
     oracle = next(line for line in lines if "| Task 1 | Oracle PPO |" in line)
     assert "| 80.0 | 97.0 ± 1.5 | N/A | N/A |" in oracle  # STA is N/A for the baselines
-    assert len(lines) == 12  # 3 tasks x 4 methods
+    assert len(lines) == 18  # 3 tasks x (2 blind baselines + 4 methods)
+    assert lines[0].startswith("| Task 1 | Tape (blind) |") and lines[1].startswith(
+        "| Task 1 | Random (blind) |"
+    )
+    # the paper has no WTR_selected / WTR_reached: those columns have no paper column beside them
+    assert "| WTR sel. (%) | WTR reached (%) | CT (sim. s) | paper |" in header
+
+
+def test_exp3_table_has_the_blind_baselines_and_sgnav():
+    rows = [
+        Row("exp3", "2", "distractors", "tape", "CTR", 5.0, 1.0, 60),
+        Row("exp3", "2", "distractors", "sgnav", "CTR", 70.0, 2.0, 60),
+    ]
+    header, _, *lines = tables.exp3(rows, paper.load()).splitlines()
+    assert header.startswith("| Task | Method | CTR (%) | paper |")
+    assert len(lines) == 9
+    tape = next(line for line in lines if line.startswith("| Task 2 | Tape (blind) |"))
+    assert "| 5.0 ± 1.0 | N/A |" in tape  # the paper has no blind baselines
 
 
 def test_every_experiment_table_renders_without_results():
@@ -87,8 +104,13 @@ def test_select_and_parse_seeds():
 
 def test_experiment_cells_follow_the_paper():
     exp1 = EXPERIMENTS["exp1"]
-    assert {(c.task, c.method) for c in exp1.cells} == {
-        (t, m) for t in (1, 2, 3) for m in ("sgnav", "oracle", "no_target", "vision_only")
+    methods = ("tape", "random", "sgnav", "oracle", "no_target", "vision_only")
+    assert {(c.task, c.method) for c in exp1.cells} == {(t, m) for t in (1, 2, 3) for m in methods}
+    assert {(c.layout, c.method) for c in EXPERIMENTS["exp4"].cells} == {
+        (x, m) for x in "ABCD" for m in methods
+    }
+    assert {(c.task, c.method) for c in EXPERIMENTS["exp3"].cells} == {
+        (t, m) for t in (1, 2, 3) for m in ("tape", "random", "sgnav")
     }
     assert {c.layout for c in EXPERIMENTS["exp4"].cells} == set("ABCD")
     assert {c.task for c in EXPERIMENTS["exp4"].cells} == {1}

@@ -52,6 +52,13 @@ def train(
     episodes: Annotated[
         int | None, typer.Option(min=1, help="Budget in episodes (overrides the preset)")
     ] = None,
+    protocol: Annotated[
+        str | None,
+        typer.Option(
+            help="Scene protocol of the training episodes: paper or randomised (default: the config "
+            "file's env.protocol, else paper)"
+        ),
+    ] = None,
     n_envs: Annotated[int | None, typer.Option(min=1, help="Parallel environments")] = None,
     vec_env: Annotated[str | None, typer.Option(help="dummy (one process) | subproc")] = None,
     out: Annotated[Path | None, typer.Option(help="Where the final zips and run records go")] = None,
@@ -92,6 +99,7 @@ def train(
     overrides = {
         "timesteps": timesteps,
         "episodes": episodes,
+        "protocol": protocol,
         "n_envs": n_envs,
         "vec_env": vec_env,
         "out": out,

@@ -1,4 +1,5 @@
-"""``sgnav eval``: the paper's experiments, every metric and the runtime table."""
+"""``sgnav eval``: the paper's experiments, every metric and the runtime table; ``sgnav eval report
+--from DIR``: the tables and plots again, from a run's per-episode records alone."""
 
 from __future__ import annotations
 
@@ -11,11 +12,17 @@ import typer
 
 
 def register(app: typer.Typer) -> None:
-    """Add the top-level ``eval`` command to ``app``."""
-    app.command("eval")(eval_command)
+    """Add the top-level ``eval`` command (with its ``report`` sub-command) to ``app``."""
+    group = typer.Typer(
+        help="Run the paper's experiments (or, with 'report', re-derive a run's tables from its records)."
+    )
+    group.callback(invoke_without_command=True)(eval_command)
+    group.command("report")(report_command)
+    app.add_typer(group, name="eval")
 
 
 def eval_command(
+    ctx: typer.Context,
     experiment: Annotated[
         str, typer.Option(help="1|2|3|4|5|runtime|all, or a comma list (e.g. 1,5)")
     ] = "all",
@@ -23,6 +30,13 @@ def eval_command(
         int, typer.Option(min=1, help="Episodes per policy seed and setting (paper: 100)")
     ] = 100,
     seeds: Annotated[str, typer.Option(help="Policy seeds, comma-separated (paper: three)")] = "0,1,2",
+    protocol: Annotated[
+        str,
+        typer.Option(
+            help="Scene protocol: paper (the paper's placements) or randomised (placements, start, "
+            "traffic and weather drawn per episode: this project's benchmark)"
+        ),
+    ] = "paper",
     out: Annotated[
         Path, typer.Option(help="Output folder: episodes/, CSVs, results.md, plots/, gallery/")
     ] = Path("runs/eval"),
@@ -70,7 +84,10 @@ def eval_command(
     ] = None,
     ray_dashboard: Annotated[bool, typer.Option(help="Start Ray's dashboard with a local instance")] = False,
 ) -> None:
-    """Run the paper's experiments (section 4.2 protocol) and write CSVs, tables, figures and a gallery."""
+    """Run the paper's experiments (section 4.2 protocol) and write CSVs, tables, figures, a gallery
+    and the compressed per-episode records (records/*.jsonl.gz)."""
+    if ctx.invoked_subcommand is not None:
+        return
     from services.config import validate
     from sgnav.evaluation.config import EvalConfig
     from sgnav.evaluation.experiments import parse_seeds, select
@@ -80,6 +97,7 @@ def eval_command(
         EvalConfig,
         {
             "experiments": select(experiment),
+            "protocol": protocol,
             "episodes": episodes,
             "seeds": parse_seeds(seeds),
             "out": out,
@@ -105,6 +123,7 @@ def eval_command(
         from sgnav.evaluation.ray_backend import RayOptions
 
         ray_options = RayOptions(RaySettings(address=ray_address, dashboard=ray_dashboard))
+    _one_thread()
     result = run(config, command=command, ray=ray_options)
     if not result.complete:
         typer.echo(
@@ -117,3 +136,44 @@ def eval_command(
         from sgnav.evaluation.report import publish
 
         typer.echo(f"wrote {publish(config.out, docs)}")
+
+
+def _one_thread() -> None:
+    """One torch and one OpenCV thread in this process (worker processes set their own): on a few
+    shared cores their thread pools only contend, several times slower per episode."""
+    import cv2
+    import torch
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+
+
+def report_command(
+    source: Annotated[
+        Path,
+        typer.Option(
+            "--from",
+            help="A run folder (records/*.jsonl.gz, run.json) written by sgnav eval",
+            show_default=False,
+        ),
+    ],
+    out: Annotated[
+        Path | None, typer.Option(help="Where the CSVs, plots and results.md go (default: --from)")
+    ] = None,
+    docs: Annotated[
+        Path | None,
+        typer.Option(help="Also regenerate DOCS/results.md (paper) or DOCS/results-randomised.md"),
+    ] = None,
+    plots: Annotated[bool, typer.Option(help="Draw figures")] = True,
+) -> None:
+    """Re-derive a run's tables (CSVs, results.md) and plots from its per-episode records alone."""
+    from services.errors import ConfigError
+    from sgnav.evaluation.report import publish, report_from
+
+    if not source.is_dir():
+        raise ConfigError(f"--from {source}: no such folder")
+    rows = report_from(source, out, plots=plots)
+    target = out or source
+    typer.echo(f"re-derived {', '.join(f'{n}.csv' for n in rows)} and results.md in {target}")
+    if docs is not None:
+        typer.echo(f"wrote {publish(target, docs)}")

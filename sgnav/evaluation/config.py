@@ -30,6 +30,10 @@ class EvalConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     experiments: list[str] = Field(default_factory=lambda: ["exp1"])
+    #: Scene protocol of every episode (``sim_service.world``): ``paper`` (the paper's Tables 6 and 7
+    #: placements, small jitter, no wind or current) or ``randomised`` (this project's benchmark:
+    #: placements, start, traffic and weather drawn per episode).
+    protocol: Literal["paper", "randomised"] = "paper"
     episodes: int = Field(default=100, ge=1, le=10_000, description="episodes per seed and setting")
     seeds: tuple[int, ...] = (0, 1, 2)
     out: Path = Path("runs/eval")

@@ -3,7 +3,9 @@
 :class:`EpisodeRunner` owns one process's grounders (one per grounding variant, models load once),
 policies (one per method and seed) and environments, and runs episodes with the deterministic
 policy, as paper section 4.2 prescribes. Ground truth (``info["refresh_truth"]``, the scene) is read
-here only to score the episode; the policy sees nothing but its observation.
+here only to score the episode; the policy sees nothing but its observation. The blind baselines
+(``tape``, ``random``: :mod:`sgnav.evaluation.scripted`) run in the No-Target environment (no
+target state, no rendering) and are told the episode's task, layout and seed before it starts.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from services.errors import ConfigError
+from services.geometry import iou
 from sgnav.evaluation.episodes import (
     BoxPx,
     DistractorRef,
@@ -28,8 +31,9 @@ from sgnav.evaluation.episodes import (
     box_from_z,
     identify,
 )
-from sgnav.evaluation.experiments import VARIANTS, Cell
+from sgnav.evaluation.experiments import SCRIPTED_METHODS, VARIANTS, Cell
 from sim_service.rollout import EpisodeSummary, deterministic, rollout
+from sim_service.world_data import ROUND_CATEGORIES
 
 #: Base of the evaluation episode seeds, far from training's seeds: episode ``i`` of policy seed
 #: ``s`` is seeded ``EVAL_SEED_BASE + EVAL_SEED_STRIDE * s + i`` for every method and task, so all
@@ -79,9 +83,19 @@ def instruction(task: int, kind: str) -> str:
         ) from None
 
 
+def object_kind(category: str) -> str:
+    """The kind of object a category is: ``mark`` (buoys and other round navigation marks) or
+    ``vessel``."""
+    return "mark" if category in ROUND_CATEGORIES else "vessel"
+
+
 def distractor_refs(scene: Any) -> list[DistractorRef]:
-    """The episode's predefined distractors: every non-instructed candidate of the scene, with its kind."""
+    """The episode's distractors, with their kind: every non-instructed candidate (the Exp-3
+    distractors by type, the other task targets), then the instructed target's look-alikes among
+    the remaining objects: those of the target's colour or of its kind of object (a mark for a
+    mark, a vessel for a vessel; the same category is the same kind)."""
     refs = []
+    candidates = set(scene.candidate_ids)
     for object_id in scene.candidate_ids:
         if object_id == scene.target_id:
             continue
@@ -89,6 +103,12 @@ def distractor_refs(scene: Any) -> list[DistractorRef]:
         if object_id.startswith(_DISTRACTOR_PREFIX):
             kind = object_id[len(_DISTRACTOR_PREFIX) :].split("_", 1)[0]
         refs.append(DistractorRef(id=object_id, kind=kind))
+    target = scene.target()
+    for obj in scene.objects:
+        if obj.id in candidates or obj.id == target.id:
+            continue
+        if obj.colour == target.colour or object_kind(obj.category) == object_kind(target.category):
+            refs.append(DistractorRef(id=obj.id, kind="lookalike"))
     return refs
 
 
@@ -124,10 +144,20 @@ def _file_label(path: Path) -> str:
     return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
+#: Decimals of the pixel boxes, IoUs and fractions kept in the records.
+BOX_DECIMALS = 2
+RATIO_DECIMALS = 4
+
+
+def _rounded(box: Any) -> BoxPx:
+    x1, y1, x2, y2 = (round(float(v), BOX_DECIMALS) for v in box)
+    return (x1, y1, x2, y2)
+
+
 def _scaled(box: Any, from_wh: tuple[int, int], to_wh: tuple[int, int]) -> BoxPx:
     sx, sy = to_wh[0] / from_wh[0], to_wh[1] / from_wh[1]
     x1, y1, x2, y2 = (float(v) for v in box)
-    return (x1 * sx, y1 * sy, x2 * sx, y2 * sy)
+    return _rounded((x1 * sx, y1 * sy, x2 * sx, y2 * sy))
 
 
 def refresh_record(step: int, info: dict, result: Any, target_id: str) -> RefreshRecord | None:
@@ -144,17 +174,25 @@ def refresh_record(step: int, info: dict, result: Any, target_id: str) -> Refres
             phrase, score = result.target.phrase, float(result.target.score)
     elif info.get("z_t") is not None:
         box = box_from_z(info["z_t"], *size)
+        box = _rounded(box) if box is not None else None
     boxes = {o.id: (tuple(map(float, o.box)) if o.box is not None else None) for o in truth.objects}
     target = next((o for o in truth.objects if o.id == target_id), None)
+    target_box = boxes.get(target_id)
+    fraction = float(min(1.0, max(0.0, target.visible_fraction))) if target else 0.0
     return RefreshRecord(
         step=step,
         grounded_box=box,
         phrase=phrase,
-        score=score,
-        target_box=boxes.get(target_id),
-        target_visible_fraction=float(min(1.0, max(0.0, target.visible_fraction))) if target else 0.0,
+        score=round(score, RATIO_DECIMALS) if score is not None else None,
+        target_box=target_box,
+        target_visible_fraction=round(fraction, RATIO_DECIMALS),
         matched_id=identify(box, boxes, target_id),
+        iou=None if box is None or target_box is None else round(iou(box, target_box), RATIO_DECIMALS),
     )
+
+
+def _pair(values: Any) -> tuple[float, float] | None:
+    return None if values is None else (float(values[0]), float(values[1]))
 
 
 @dataclass
@@ -175,8 +213,10 @@ class EpisodeRunner:
         grounding_config: Optional ``GroundingConfig`` YAML; each variant overrides its switches.
         checkpoint_dir: Where the policies live (shipped checkpoints if None).
         policy_factory: ``module:function(method, seed, checkpoint_dir)`` returning a policy with
-            ``predict(obs, deterministic=True) -> (action, state)``.
+            ``predict(obs, deterministic=True) -> (action, state)`` (the blind baselines ``tape`` and
+            ``random`` always come from :mod:`sgnav.evaluation.scripted`).
         max_episode_steps: Step limit of every episode (None: the environment's default).
+        protocol: Scene protocol of every episode: ``paper`` or ``randomised`` (``sim_service.world``).
     """
 
     def __init__(
@@ -186,12 +226,19 @@ class EpisodeRunner:
         checkpoint_dir: Path | None = None,
         policy_factory: str = DEFAULT_POLICY_FACTORY,
         max_episode_steps: int | None = None,
+        protocol: str = "paper",
     ) -> None:
+        from sim_service.world_data import PROTOCOLS
+
+        if protocol not in PROTOCOLS:
+            raise ConfigError(f"--protocol {protocol!r} is unknown: use one of {', '.join(PROTOCOLS)}")
         self.backend = backend
-        #: ``EnvConfig`` overrides of every environment (a shorter step limit for quick runs).
-        self.env_overrides: dict[str, Any] = (
-            {} if max_episode_steps is None else {"max_episode_steps": int(max_episode_steps)}
-        )
+        self.protocol = protocol
+        #: ``EnvConfig`` overrides of every environment (the protocol; a shorter step limit for
+        #: quick runs).
+        self.env_overrides: dict[str, Any] = {"protocol": protocol}
+        if max_episode_steps is not None:
+            self.env_overrides["max_episode_steps"] = int(max_episode_steps)
         self.grounding_config = grounding_config
         self.checkpoint_dir = checkpoint_dir
         self.policy_factory = policy_factory
@@ -227,20 +274,50 @@ class EpisodeRunner:
 
     def world_label(self, layout: str, distractors: str) -> str:
         """What identifies the scene files a cell's episodes are built from (``sha256:<16 hex>``):
-        the layout, tasks and appearance files, and the distractor file when the cell has distractors.
-        A resumed run whose scene data changed starts those cells again instead of mixing worlds."""
-        from sim_service.world_data import DATA_DIR
+        ``sim_service.world_data.scene_files`` of the layout, distractor set and this runner's
+        protocol (layout, tasks and appearance files; the distractor file when the cell has
+        distractors; ``randomised.yaml`` under the randomised protocol). A resumed run whose scene
+        data changed starts those cells again instead of mixing worlds."""
+        from sim_service.world_data import scene_files
 
-        root = Path(self.env_overrides.get("world_dir") or DATA_DIR)
-        files = [root / "layouts" / f"{layout}.yaml", root / "tasks.yaml", root / "appearance.yaml"]
-        if distractors != "none":
-            files.append(root / "distractors.yaml")
+        files = scene_files(layout, distractors, self.protocol, self.env_overrides.get("world_dir"))
         return "sha256:" + hashlib.sha256("".join(_file_label(f) for f in files).encode()).hexdigest()[:16]
+
+    def cell_key(self, cell: Cell, seed: int) -> str:
+        """The key of a cell's episodes for one policy seed: everything that defines them (the
+        cell's episode fields, protocol, policy, grounding and its weights, policy factory,
+        environment overrides, scene files). A resumed run never mixes episodes of two keys."""
+        from sgnav.evaluation.episodes import cell_key
+
+        grounding = self.grounding(cell.variant).model_dump(mode="json") if cell.uses_grounding else None
+        return cell_key(
+            **cell.episode_fields(),
+            protocol=self.protocol,
+            seed=seed,
+            checkpoint=self.checkpoint_label(cell.method, seed),
+            grounding=grounding,
+            weights=self.weights_label(cell.variant) if cell.uses_grounding else None,
+            factory=None if cell.scripted else self.policy_factory,
+            env=self.env_overrides,
+            world=self.world_label(cell.layout, cell.distractors),
+        )
+
+    def cell_folder(self, cell: Cell, seed: int) -> str:
+        """The store folder (and records file name) of a cell's episodes for one policy seed."""
+        return (
+            f"{self.protocol}-{cell.method_id}-t{cell.task}-{cell.layout}-{cell.distractors}-"
+            f"{cell.instruction_type}-s{seed}-{self.cell_key(cell, seed)}"
+        )
 
     def policy(self, method: str, seed: int) -> Any:
         if (method, seed) not in self._policies:
-            factory = load_factory(self.policy_factory)
-            self._policies[(method, seed)] = factory(method, seed, self.checkpoint_dir)
+            if method in SCRIPTED_METHODS:
+                from sgnav.evaluation.scripted import baseline
+
+                self._policies[(method, seed)] = baseline(method, seed, self.env_overrides.get("world_dir"))
+            else:
+                factory = load_factory(self.policy_factory)
+                self._policies[(method, seed)] = factory(method, seed, self.checkpoint_dir)
         return self._policies[(method, seed)]
 
     def checkpoint_label(self, method: str, seed: int) -> str:
@@ -250,6 +327,10 @@ class EpisodeRunner:
         return self._labels[(method, seed)]
 
     def _checkpoint_label(self, method: str, seed: int) -> str:
+        if method in SCRIPTED_METHODS:  # no checkpoint: the code that builds and runs it
+            from sgnav.evaluation import scripted
+
+            return f"scripted:{method}:" + _file_label(Path(scripted.__file__))
         if self.policy_factory != DEFAULT_POLICY_FACTORY:
             return f"factory:{self.policy_factory}"
         from control_client.policies import checkpoint_path
@@ -262,7 +343,8 @@ class EpisodeRunner:
         key = (cell.method, seed, cell.variant)
         grounder = self.grounder(cell.variant) if cell.uses_grounding else None
         if key not in self._envs:
-            self._envs[key] = make_env(cell.method, seed, grounder=grounder, **self.env_overrides)
+            method = "no_target" if cell.scripted else cell.method  # blind: no z_t, no rendering
+            self._envs[key] = make_env(method, seed, grounder=grounder, **self.env_overrides)
         return self._envs[key], grounder
 
     # ------------------------------------------------------------------ one episode
@@ -280,6 +362,9 @@ class EpisodeRunner:
         }
         if grounder is not None:
             grounder.last, grounder.capture, grounder.frames, grounder.step = None, capture, [], 0
+        begin = getattr(policy, "begin_episode", None)
+        if begin is not None:  # the blind baselines: which tape to play, the random stream
+            begin(cell.task, cell.layout, cell.distractors, seed)
         out = EpisodeOutput(record=None)  # type: ignore[arg-type]
         refreshes: list[RefreshRecord] = []
         act = deterministic(policy)
@@ -352,6 +437,8 @@ class EpisodeRunner:
         kept = trajectory[::stride] + (
             [trajectory[-1]] if trajectory and (len(trajectory) - 1) % stride else []
         )
+        info = summary.info
+        placements = info.get("placements") or {}
         return EpisodeRecord(
             key=key,
             experiment_cell=cell.label(),
@@ -375,8 +462,13 @@ class EpisodeRunner:
             distractor_refs=distractor_refs(scene),
             refreshes=refreshes,
             trajectory=[(round(float(e), 2), round(float(n), 2)) for e, n in kept],
-            start_pose=tuple(float(v) for v in scene.start_pose),
+            start_pose=tuple(float(v) for v in info.get("start_pose", scene.start_pose)),
             checkpoint=self.checkpoint_label(cell.method, policy_seed),
+            protocol=info.get("protocol", scene.protocol),
+            placements={k: tuple(float(x) for x in v) for k, v in placements.items()},
+            current_mps=_pair(info.get("current_mps")),
+            wind_drift_mps=_pair(info.get("wind_drift_mps")),
+            collision_id=summary.collision_id,
         )
 
     def close(self) -> None:

@@ -5,16 +5,19 @@ episode: its outcome, path lengths, completion time, the grounded box at every s
 step next to the instructed target's ground-truth box, and the episode's predefined distractors.
 Ground truth is read here only for evaluation; nothing here reaches a policy or a grounder.
 
-Records are stored one JSON file per episode, written to a temporary file, flushed with ``fsync``
-and moved into place with ``os.replace``: a killed run leaves either a whole record or none, and
-``--resume`` skips the records already present.
+While a run is going, records are stored one JSON file per episode, written to a temporary file,
+flushed with ``fsync`` and moved into place with ``os.replace``: a killed run leaves either a whole
+record or none, and ``--resume`` skips the records already present. A finished run also writes them
+compressed, one ``records/<cell folder>.jsonl.gz`` per cell and policy seed (:func:`write_records`),
+which is all ``sgnav eval report --from`` needs to rebuild the tables (:func:`read_records`).
 """
 
 from __future__ import annotations
 
+import gzip
 import hashlib
+import io
 import json
-from collections import Counter
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Literal
@@ -22,7 +25,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from services.errors import ConfigError
-from services.files import atomic_write_text
+from services.files import atomic_write_bytes, atomic_write_text
 from services.geometry import Box, iou
 from services.target_state import TargetState
 
@@ -32,10 +35,12 @@ BoxPx = Box
 Outcome = Literal["success", "collision", "wrong_target", "out_of_bounds", "timeout"]
 OUTCOMES: tuple[str, ...] = ("success", "collision", "wrong_target", "out_of_bounds", "timeout")
 
-#: Distractor kinds: the three Exp-3 distractor types, and the scene's other task targets (the
-#: candidates whose stand-off entry ends an episode as ``wrong_target``).
-DistractorKind = Literal["colour", "shape", "semantic", "other_target"]
-DISTRACTOR_KINDS: tuple[str, ...] = ("colour", "shape", "semantic", "other_target")
+#: Distractor kinds: the three Exp-3 distractor types, the scene's other task targets (the
+#: candidates whose stand-off entry ends an episode as ``wrong_target``), and the instructed target's
+#: look-alikes among the other scene objects (same colour, or the same kind of object: navigation
+#: mark or vessel; see ``sgnav.evaluation.episode_loop.distractor_refs``).
+DistractorKind = Literal["colour", "shape", "semantic", "other_target", "lookalike"]
+DISTRACTOR_KINDS: tuple[str, ...] = ("colour", "shape", "semantic", "other_target", "lookalike")
 
 #: Minimum IoU for a grounded box to "correspond" to an object (STA, GA, target selection).
 IOU_MATCH = 0.5
@@ -50,8 +55,11 @@ class RefreshRecord(_Record):
 
     ``grounded_box`` is the box the grounding source selected (None: nothing grounded);
     ``target_box`` and ``target_visible_fraction`` are the instructed target's ground truth in the
-    same frame; ``matched_id`` is the scene object the grounded box corresponds to (IoU >=
-    :data:`IOU_MATCH`, the instructed target preferred), None when it matches no object.
+    same frame (the target's visibility); ``matched_id`` is the scene object the grounded box
+    corresponds to by the ground truth (IoU >= :data:`IOU_MATCH` with its true box, the instructed
+    target preferred), None when it matches no object; ``iou`` is the grounded box's IoU with the
+    target's true box (None when either is missing), kept for auditing: the metrics recompute it
+    from the two boxes.
     """
 
     step: int = Field(ge=0)
@@ -61,6 +69,7 @@ class RefreshRecord(_Record):
     target_box: BoxPx | None = None
     target_visible_fraction: float = Field(default=0.0, ge=0.0, le=1.0)
     matched_id: str | None = None
+    iou: float | None = Field(default=None, ge=0.0, le=1.0)
 
 
 class DistractorRef(_Record):
@@ -98,6 +107,13 @@ class EpisodeRecord(_Record):
     trajectory: list[tuple[float, float]] = Field(default_factory=list)
     start_pose: tuple[float, float, float] | None = None
     checkpoint: str = ""
+    #: Scene protocol (``paper`` or ``randomised``) and the scene as placed: object id ->
+    #: ``[east_m, north_m, heading_rad]`` at t = 0, the episode's current and wind drift (m/s).
+    protocol: Literal["paper", "randomised"] = "paper"
+    placements: dict[str, tuple[float, float, float]] = Field(default_factory=dict)
+    current_mps: tuple[float, float] | None = None
+    wind_drift_mps: tuple[float, float] | None = None
+    collision_id: str | None = None
 
     @property
     def success(self) -> bool:
@@ -123,21 +139,10 @@ def identify(box: BoxPx | None, object_boxes: dict[str, BoxPx | None], target_id
     return best_id
 
 
-def selected_object(record: EpisodeRecord) -> str | None:
-    """The episode's final grounded target: the object the most refreshes with a grounded box
-    corresponded to (a box matching no object votes for None); ties go to the one seen last.
-
-    None when nothing was ever grounded.
-    """
-    votes = [r.matched_id for r in record.refreshes if r.grounded_box is not None]
-    if not votes:
-        return None
-    counts = Counter(votes)
-    top = max(counts.values())
-    for vote in reversed(votes):
-        if counts[vote] == top:
-            return vote
-    raise AssertionError("unreachable: a top vote exists")
+def grounded_ids(record: EpisodeRecord) -> set[str]:
+    """Every scene object some refresh of the episode grounded (by the ground truth: its box
+    corresponds to the object's true box)."""
+    return {r.matched_id for r in record.refreshes if r.grounded_box is not None and r.matched_id}
 
 
 def box_from_z(z_t: Sequence[float], width: int, height: int) -> BoxPx | None:
@@ -191,3 +196,39 @@ class EpisodeStore:
         if not self.root.is_dir():
             return iter(())
         return (p for p in sorted(self.root.glob("*/s*_e*.json")))
+
+
+# --------------------------------------------------------------------------- compressed records
+#: Sub-folder of a run holding its compressed per-episode records.
+RECORDS_DIR = "records"
+RECORDS_SUFFIX = ".jsonl.gz"
+
+
+def write_records(path: Path, records: Sequence[EpisodeRecord]) -> Path:
+    """Write ``records`` (one JSON line each, in episode order) as a gzip file, atomically and
+    byte-reproducibly (no timestamp or file name in the gzip header)."""
+    lines = "".join(r.model_dump_json(exclude_none=True) + "\n" for r in records)
+    buffer = io.BytesIO()
+    with gzip.GzipFile(filename="", mode="wb", fileobj=buffer, mtime=0, compresslevel=9) as handle:
+        handle.write(lines.encode("utf-8"))
+    return atomic_write_bytes(path, buffer.getvalue())
+
+
+def read_record_file(path: Path) -> list[EpisodeRecord]:
+    """The records of one ``.jsonl.gz`` file."""
+    try:
+        with gzip.open(path, "rt", encoding="utf-8") as handle:
+            return [EpisodeRecord.model_validate_json(line) for line in handle if line.strip()]
+    except (OSError, EOFError, ValidationError) as error:
+        first = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise ConfigError(f"{path}: not a readable episode-record file ({first})") from None
+
+
+def read_records(folder: Path) -> list[EpisodeRecord]:
+    """Every record under ``folder`` (a run folder with ``records/``, or the records folder itself)."""
+    folder = Path(folder)
+    root = folder / RECORDS_DIR if (folder / RECORDS_DIR).is_dir() else folder
+    files = sorted(root.glob(f"*{RECORDS_SUFFIX}"))
+    if not files:
+        raise ConfigError(f"{folder}: no {RECORDS_DIR}/*{RECORDS_SUFFIX} episode records")
+    return [record for path in files for record in read_record_file(path)]

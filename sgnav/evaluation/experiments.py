@@ -14,8 +14,16 @@ from services.errors import ConfigError
 
 #: Experiment ids as in paper_results.csv.
 EXPERIMENT_IDS: tuple[str, ...] = ("exp1", "exp2", "exp3", "exp4", "exp5")
+#: Blind scripted baselines (``sgnav.evaluation.scripted``): ``tape`` replays the best fixed action
+#: sequence of the task and layout's nominal ``paper`` scene, ``random`` draws uniform actions. They
+#: show whether a benchmark can be passed without looking: neither observes anything.
+SCRIPTED_METHODS: tuple[str, ...] = ("tape", "random")
 #: Control methods (``control_client.methods.METHODS``) in the paper's table order.
-TABLE_METHODS: tuple[str, ...] = ("vision_only", "no_target", "oracle", "sgnav")
+PPO_METHODS: tuple[str, ...] = ("vision_only", "no_target", "oracle", "sgnav")
+#: Methods of the Exp-1 and Exp-4 tables: the blind baselines, then the paper's four.
+TABLE_METHODS: tuple[str, ...] = (*SCRIPTED_METHODS, *PPO_METHODS)
+#: Methods of the Exp-3 table: the blind baselines and SGNav (the paper has SGNav only).
+EXP3_METHODS: tuple[str, ...] = (*SCRIPTED_METHODS, "sgnav")
 #: Grounding variants of Exp 5 -> ``GroundingConfig`` overrides.
 VARIANTS: dict[str, dict[str, bool]] = {
     "full": {},
@@ -26,6 +34,8 @@ VARIANTS: dict[str, dict[str, bool]] = {
 INSTRUCTION_TYPES: tuple[str, ...] = ("seen", "synonym", "attribute", "context", "long")
 #: Method ids of the output (paper_results.csv naming).
 PAPER_METHOD_IDS: dict[str, str] = {
+    "tape": "tape",
+    "random": "random",
     "sgnav": "sgnav",
     "oracle": "oracle_ppo",
     "no_target": "no_target_ppo",
@@ -33,6 +43,8 @@ PAPER_METHOD_IDS: dict[str, str] = {
 }
 #: Tables' display names of method ids.
 METHOD_LABELS: dict[str, str] = {
+    "tape": "Tape (blind)",
+    "random": "Random (blind)",
     "vision_only_ppo": "Vision-Only PPO",
     "no_target_ppo": "No-Target PPO",
     "oracle_ppo": "Oracle PPO",
@@ -48,7 +60,8 @@ class Cell:
 
     Attributes:
         experiment: ``exp1`` .. ``exp5``.
-        method: Control method (``sgnav``, ``oracle``, ``no_target``, ``vision_only``).
+        method: Control method (``sgnav``, ``oracle``, ``no_target``, ``vision_only``) or blind
+            baseline (``tape``, ``random``).
         task: Instructed task 1..3.
         setting: The ``setting`` column of the output (``layoutA``, ``seen``, ``distractors`` ...).
         variant: Grounding variant (keys of :data:`VARIANTS`); only SGNav has variants.
@@ -75,6 +88,11 @@ class Cell:
     @property
     def uses_grounding(self) -> bool:
         return self.method == "sgnav"
+
+    @property
+    def scripted(self) -> bool:
+        """A blind scripted baseline (no checkpoint, no observation used)."""
+        return self.method in SCRIPTED_METHODS
 
     def episode_fields(self) -> dict[str, object]:
         """The fields that define this cell's episodes (not which table shows them)."""
@@ -105,6 +123,13 @@ class Experiment:
     #: Also report each (method, setting) pooled over tasks as task "all" (Exp 2, as the paper does).
     pool_tasks: bool = False
     notes: tuple[str, ...] = field(default_factory=tuple)
+    #: Column name -> ``sgnav.evaluation.metrics.METRICS`` key where they differ (Exp 5's DRR
+    #: counts the target's look-alikes).
+    metric_keys: tuple[tuple[str, str], ...] = ()
+
+    def metric_key(self, metric: str) -> str:
+        """The ``METRICS`` function that computes column ``metric`` of this experiment."""
+        return dict(self.metric_keys).get(metric, metric)
 
 
 def _exp1() -> Experiment:
@@ -113,7 +138,7 @@ def _exp1() -> Experiment:
         "exp1",
         "Experiment 1: language-grounded semantic target navigation (Table 8)",
         cells,
-        ("SR", "STA", "WTR", "CT", "PE"),
+        ("SR", "STA", "WTR", "WTR_selected", "WTR_reached", "CT", "PE"),
     )
 
 
@@ -131,12 +156,24 @@ def _exp2() -> Experiment:
 
 
 def _exp3() -> Experiment:
-    cells = tuple(Cell("exp3", "sgnav", t, "distractors", distractors="all") for t in (1, 2, 3))
+    cells = tuple(
+        Cell("exp3", m, t, "distractors", distractors="all") for t in (1, 2, 3) for m in EXP3_METHODS
+    )
     return Experiment(
         "exp3",
         "Experiment 3: semantic distractor robustness (Table 9)",
         cells,
-        ("CTR", "DRR_colour", "DRR_shape", "DRR_semantic", "DRR", "WTR", "ColR"),
+        (
+            "CTR",
+            "DRR_colour",
+            "DRR_shape",
+            "DRR_semantic",
+            "DRR",
+            "WTR",
+            "WTR_selected",
+            "WTR_reached",
+            "ColR",
+        ),
     )
 
 
@@ -154,7 +191,13 @@ def _exp4() -> Experiment:
 
 def _exp5() -> Experiment:
     cells = tuple(Cell("exp5", "sgnav", t, "layoutA", variant=v) for t in (1, 3) for v in VARIANTS)
-    return Experiment("exp5", "Experiment 5: ablation study (Table 12)", cells, ("SR", "STA", "WTR", "DRR"))
+    return Experiment(
+        "exp5",
+        "Experiment 5: ablation study (Table 12)",
+        cells,
+        ("SR", "STA", "WTR", "WTR_selected", "WTR_reached", "DRR"),
+        metric_keys=(("DRR", "DRR_lookalike"),),
+    )
 
 
 EXPERIMENTS: dict[str, Experiment] = {e.id: e for e in (_exp1(), _exp2(), _exp3(), _exp4(), _exp5())}

@@ -22,6 +22,8 @@ if TYPE_CHECKING:
 DPI = 110
 #: Bar colours per method id (colour-blind-safe Okabe-Ito palette).
 METHOD_COLOURS: dict[str, str] = {
+    "tape": "#000000",
+    "random": "#F0E442",
     "vision_only_ppo": "#E69F00",
     "no_target_ppo": "#999999",
     "oracle_ppo": "#0072B2",

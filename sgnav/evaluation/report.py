@@ -1,77 +1,277 @@
-"""Everything a finished run writes besides its CSVs: figures, gallery and ``results.md``.
+"""Everything a finished run writes besides its CSVs: compressed records, figures, gallery, ``results.md``.
 
-``results.md`` is generated from the CSVs and the run's ``run.json`` only, so ``publish`` can
-regenerate ``docs/results.md`` (with the figures copied to ``docs/images/results/``) from an output
-folder without running anything.
+A finished run writes its per-episode records compressed (``records/<cell folder>.jsonl.gz``, one
+file per cell and policy seed) and the shipped checkpoints' budgets and selection
+(``checkpoints.json``) beside ``run.json``. :func:`report_from` (``sgnav eval report --from DIR``)
+rebuilds every experiment's rows (the CSVs), the plots and ``results.md`` from those records alone,
+with the same code the runner tabulates with, so a committed run can be re-derived and audited.
+``results.md`` is generated from the CSVs and the run's ``run.json`` / ``checkpoints.json`` only;
+:func:`publish` writes it to ``docs/results.md`` (``paper`` protocol) or
+``docs/results-randomised.md`` with the figures under ``docs/images/results[-randomised]/``.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from services.errors import ConfigError
 from services.files import atomic_write_text
 from sgnav.evaluation import paper as paper_data
 from sgnav.evaluation import tables
-from sgnav.evaluation.experiments import EXPERIMENTS, Cell
+from sgnav.evaluation.episode_loop import DEFAULT_POLICY_FACTORY
+from sgnav.evaluation.episodes import (
+    RECORDS_DIR,
+    RECORDS_SUFFIX,
+    EpisodeRecord,
+    read_records,
+    write_records,
+)
+from sgnav.evaluation.experiments import EXPERIMENTS, SCRIPTED_METHODS, Cell
 from sgnav.evaluation.metrics import VISIBLE_MIN_FRACTION, VISIBLE_MIN_SIDE_PX
-from sgnav.evaluation.results import read_csv
+from sgnav.evaluation.results import Row, experiment_rows, read_csv, write_csv
 from sgnav.evaluation.run_meta import read_meta, run_invocations
 
 if TYPE_CHECKING:
     from sgnav.evaluation.config import EvalConfig, Job, RunResult
-    from sgnav.evaluation.episodes import EpisodeRecord, EpisodeStore
-    from sgnav.evaluation.results import Row
+    from sgnav.evaluation.episodes import EpisodeStore
+
+#: A cell's records for one policy seed, in episode order.
+EpisodesOf = Callable[[Cell, int], list[EpisodeRecord]]
 
 PLOTS_DIR = "plots"
 GALLERY_DIR = "gallery"
+#: The shipped checkpoints' budgets and selection as the run used them (from their manifest).
+CHECKPOINTS_FILE = "checkpoints.json"
+#: What ``checkpoints.json`` keeps of each manifest entry.
+MANIFEST_FIELDS = ("preset", "timesteps", "episodes", "selection", "commit", "date")
 #: Episodes drawn per method in each trajectory panel.
 TRAJECTORIES_PER_METHOD = 1
+#: The results page (in the docs folder) and its image folder, per protocol.
+RESULTS_PAGES: dict[str, str] = {"paper": "results.md", "randomised": "results-randomised.md"}
 
 DEFINITIONS = f"""\
-Metric definitions follow paper section 4.3; choices the paper leaves open:
+Metric definitions follow paper section 4.3 and are decided by the ground truth, never by what the
+grounder did (`sgnav/evaluation/metrics.py`, each with unit tests on hand-made logs):
 
-- A grounded box *corresponds* to an object when their IoU is at least 0.5 (the instructed target is
-  preferred when two objects qualify).
-- STA pools all semantic refresh steps of all episodes of a seed. A step that grounds nothing while
-  the target is visible is wrong; a step that grounds a box while the target is not visible is wrong;
-  a step where the target is not visible and nothing is grounded is not counted. *Visible*: a
-  ground-truth box with at least {VISIBLE_MIN_FRACTION:.0%} of the target unoccluded and both sides at
-  least {VISIBLE_MIN_SIDE_PX:g} px in the 320x240 grounding frame.
-- GA: per episode, the first refresh step STA counts is correct; episodes without one are not counted.
-- The *final grounded target* of an episode is the object most of its refreshes grounded (ties: the
-  later one). WTR counts episodes that end as wrong_target or whose final grounded target is another
-  object; CTR those that reach the target, or reach no other target and finally ground it.
-- DRR pools all predefined distractors of all episodes; a distractor is rejected when it is neither
-  the final grounded target nor reached. In Exp 3 these are the three Exp-3 distractors and the
-  other task targets; DRR per type counts one type; in Exp 5 (no Exp-3 distractors, as in the paper)
-  they are the scene's other task targets.
-- CT (simulated seconds) and PE (L_ref / L) average successful episodes; N/A without a success.
+- A grounded box *corresponds* to an object when its IoU with the object's true box is at least 0.5
+  (the instructed target is preferred when two objects qualify).
+- STA pools the counted refreshes of all episodes of a seed; which refreshes are counted follows
+  from the target's ground truth alone. *Visible* (a true box with at least
+  {VISIBLE_MIN_FRACTION:.0%} of the target unoccluded and both sides at least
+  {VISIBLE_MIN_SIDE_PX:g} px in the 320x240 grounding frame): counted, correct iff the grounded box has
+  IoU >= 0.5 with the target's true box. *Out of view* (no pixel of the target in the frame):
+  counted, correct iff nothing is grounded. *Marginal* (some pixels, below either threshold): not
+  counted, whatever was grounded.
+- GA: per episode, whether its first visible refresh is correct; episodes without one are not counted.
+- WTR (the paper's): episodes in which a wrong target is selected (some refresh grounds another scene
+  object) or reached (the episode ends in another candidate's stand-off region); WTR sel. and WTR
+  reached are the two parts. CTR: episodes that reach or ground the target with no wrong target
+  selected or reached (CTR + WTR <= 100).
+- DRR pools distractors over episodes; a distractor is rejected iff no refresh of its episode grounds
+  it and it is not reached. Exp 3: the three Exp-3 distractors and the other task targets (per type:
+  one type). Exp 5: the other task targets and the instructed target's look-alikes in the scene
+  (objects of its colour or of its kind: a navigation mark for a mark, a vessel for a vessel).
+- SR, ColR: outcome shares. CT (simulated seconds) and PE (L_ref / L) average successful episodes;
+  N/A without a success.
+- Methods without the grounder ground nothing: their WTR is WTR reached, CTR is SR, and a distractor
+  is rejected iff not reached. STA, GA and WTR sel. are N/A for them, as in the paper's tables.
+- Blind baselines: `tape` replays, open-loop, the best fixed action sequence of the task and layout
+  (recorded by a ground-truth pursuit controller on the nominal `paper` scene, seed 7,000,000, the
+  best of 4 candidates on 8 further `paper` episodes); `random` draws uniform actions (seeded per
+  episode). Neither observes anything (`sgnav/evaluation/scripted.py`).
 - mean ± std: sample standard deviation over policy seeds; `n` in the CSVs is the pooled
   denominator (episodes, refresh steps, distractors or successes) over all seeds.
-- STA, GA, WTR, CTR and DRR are N/A for the baselines, which resolve no language-grounded target.
+"""
+
+PROTOCOLS_TEXT = """\
+Protocols (`--protocol`, `sim_service/world.py`, `sim_service/randomised.py`):
+
+- `paper`: the paper's scenes (Tables 6 and 7 placements): start jitter 1 m and 4 deg, object jitter
+  0.5 m, fixed traffic routes, no wind or current. Nearly every episode is the same scene, so a
+  memorised route passes it (see the `tape` rows).
+- `randomised` (this project's benchmark, `sim_service/data/randomised.yaml`): every episode, from its
+  seed, places the three task targets, their look-alikes, the clutter and the Exp-3 distractors at
+  random feasible spots in the layout's water (minimum spacing; distractors may stand on the
+  approach), draws the start anywhere in a start region with a heading within +-90 deg of the
+  basin's axis, sends the traffic vessels on random lanes and speeds, and turns current
+  (0.05-0.25 m/s) and wind (2-8 m/s) on. Each episode is checked feasible (a reference path to the
+  target's stand-off region exists and the target is in view from it), else redrawn from the seed.
+  Layout structures and fixed objects (channel gates, moored ships) stay the layout's own.
+
+Evaluation episode seeds are `1,000,000 + 10,000 * policy seed + episode index` for every method;
+training's quick evaluation (the only validation used to select a shipped checkpoint) uses seeds
+5,000,000+ and the tapes seeds 7,000,000+, both disjoint from them.
 """
 
 
+def _checkpoint_lines(checkpoints: list[dict[str, Any]]) -> list[str]:
+    """The shipped checkpoints' budgets and selection, as recorded in their manifest."""
+    if not checkpoints:
+        return []
+    lines = [
+        "Checkpoints, as shipped (`control_client/checkpoints/manifest.json`; the blind baselines have",
+        "none). Their budgets are **not** equal across methods: they were trained before the",
+        "equal-episode `quick` preset of `training/ppo/config.py` (1,000 episodes for every method, the",
+        "same hyper-parameters), and their retraining is a later issue. Selection: each checkpoint is the",
+        "final one of its run except where its selection entry says otherwise; the one selection made",
+        "(SGNav seed 0) used the quick-evaluation seeds, disjoint from the evaluation seeds but, under",
+        "`paper`, of nearly the same scenes. The rule from now on, for every method alike",
+        "(`SELECTION_RULE`): the final checkpoint of the equal budget, no selection.",
+        "",
+        "| method | seed | preset | steps | episodes | trained at | selection |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for entry in checkpoints:
+        if entry.get("timesteps") is None:
+            continue  # not a shipped checkpoint (another policy factory)
+        lines.append(
+            f"| {entry.get('method')} | {entry.get('seed')} | {entry.get('preset')} | "
+            f"{int(entry.get('timesteps') or 0):,} | {int(entry.get('episodes') or 0):,} | "
+            f"`{str(entry.get('commit') or '')[:12]}` | {entry.get('selection', '')} |"
+        )
+    return [*lines, ""]
+
+
+# --------------------------------------------------------------------------- records
+def store_episodes(per_experiment: dict[str, list[Job]], store: EpisodeStore) -> EpisodesOf:
+    """``episodes(cell, seed)`` read from a run's store through its jobs (whose cells carry no
+    table placement: experiments that share episodes share them)."""
+    from dataclasses import replace
+
+    by_cell: dict[tuple[Cell, int], tuple[str, list[int]]] = {}
+    for jobs in per_experiment.values():
+        for job in jobs:
+            folder, indices = by_cell.setdefault((job.cell, job.seed), (job.folder, []))
+            if job.index not in indices:
+                indices.append(job.index)
+
+    def episodes(cell: Cell, seed: int) -> list[EpisodeRecord]:
+        folder, indices = by_cell[(replace(cell, experiment="", setting=""), seed)]
+        return store.read_many(folder, seed, sorted(indices))
+
+    return episodes
+
+
+def export_records(out: Path, per_experiment: dict[str, list[Job]], store: EpisodeStore) -> Path:
+    """Write the run's records compressed, one ``records/<folder>.jsonl.gz`` per cell and seed; files
+    of other cells left from an earlier run in ``out`` are removed (the folder is this run's)."""
+    folders: dict[str, tuple[int, set[int]]] = {}
+    for jobs in per_experiment.values():
+        for job in jobs:
+            folders.setdefault(job.folder, (job.seed, set()))[1].add(job.index)
+    root = out / RECORDS_DIR
+    root.mkdir(parents=True, exist_ok=True)
+    for stale in root.glob(f"*{RECORDS_SUFFIX}"):
+        if stale.name[: -len(RECORDS_SUFFIX)] not in folders:
+            stale.unlink()
+    for folder, (seed, indices) in sorted(folders.items()):
+        write_records(root / f"{folder}{RECORDS_SUFFIX}", store.read_many(folder, seed, sorted(indices)))
+    return root
+
+
+def record_episodes(records: Sequence[EpisodeRecord]) -> tuple[EpisodesOf, tuple[int, ...], str]:
+    """``episodes(cell, seed)`` over loaded records, the policy seeds they hold and their protocol.
+
+    Raises:
+        ConfigError: records of two protocols, or two records of one episode.
+    """
+    protocols = sorted({r.protocol for r in records})
+    if len(protocols) != 1:
+        raise ConfigError(f"the records mix protocols {protocols}: one run folder holds one protocol")
+    index: dict[tuple, dict[int, EpisodeRecord]] = {}
+    for record in records:
+        key = (
+            record.method,
+            record.variant,
+            record.task,
+            record.layout,
+            record.distractors,
+            record.instruction_type,
+            record.policy_seed,
+        )
+        episodes_of_cell = index.setdefault(key, {})
+        if record.episode_index in episodes_of_cell:
+            raise ConfigError(f"two records of episode {record.key}: one run folder holds one run")
+        episodes_of_cell[record.episode_index] = record
+
+    def episodes(cell: Cell, seed: int) -> list[EpisodeRecord]:
+        key = (cell.method, cell.variant, cell.task, cell.layout, cell.distractors, cell.instruction_type)
+        found = index.get((*key, seed), {})
+        return [found[i] for i in sorted(found)]
+
+    seeds = tuple(sorted({r.policy_seed for r in records}))
+    return episodes, seeds, protocols[0]
+
+
+def experiment_rows_from(
+    episodes: EpisodesOf, seeds: Sequence[int], only: Sequence[str] | None = None
+) -> dict[str, list[Row]]:
+    """Rows of every experiment whose cells all have records for every seed (or of ``only``)."""
+    rows: dict[str, list[Row]] = {}
+    for name, experiment in EXPERIMENTS.items():
+        if only is not None and name not in only:
+            continue
+        complete = all(episodes(cell, seed) for cell in experiment.cells for seed in seeds)
+        if not complete:
+            if only is not None:
+                raise ConfigError(f"the records lack episodes of {name}: it cannot be re-derived")
+            continue
+        rows[name] = experiment_rows(experiment, episodes, seeds)
+    return rows
+
+
+def write_checkpoints(out: Path, per_experiment: dict[str, list[Job]], runner: Any) -> Path:
+    """``out/checkpoints.json``: the budget and selection of each checkpoint the run evaluated, from
+    the shipped manifest (the entry whose file has the sha256 the run used), so the report states
+    them as they were even after a retraining."""
+    used = sorted({(j.cell.method, j.seed) for jobs in per_experiment.values() for j in jobs})
+    manifest: list[dict[str, Any]] = []
+    checkpoint_dir = getattr(runner, "checkpoint_dir", None)
+    from control_client.policies import checkpoint_path
+
+    folder = checkpoint_path("sgnav", 0, checkpoint_dir).parent
+    if (folder / "manifest.json").is_file():
+        manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8")).get("checkpoints", [])
+    entries = []
+    shipped = getattr(runner, "policy_factory", None) == DEFAULT_POLICY_FACTORY
+    for method, seed in used:
+        if method in SCRIPTED_METHODS:
+            continue
+        entry = next((e for e in manifest if e.get("method") == method and e.get("seed") == seed), {})
+        if not shipped:  # another policy factory: the manifest does not describe its policies
+            entry = {}
+        entries.append(
+            {
+                "method": method,
+                "seed": seed,
+                "label": runner.checkpoint_label(method, seed),
+                **{k: entry.get(k) for k in MANIFEST_FIELDS},
+            }
+        )
+    path = out / CHECKPOINTS_FILE
+    _write_json(path, entries)
+    return path
+
+
+def read_checkpoints(out: Path) -> list[dict[str, Any]]:
+    path = out / CHECKPOINTS_FILE
+    return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else []
+
+
 # --------------------------------------------------------------------------- figures
-def _figures(
-    config: EvalConfig,
-    result: RunResult,
-    store: EpisodeStore,
-    per_experiment: dict[str, list[Job]],
-    runner: Any,
-) -> None:
-    from sgnav.evaluation import gallery, plots
+def _plots(rows: dict[str, list[Row]], episodes: EpisodesOf, seeds: Sequence[int], out: Path) -> None:
+    """The bar charts from ``rows`` and the trajectory panels from the records."""
+    from sgnav.evaluation import plots
 
     paper = paper_data.load()
-    plot_dir = config.out / PLOTS_DIR
-    rows = result.rows
+    plot_dir = out / PLOTS_DIR
     bars = {
         "exp1": ("SR", [(f"Task {t}", str(t), "layoutA") for t in (1, 2, 3)], tables.BASELINES),
-        "exp3": ("CTR", [(f"Task {t}", str(t), "distractors") for t in (1, 2, 3)], ("sgnav",)),
+        "exp3": ("CTR", [(f"Task {t}", str(t), "distractors") for t in (1, 2, 3)], tables.EXP3_METHOD_IDS),
         "exp4": ("SR", [(f"Layout {x}", "1", f"layout{x}") for x in "ABCD"], tables.BASELINES),
         "exp5": ("SR", [(f"Task {t}", str(t), "layoutA") for t in (1, 3)], tables.VARIANT_IDS),
     }
@@ -90,48 +290,55 @@ def _figures(
     if "exp2" in rows:
         plots.instruction_bars(rows["exp2"], paper, plot_dir / "exp2_instructions.png")
     for name, by in (("exp1", "task"), ("exp4", "layout")):
-        if name in per_experiment:
-            _trajectory_figure(name, by, per_experiment[name], store, plot_dir / f"{name}_trajectories.png")
-    if config.gallery:
-        jobs = [j for name in ("exp1", "exp3", "exp4") for j in per_experiment.get(name, [])]
-        cells = {j.folder: j.cell for j in jobs}
-        records = [store.read(j.folder, j.seed, j.index) for j in jobs if j.cell.method == "sgnav"]
-        items = gallery.build(records, runner, cells, config.out / GALLERY_DIR)
-        _write_json(
-            config.out / GALLERY_DIR / "gallery.json",
-            [
-                {
-                    "outcome": i.outcome,
-                    "file": i.path.name,
-                    "episode": i.record_key,
-                    "description": i.description,
-                    "step": i.step,
-                    "replay_matches": i.replay_matches,
-                }
-                for i in items
-            ],
-        )
+        if name in rows:
+            _trajectory_figure(name, by, episodes, min(seeds), plot_dir / f"{name}_trajectories.png")
 
 
-def _trajectory_figure(name: str, by: str, jobs: Sequence[Job], store: EpisodeStore, path: Path) -> None:
+def _gallery(
+    config: EvalConfig, per_experiment: dict[str, list[Job]], store: EpisodeStore, runner: Any
+) -> None:
+    from sgnav.evaluation import gallery
+
+    jobs = [j for name in ("exp1", "exp3", "exp4") for j in per_experiment.get(name, [])]
+    cells = {j.folder: j.cell for j in jobs}
+    records = [store.read(j.folder, j.seed, j.index) for j in jobs if j.cell.method == "sgnav"]
+    items = gallery.build(records, runner, cells, config.out / GALLERY_DIR)
+    _write_json(
+        config.out / GALLERY_DIR / "gallery.json",
+        [
+            {
+                "outcome": i.outcome,
+                "file": i.path.name,
+                "episode": i.record_key,
+                "description": i.description,
+                "step": i.step,
+                "replay_matches": i.replay_matches,
+            }
+            for i in items
+        ],
+    )
+
+
+def _trajectory_figure(name: str, by: str, episodes: EpisodesOf, seed: int, path: Path) -> None:
+    """Episode 0 of ``seed`` of every method, one panel per (task, layout), over its scene (rebuilt
+    from the record's task, layout, distractors, seed and protocol)."""
     from sgnav.evaluation import plots
     from sim_service.world import build_scene
 
-    seed = min(j.seed for j in jobs)
     panels: dict[tuple[int, str], list[EpisodeRecord]] = {}
-    for job in jobs:
-        if job.seed == seed and job.index < TRAJECTORIES_PER_METHOD:
-            panels.setdefault((job.cell.task, job.cell.layout), []).append(
-                store.read(job.folder, job.seed, job.index)
-            )
+    for cell in EXPERIMENTS[name].cells:
+        for record in episodes(cell, seed)[:TRAJECTORIES_PER_METHOD]:
+            panels.setdefault((cell.task, cell.layout), []).append(record)
     drawn = []
     for (task, layout), records in sorted(panels.items()):
         first = records[0]
-        scene = build_scene(task, layout, first.distractors, first.episode_seed)
+        scene = build_scene(task, layout, first.distractors, first.episode_seed, protocol=first.protocol)
         label = f"Task {task}" if by == "task" else f"Layout {layout}"
         drawn.append((f"{label}: '{first.description}'", scene, records))
     if drawn:
-        plots.trajectories(drawn, path, f"{EXPERIMENTS[name].title}: episode 0 of seed {seed}")
+        plots.trajectories(
+            drawn, path, f"{EXPERIMENTS[name].title}: episode 0 of seed {seed} ({drawn[0][2][0].protocol})"
+        )
 
 
 # --------------------------------------------------------------------------- markdown
@@ -149,19 +356,30 @@ def _command_lines(meta: dict[str, Any]) -> list[str]:
 
 
 def render_markdown(
-    rows: dict[str, list[Row]], meta: dict[str, Any], image_prefix: str, figures: set[str]
+    rows: dict[str, list[Row]],
+    meta: dict[str, Any],
+    image_prefix: str,
+    figures: set[str],
+    checkpoints: list[dict[str, Any]] | None = None,
 ) -> str:
-    """The whole results page: run facts, definitions, each experiment's table and figures."""
+    """The whole results page: run facts, protocols, checkpoints, definitions, each experiment's
+    table and figures."""
     paper = paper_data.load()
     config = meta.get("config", {})
-    lines = ["# Results", ""]
+    protocol = config.get("protocol", "paper")
+    seeds = config.get("seeds", [])
+    lines = [f"# Results: the `{protocol}` protocol", ""]
     lines += [
-        "Generated by `sgnav eval` from the CSVs of one run (tables by `sgnav/evaluation/tables.py`); every",
-        "metric column shows this project's value and, beside it, the paper's.",
+        "Generated by `sgnav eval` from the per-episode records of one run (tables by",
+        "`sgnav/evaluation/tables.py`); every metric column the paper reports shows this project's value",
+        "and, beside it, the paper's. `sgnav eval report --from DIR` regenerates these tables and plots",
+        "from the run's compressed records alone.",
         "",
+        f"- protocol: `{protocol}`",
         *_command_lines(meta),
-        f"- episodes per seed and setting: {config.get('episodes')}; policy seeds: "
-        f"{', '.join(map(str, config.get('seeds', [])))}; grounding backend: {config.get('backend')}",
+        f"- episodes per seed and setting: {config.get('episodes')} x {len(seeds)} policy seeds "
+        f"({', '.join(map(str, seeds))}) = {int(config.get('episodes') or 0) * len(seeds)} episodes a cell; "
+        f"grounding backend: {config.get('backend')}",
         f"- wall time: {meta.get('wall_time_s', 0.0) / 60:.1f} min; finished {meta.get('finished', '')}",
     ]
     if meta.get("reduced"):
@@ -175,12 +393,17 @@ def render_markdown(
             f"({meta.get('episodes')} distinct episodes in this run); the full protocol (Exp 1-5, 100 "
             f"episodes, 3 seeds) has {full} distinct episodes: about {full * pace / 3600:.1f} h at this pace"
         )
-    lines += ["", DEFINITIONS]
+    lines += ["", PROTOCOLS_TEXT, *_checkpoint_lines(checkpoints or []), DEFINITIONS]
     for name in [*EXPERIMENTS, "runtime"]:
         if name not in rows:
             continue
         title = EXPERIMENTS[name].title if name in EXPERIMENTS else "Runtime (Table 3)"
         lines += [f"## {title}", "", tables.BUILDERS[name](rows[name], paper), ""]
+        if name == "exp3":
+            lines += [
+                "The paper's Table 9 has SGNav only; the blind baselines show what reaching alone scores.",
+                "",
+            ]
         if name == "exp4":
             lines += [
                 "Layout A rows: the paper's Table 11 has none; their paper column is Table 8 (Task 1).",
@@ -240,31 +463,94 @@ def write_outputs(
     per_experiment: dict[str, list[Job]],
     runner: Any,
 ) -> Path:
-    """Figures (if enabled), gallery and ``out/results.md``; returns the Markdown path."""
+    """Compressed records, ``checkpoints.json``, figures (if enabled), gallery and ``out/results.md``;
+    returns the Markdown path."""
+    export_records(config.out, per_experiment, store)
+    write_checkpoints(config.out, per_experiment, runner)
     if config.plots:
-        _figures(config, result, store, per_experiment, runner)
-    path = config.out / "results.md"
+        _plots(result.rows, store_episodes(per_experiment, store), config.seeds, config.out)
+        if config.gallery:
+            _gallery(config, per_experiment, store, runner)
+    return _write_markdown(config.out)
+
+
+def _write_markdown(out: Path) -> Path:
+    path = out / "results.md"
     _write_text(
-        path, render_markdown(read_rows(config.out), read_meta(config.out), "", _figure_files(config.out))
+        path,
+        render_markdown(read_rows(out), read_meta(out), "", _figure_files(out), read_checkpoints(out)),
     )
     return path
 
 
+def report_from(source: Path, out: Path | None = None, plots: bool = True) -> dict[str, list[Row]]:
+    """Re-derive a run from its records alone: every experiment's rows (CSVs), the plots and
+    ``results.md`` into ``out`` (default: ``source``). ``run.json`` and ``checkpoints.json`` of the
+    source only name the run; the runtime table (a timing, not an episode metric) and the gallery
+    (replayed frames) are carried over when the source has them.
+
+    Returns:
+        The rows per experiment (runtime included when carried over).
+    """
+    source = Path(source)
+    out = Path(out) if out is not None else source
+    records = read_records(source)
+    episodes, seeds, protocol = record_episodes(records)
+    meta = read_meta(source)
+    planned = meta.get("config", {})
+    if planned.get("seeds") and tuple(planned["seeds"]) != seeds:
+        raise ConfigError(
+            f"{source}: run.json names seeds {planned['seeds']}, the records hold {list(seeds)}"
+        )
+    if planned.get("protocol", protocol) != protocol:
+        raise ConfigError(f"{source}: run.json names protocol {planned['protocol']}, the records {protocol}")
+    only = [e for e in planned.get("experiments", []) if e in EXPERIMENTS] or None
+    rows = experiment_rows_from(episodes, seeds, only)
+    if not rows:
+        raise ConfigError(f"{source}: its records complete no experiment")
+    out.mkdir(parents=True, exist_ok=True)
+    for name, experiment_rows_ in rows.items():
+        write_csv(out / f"{name}.csv", experiment_rows_)
+    if out != source:
+        for name in ("run.json", CHECKPOINTS_FILE, "runtime.csv"):
+            if (source / name).is_file():
+                shutil.copyfile(source / name, out / name)
+        if (source / GALLERY_DIR).is_dir():
+            shutil.copytree(source / GALLERY_DIR, out / GALLERY_DIR, dirs_exist_ok=True)
+    if (out / "runtime.csv").is_file():
+        rows["runtime"] = read_csv(out / "runtime.csv")
+    if not meta:  # records without run.json: name what the records say
+        _write_json(out / "run.json", {"config": {"protocol": protocol, "seeds": list(seeds)}})
+    if plots:
+        _plots(rows, episodes, seeds, out)
+    _write_markdown(out)
+    return rows
+
+
+def results_page(out: Path) -> str:
+    """The docs page name of the run in ``out`` (by its protocol)."""
+    protocol = read_meta(out).get("config", {}).get("protocol", "paper")
+    return RESULTS_PAGES.get(protocol, f"results-{protocol}.md")
+
+
 def publish(out: Path, docs_dir: Path) -> Path:
-    """Regenerate ``docs_dir/results.md`` from ``out`` and copy its figures to ``docs_dir/images/results``."""
+    """Regenerate ``docs_dir/results.md`` (``paper``) or ``docs_dir/results-randomised.md`` from
+    ``out`` and copy its figures to ``docs_dir/images/<page name>/``."""
     rows = read_rows(out)
     if not rows:
-        from services.errors import ConfigError
-
         raise ConfigError(f"{out} holds no results CSV: run `sgnav eval --out {out}` first")
+    page = results_page(out)
+    folder = page.removesuffix(".md")
     figures = _figure_files(out)
-    image_root = docs_dir / "images" / "results"
+    image_root = docs_dir / "images" / folder
     for figure in figures:
         target = image_root / figure
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(out / figure, target)
-    path = docs_dir / "results.md"
-    _write_text(path, render_markdown(rows, read_meta(out), "images/results/", figures))
+    path = docs_dir / page
+    _write_text(
+        path, render_markdown(rows, read_meta(out), f"images/{folder}/", figures, read_checkpoints(out))
+    )
     return path
 
 

@@ -9,11 +9,16 @@ from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from services.files import atomic_write_text
+
+if TYPE_CHECKING:
+    from sgnav.evaluation.episodes import EpisodeRecord
+    from sgnav.evaluation.experiments import Cell, Experiment
 
 #: Columns of every results CSV (paper_results.csv plus ``n``).
 CSV_COLUMNS: tuple[str, ...] = ("experiment", "task", "setting", "method", "metric", "mean", "std", "n")
@@ -72,3 +77,33 @@ def read_csv(path: Path) -> list[Row]:
             )
             for r in csv.DictReader(handle)
         ]
+
+
+def experiment_rows(
+    experiment: Experiment,
+    episodes: Callable[[Cell, int], Sequence[EpisodeRecord]],
+    seeds: Sequence[int],
+) -> list[Row]:
+    """The result rows of ``experiment``: every metric of its table for each (task, setting,
+    method), from ``episodes(cell, seed)`` (the run's records of one cell and policy seed).
+
+    The runner calls it with its episode store, ``sgnav eval report --from`` with the compressed
+    records alone: the same records give the same rows.
+    """
+    from sgnav.evaluation import metrics as M
+
+    rows: list[Row] = []
+    groups: dict[tuple[str, str, str], list[Cell]] = {}
+    for cell in experiment.cells:
+        groups.setdefault((str(cell.task), cell.setting, cell.method_id), []).append(cell)
+        if experiment.pool_tasks:
+            groups.setdefault(("all", cell.setting, cell.method_id), []).append(cell)
+    for (task, setting, method_id), cells in groups.items():
+        by_seed = [[e for cell in cells for e in episodes(cell, seed)] for seed in seeds]
+        for metric in experiment.metrics:
+            if metric in M.GROUNDING_METRICS and not cells[0].uses_grounding:
+                continue  # N/A: only SGNav grounds the description
+            agg = M.compute(experiment.metric_key(metric), by_seed)
+            if agg.mean is not None:
+                rows.append(Row(experiment.id, task, setting, method_id, metric, agg.mean, agg.std, agg.n))
+    return rows

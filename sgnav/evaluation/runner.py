@@ -15,13 +15,12 @@ from dataclasses import replace
 from typing import Any
 
 from services.errors import ConfigError
-from sgnav.evaluation import metrics as M
 from sgnav.evaluation.config import EPISODES_DIR, FULL_EPISODES, FULL_SEEDS, EvalConfig, Job, RunResult
 from sgnav.evaluation.episode_loop import EpisodeRunner
-from sgnav.evaluation.episodes import EpisodeRecord, EpisodeStore, cell_key
+from sgnav.evaluation.episodes import EpisodeRecord, EpisodeStore
 from sgnav.evaluation.experiments import EXPERIMENTS, Cell, Experiment
 from sgnav.evaluation.report import write_outputs
-from sgnav.evaluation.results import Row, write_csv
+from sgnav.evaluation.results import Row, experiment_rows, write_csv
 from sgnav.evaluation.run_meta import WALL_TIME_FILE, add_wall_time, write_meta
 
 
@@ -42,23 +41,7 @@ def plan(config: EvalConfig, runner: EpisodeRunner) -> tuple[dict[str, list[Job]
         for cell in EXPERIMENTS[name].cells:
             base = _episode_cell(cell)
             for seed in config.seeds:
-                variant_grounding = (
-                    runner.grounding(cell.variant).model_dump(mode="json") if cell.uses_grounding else None
-                )
-                key = cell_key(
-                    **base.episode_fields(),
-                    seed=seed,
-                    checkpoint=runner.checkpoint_label(cell.method, seed),
-                    grounding=variant_grounding,
-                    weights=runner.weights_label(cell.variant) if cell.uses_grounding else None,
-                    factory=config.policy_factory,
-                    env=runner.env_overrides,
-                    world=runner.world_label(cell.layout, cell.distractors),
-                )
-                folder = (
-                    f"{cell.method_id}-t{cell.task}-{cell.layout}-{cell.distractors}-"
-                    f"{cell.instruction_type}-s{seed}-{key}"
-                )
+                folder = runner.cell_folder(base, seed)
                 for index in range(config.episodes):
                     job = Job(base, seed, index, folder)
                     jobs.append(job)
@@ -78,6 +61,7 @@ def _runner_kwargs(config: EvalConfig) -> dict[str, Any]:
         "checkpoint_dir": config.checkpoint_dir,
         "policy_factory": config.policy_factory,
         "max_episode_steps": config.max_episode_steps,
+        "protocol": config.protocol,
     }
 
 
@@ -178,21 +162,7 @@ def _rows_for(
     def episodes(cell: Cell, seed: int) -> list[EpisodeRecord]:
         return store.read_many(folders[(_episode_cell(cell), seed)], seed, indices)
 
-    rows: list[Row] = []
-    groups: dict[tuple[str, str, str], list[Cell]] = {}
-    for cell in experiment.cells:
-        groups.setdefault((str(cell.task), cell.setting, cell.method_id), []).append(cell)
-        if experiment.pool_tasks:
-            groups.setdefault(("all", cell.setting, cell.method_id), []).append(cell)
-    for (task, setting, method_id), cells in groups.items():
-        by_seed = [[e for cell in cells for e in episodes(cell, seed)] for seed in seeds]
-        for metric in experiment.metrics:
-            if metric in M.GROUNDING_METRICS and not cells[0].uses_grounding:
-                continue  # N/A: the baselines do no language-grounded target resolution
-            agg = M.compute(metric, by_seed)
-            if agg.mean is not None:
-                rows.append(Row(experiment.id, task, setting, method_id, metric, agg.mean, agg.std, agg.n))
-    return rows
+    return experiment_rows(experiment, episodes, seeds)
 
 
 def run(

@@ -1,8 +1,10 @@
 """Markdown tables in the paper's layouts, with the paper's figures beside ours, and results.md.
 
 Every table is generated from the result rows (the CSVs), never typed in: each metric column of the
-paper's table becomes an "ours" column and a "paper" column. N/A follows the paper: grounding metrics
-for the baselines, CT and PE without a successful episode.
+paper's table becomes an "ours" column and a "paper" column (metrics the paper does not report, such
+as WTR_selected and WTR_reached, get no paper column). N/A follows the paper: the grounder's own
+metrics (STA, GA, WTR_selected) for methods without it, CT and PE without a successful episode. The
+blind baselines ``tape`` and ``random`` lead the Exp-1, -3 and -4 tables.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ HEADERS: dict[str, str] = {
     "STA": "STA (%)",
     "GA": "GA (%)",
     "WTR": "WTR (%)",
+    "WTR_selected": "WTR sel. (%)",
+    "WTR_reached": "WTR reached (%)",
     "CTR": "CTR (%)",
     "DRR": "DRR (%)",
     "DRR_colour": "DRR colour (%)",
@@ -42,7 +46,8 @@ PAPER_COMPONENTS: dict[str, str] = {
     "policy": "ppo_inference",
     "total": "total",
 }
-BASELINES = ("vision_only_ppo", "no_target_ppo", "oracle_ppo", "sgnav")
+BASELINES = ("tape", "random", "vision_only_ppo", "no_target_ppo", "oracle_ppo", "sgnav")
+EXP3_METHOD_IDS = ("tape", "random", "sgnav")
 VARIANT_IDS = ("sgnav", "sgnav_no_filtering", "sgnav_no_semantic_consistency")
 
 RowKey = tuple[str, str, str, str]  # task, setting, method, metric
@@ -88,17 +93,17 @@ def _grid(
 ) -> str:
     """Rows of (leading cells, task, setting, method); each metric as ours | paper columns."""
     by_key = index(rows)
+    published = {key[4] for key in paper if key[0] == exp}
     header = [*lead]
     for metric in metrics:
-        header += [HEADERS.get(metric, metric), "paper"]
+        header += [HEADERS.get(metric, metric)] + (["paper"] if metric in published else [])
     lines = []
     for leading, task, setting, method in row_specs:
         line = list(leading)
         for metric in metrics:
-            line += [
-                _ours(by_key, task, setting, method, metric),
-                _paper(paper, exp, task, setting, method, metric),
-            ]
+            line.append(_ours(by_key, task, setting, method, metric))
+            if metric in published:
+                line.append(_paper(paper, exp, task, setting, method, metric))
         lines.append(line)
     return _table(header, lines)
 
@@ -131,8 +136,12 @@ def exp2(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
 
 
 def exp3(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
-    specs = [([f"Task {t}"], str(t), "distractors", "sgnav") for t in (1, 2, 3)]
-    return _grid("exp3", rows, paper, specs, EXPERIMENTS["exp3"].metrics, ["Task"])
+    specs = [
+        ([f"Task {t}", METHOD_LABELS[m]], str(t), "distractors", m)
+        for t in (1, 2, 3)
+        for m in EXP3_METHOD_IDS
+    ]
+    return _grid("exp3", rows, paper, specs, EXPERIMENTS["exp3"].metrics, ["Task", "Method"])
 
 
 def with_layout_a(paper: dict[PaperKey, PaperValue]) -> dict[PaperKey, PaperValue]:

@@ -1,7 +1,16 @@
-"""Training settings: PPO hyper-parameters, one run's configuration, the named budgets.
+"""Training settings: PPO hyper-parameters, one run's configuration, the named budgets, and the
+rules every method is held to (equal budgets, checkpoint selection, seeds apart from evaluation's).
 
 Light on purpose (pydantic only): ``sgnav train`` reads its option defaults from :class:`TrainConfig`
 without importing stable-baselines3.
+
+Equal budgets: every preset gives every method the same number of training episodes and the same
+PPO hyper-parameters (``METHOD_PRESETS`` is empty); only ``--timesteps`` / ``--episodes`` or a
+config file change a run's budget. Selection (:data:`SELECTION_RULE`): the checkpoint at the end of
+the budget is the one shipped, for every method; none is picked by its evaluation. Seeds
+(:data:`VALIDATION_SEED_BASE`): training's quick evaluation runs on episode seeds 5,000,000+, apart
+from the evaluation's (``sgnav.evaluation.episode_loop.EVAL_SEED_BASE``: 1,000,000 + 10,000 x policy
+seed + index).
 """
 
 from __future__ import annotations
@@ -14,6 +23,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from control_client.methods import MethodName, check_method
 from services.config import validate
 from services.errors import ConfigError
+
+#: Scene protocols (``sim_service.world_data.PROTOCOLS``; not imported: this module stays light).
+PROTOCOLS: tuple[str, ...] = ("paper", "randomised")
 
 
 class PPOSettings(BaseModel):
@@ -53,7 +65,16 @@ class TrainConfig(BaseModel):
     progress_bar: bool = True
     tensorboard: bool = True
     ppo: PPOSettings = Field(default_factory=PPOSettings)
-    env: dict[str, Any] = Field(default_factory=lambda: {"layout": "A", "tasks": [1, 2, 3]})
+    #: ``EnvConfig`` fields of the training environments (``protocol``: the scene protocol,
+    #: ``paper`` or ``randomised``; ``sgnav train --protocol`` sets it).
+    env: dict[str, Any] = Field(
+        default_factory=lambda: {"layout": "A", "tasks": [1, 2, 3], "protocol": "paper"}
+    )
+
+    @property
+    def protocol(self) -> str:
+        """The scene protocol the run trains (and quick-evaluates) on."""
+        return str(self.env.get("protocol", "paper"))
 
     @model_validator(mode="after")
     def _budget(self) -> TrainConfig:
@@ -66,12 +87,22 @@ class TrainConfig(BaseModel):
         return f"{self.method}_seed{self.seed}"
 
 
-#: Named budgets. ``paper`` is the protocol of the paper; ``quick`` is what ships (see the README:
-#: 9,000 episodes x 4 methods x 3 seeds is ~25 M steps, far beyond 3 hours on 2 cores); ``ci`` proves
-#: the pipeline end to end in seconds.
+#: Episodes a method of the ``quick`` preset trains (every method the same: about 1/9 of the paper's).
+QUICK_EPISODES = 1000
+#: How a shipped checkpoint is chosen, for every method alike: the last one of the equal budget.
+SELECTION_RULE = "final checkpoint of the run (no selection)"
+#: Base of the quick evaluation's episode seeds (``training.ppo.quick_eval``): the only validation
+#: seeds, disjoint from the evaluation's.
+VALIDATION_SEED_BASE = 5_000_000
+
+#: Named budgets, each the same for every method. ``paper`` is the protocol of the paper (9,000
+#: episodes a method); ``quick`` is this project's reduced budget (9,000 episodes x 4 methods x 3 seeds
+#: is ~25 M steps, days on 2 cores): 1,000 episodes a method; ``ci`` proves the pipeline end to end in
+#: seconds. The checkpoints shipped before the equal-episode ``quick`` were trained with per-method
+#: step budgets (their manifest says which); a later issue retrains them.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {"episodes": 9000, "timesteps": None},
-    "quick": {"timesteps": 100_000, "episodes": None, "checkpoint_every": 25_000},
+    "quick": {"episodes": QUICK_EPISODES, "timesteps": None, "checkpoint_every": 25_000},
     "ci": {
         "timesteps": 1024,
         "episodes": None,
@@ -83,26 +114,23 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-#: Per-method changes to a preset (see the README). SGNav learns from grounded, noisier z_t and gets
-#: 2x the steps. Vision-Only's CNN update costs ~4x an MLP's on 2 CPU cores, so it gets half the
-#: steps and the authors' 4 epochs per rollout; having no instruction, it cannot beat chance anyway.
-METHOD_PRESETS: dict[str, dict[str, dict[str, Any]]] = {
-    "quick": {
-        "sgnav": {"timesteps": 200_000},
-        "vision_only": {"timesteps": 50_000, "ppo": {"n_epochs": 4}},
-    },
-}
+#: Per-method changes to a preset: none. Budgets and hyper-parameters are the same for every method
+#: (issue 11: unequal budgets made the comparison unfair); the mapping stays for experiments.
+METHOD_PRESETS: dict[str, dict[str, dict[str, Any]]] = {}
 
 
 def build_config(preset: str = "paper", base: dict[str, Any] | None = None, **overrides: Any) -> TrainConfig:
     """A validated :class:`TrainConfig`: preset, then a config file's data, then CLI overrides.
 
+    ``protocol`` (an override, as ``sgnav train --protocol``) goes into the env settings.
+
     Raises:
-        ConfigError: Unknown preset or an invalid field (the message names it).
+        ConfigError: Unknown preset or protocol, or an invalid field (the message names it).
     """
     if preset not in PRESETS:
         raise ConfigError(f"preset {preset!r} is unknown: use one of {', '.join(PRESETS)}")
     cli = {k: v for k, v in overrides.items() if v is not None}
+    protocol = cli.pop("protocol", None)
     method = str(
         cli.get("method") or (base or {}).get("method") or TrainConfig.model_fields["method"].default
     )
@@ -119,6 +147,12 @@ def build_config(preset: str = "paper", base: dict[str, Any] | None = None, **ov
             data["episodes"] = None
         elif layer.get("episodes") is not None:
             data["timesteps"] = None
+    if protocol is not None:
+        default_env = TrainConfig.model_fields["env"].default_factory()  # type: ignore[misc]
+        data["env"] = {**dict(data.get("env") or default_env), "protocol": protocol}
+    env_protocol = (data.get("env") or {}).get("protocol", "paper")
+    if env_protocol not in PROTOCOLS:
+        raise ConfigError(f"protocol {env_protocol!r} is unknown: use one of {', '.join(PROTOCOLS)}")
     return validate(TrainConfig, data, f"training config (preset {preset!r})")
 
 

@@ -191,7 +191,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
         from training.ppo.quick_eval import quick_evaluate
 
         record["eval"] = quick_evaluate(
-            model, config.method, config.eval_episodes_per_task, grounder=grounder
+            model, config.method, config.eval_episodes_per_task, grounder=grounder, protocol=config.protocol
         )
     write_json_atomic(config.out / f"{config.run_name}.json", record)
     return record
