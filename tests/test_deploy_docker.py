@@ -35,7 +35,7 @@ from urllib.parse import unquote, urlparse
 import pytest
 import yaml
 
-from tests.conftest import REPO_ROOT, free_port
+from tests.conftest import REPO_ROOT, free_port, wait_until
 
 pytestmark = [pytest.mark.docker, pytest.mark.slow]
 
@@ -129,19 +129,22 @@ def _start_daemon(cli: str, log_path: Path) -> subprocess.Popen:
             stdin=subprocess.DEVNULL,
             start_new_session=True,
         )
-    deadline = time.monotonic() + DAEMON_START_TIMEOUT_S
-    while time.monotonic() < deadline:
+
+    def answers() -> bool:
         if daemon.poll() is not None:
             pytest.skip(
                 f"dockerd exited with {daemon.returncode}: {_tail(log_path.read_text(errors='replace'), 999)}"
             )
-        if _daemon_answers(cli):
-            return daemon
-        time.sleep(0.5)
-    _stop_daemon(daemon)
-    pytest.skip(
-        f"dockerd did not answer in {DAEMON_START_TIMEOUT_S:.0f} s: {_tail(log_path.read_text(), 1500)}"
-    )
+        return _daemon_answers(cli)
+
+    try:
+        wait_until(answers, DAEMON_START_TIMEOUT_S, "dockerd to answer", poll_s=0.5)
+    except AssertionError:
+        _stop_daemon(daemon)
+        pytest.skip(
+            f"dockerd did not answer in {DAEMON_START_TIMEOUT_S:.0f} s: {_tail(log_path.read_text(), 1500)}"
+        )
+    return daemon
 
 
 def _stop_daemon(daemon: subprocess.Popen) -> None:
@@ -473,9 +476,11 @@ def check_loop(docker: Docker, image: str, overrides: list[Path]) -> LoopRun:
                     loop.logs(states),
                 )
             )
-        deadline = time.monotonic() + EPISODE_TIMEOUT_S
         readyz = None
-        while True:
+        states = loop.states()
+
+        def episode_ended() -> bool:
+            nonlocal readyz, states
             states = loop.states()
             culprit = _failed_service(states) or next((s for s in SERVICES if s not in states), None)
             if culprit is not None:
@@ -484,13 +489,15 @@ def check_loop(docker: Docker, image: str, overrides: list[Path]) -> LoopRun:
                 import httpx
 
                 readyz = httpx.get(f"http://127.0.0.1:{loop.grounding_port}/readyz", timeout=5).status_code
-            if states["sim"].status == "exited":
-                break
-            if time.monotonic() > deadline:
-                raise AssertionError(
-                    _failure(f"no episode end in {EPISODE_TIMEOUT_S:.0f} s", "sim", states, loop.logs(states))
-                )
-            time.sleep(2.0)
+            return states["sim"].status == "exited"
+
+        wait_until(
+            episode_ended,
+            EPISODE_TIMEOUT_S,
+            "the episode's end (the sim container exits)",
+            poll_s=2.0,
+            detail=lambda: _failure("no episode end", "sim", states, loop.logs(states)),
+        )
         stop = loop.compose("stop", "--timeout", str(STOP_TIMEOUT_S), timeout=180)
         states = loop.states()
         logs = loop.logs(states)
