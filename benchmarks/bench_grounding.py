@@ -451,10 +451,11 @@ def summary_table(report: dict, tallies: dict | None, load: tuple[float, float])
                         continue
                     worst = min((c.rate, k) for c, k in zip(cells, INSTRUCTION_TYPES, strict=True) if c.total)
                     total = Tally(sum(c.correct for c in cells), sum(c.total for c in cells))
+                    weakest = f" (weakest: {worst[1]} {worst[0]:.1%})" if worst[0] < 1.0 else ""
                     table.add_row(
-                        f"accuracy {protocol} {view}, task {TASK_NAMES[task]} (worst type: {worst[1]})",
-                        f"{total.rate:.1%} of {total.total} (worst {worst[0]:.1%})",
-                        f">= {GOAL_ACCURACY:.0%} each cell",
+                        f"accuracy {protocol} {view}, task {TASK_NAMES[task]}",
+                        f"{total.rate:.1%} of {total.total}{weakest}",
+                        f">= {GOAL_ACCURACY:.0%} each type",
                         _met(worst[0] >= GOAL_ACCURACY),
                     )
     if "rejection" in report:

@@ -212,15 +212,17 @@ class LiteBackend:
         return [clip_box_min_size(tuple(b), width, height) for b in boxes.tolist()], objectness, horizon
 
     def candidates(
-        self, image: np.ndarray, phrases: list[str] | None = None
+        self, image: np.ndarray, phrases: list[str] | None = None, n_positive: int = 0
     ) -> tuple[list[Box], list[str], CropOutputs, np.ndarray, float]:
         """Every scored box of a frame: the detector's instances, then the crop model's refinements.
 
         Args:
             image: HxWx3 uint8 RGB frame.
             phrases: the prompt phrases of this call, if any: boxes are refined in the order of
-                their best phrase score (boxes no phrase describes are not worth a second crop);
-                without phrases, the most object-like first.
+                their best score for the first ``n_positive`` phrases (P+), then for any phrase
+                (boxes no phrase describes are not worth a second crop); without phrases, the most
+                object-like first.
+            n_positive: how many of ``phrases`` are P+.
 
         Returns:
             ``(boxes, sources, outputs, objectness, horizon_y)``: pixels, where each box came from
@@ -254,7 +256,8 @@ class LiteBackend:
                     phrases,
                     self.settings.unknown_category_weight,
                 )
-                rank = -match.max(axis=1)
+                # P+ first (the target is among them); P- matches only break ties.
+                rank = -(match[:, :n_positive].max(axis=1, initial=0.0) + 1e-3 * match.max(axis=1))
             else:
                 rank = outputs.p_category[rows, -1]
             rows = rows[np.argsort(rank, kind="stable")][: self.settings.refine_max_boxes]
@@ -307,7 +310,7 @@ class LiteBackend:
         phrases = list(positive) + list(negative)
         if not phrases:
             return [], []
-        boxes, sources, outputs, objectness, horizon_y = self.candidates(image, phrases)
+        boxes, sources, outputs, objectness, horizon_y = self.candidates(image, phrases, len(positive))
         if not boxes:
             return [], []
         match = concept.match_scores(
