@@ -79,7 +79,7 @@ def train(
         typer.Option(
             "--ray",
             help="With --all: every run a Ray task, on a local Ray instance (--parallel runs at a time) "
-            "or on --ray-address (pip install -e '.[ray]')",
+            "or on --ray-address (needs the ray extra of the package)",
         ),
     ] = False,
     ray_address: Annotated[

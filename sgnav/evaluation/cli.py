@@ -72,7 +72,7 @@ def eval_command(
         typer.Option(
             "--ray",
             help="Run the episodes as Ray tasks: on a local Ray instance with --workers CPUs, "
-            "or on --ray-address (pip install -e '.[ray]')",
+            "or on --ray-address (needs the ray extra of the package)",
         ),
     ] = False,
     ray_address: Annotated[
