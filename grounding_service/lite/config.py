@@ -53,7 +53,7 @@ class LiteConfig(BaseModel):
         0.3, ge=0.0, le=1.0, description="Detections below this phrase score are dropped"
     )
     refine_rounds: int = Field(
-        1, ge=0, le=5, description="Box-regression rounds after the first pass (each scores its new boxes)"
+        2, ge=0, le=5, description="Box-regression rounds after the first pass (each scores its new boxes)"
     )
     refine_max_boxes: int = Field(
         8, ge=0, le=256, description="At most this many boxes are refined per round"

@@ -1,8 +1,9 @@
 """The lite backend's instance detector: a small single-stage, anchor-free (CenterNet-style) CNN.
 
 The frame is shrunk (``input_scale``, the longer side capped at ``max_input_side``) and passed once
-through a light backbone (stride-2 conv stages to 1/16, the 1/16 map upsampled and fused into the
-1/8 map). At every cell of the 1/8 map the heads predict:
+through a light backbone (stride-2 conv stages to 1/16; the 1/16 map upsampled and fused into the
+1/8 map, that into the 1/4 map: a small feature pyramid top-down). At every cell of the 1/4 map
+(4 input pixels, 8 frame pixels at the default half size) the heads predict:
 
   * ``objectness``: a logit of "the centre of an object lies in this cell" (class-agnostic: buoys,
     markers and vessels; water, sky, waves, clouds, glare, shore and quays are background). Trained
@@ -33,15 +34,15 @@ from services.errors import ModelNotFoundError
 from services.files import atomic_path
 
 #: Output stride of the heads, in detector-input pixels.
-STRIDE = 8
+STRIDE = 4
 #: Widths of the stride-2, stride-4, stride-8 and stride-16 stages.
 CHANNELS = (8, 16, 32, 48)
 #: Head outputs per cell: objectness, offset x, offset y, log width, log height.
 OUTPUTS = 5
 #: Format version written into the weights file; bump when the layout changes.
-FORMAT_VERSION = 1
-#: Largest ``log(side / STRIDE)`` the size head may give (a box of e^4 x 8 ~ 437 input pixels).
-MAX_LOG_SIZE = 4.0
+FORMAT_VERSION = 2
+#: Largest ``log(side / STRIDE)`` the size head may give (a box of e^4.6 x 4 ~ 400 input pixels).
+MAX_LOG_SIZE = 4.6
 
 
 def _conv(inputs: int, outputs: int, stride: int = 1, kernel: int = 3) -> list[nn.Module]:
@@ -53,7 +54,7 @@ def _conv(inputs: int, outputs: int, stride: int = 1, kernel: int = 3) -> list[n
 
 
 class DetectorNet(nn.Module):
-    """Backbone to 1/16, 1/16 fused into 1/8, heads at 1/8 (see the module doc)."""
+    """Backbone to 1/16, fused top-down into 1/8 and 1/4, heads at 1/4 (see the module doc)."""
 
     def __init__(self, channels: tuple[int, int, int, int] = CHANNELS):
         super().__init__()
@@ -62,17 +63,21 @@ class DetectorNet(nn.Module):
         self.down8 = nn.Sequential(*_conv(c4, c8, 2), *_conv(c8, c8))
         self.down16 = nn.Sequential(*_conv(c8, c16, 2), *_conv(c16, c16))
         self.fuse = nn.Sequential(*_conv(c8 + c16, c8, 1, 1), *_conv(c8, c8))
-        self.head = nn.Conv2d(c8, OUTPUTS, 1)
+        self.fuse4 = nn.Sequential(*_conv(c4 + c8, c4, 1, 1), *_conv(c4, c4))
+        self.head = nn.Conv2d(c4, OUTPUTS, 1)
         with torch.no_grad():  # start with a low objectness everywhere (focal-loss practice)
             self.head.bias.zero_()
             self.head.bias[0] = -4.0
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Args: x (N, 3, H, W) float in [-1, 1]. Returns (N, OUTPUTS, ceil(H/8), ceil(W/8)) raw outputs."""
-        f8 = self.down8(self.stem(x))
+        """Args: x (N, 3, H, W) float in [-1, 1]. Returns (N, OUTPUTS, ceil(H/4), ceil(W/4)) raw outputs."""
+        f4 = self.stem(x)
+        f8 = self.down8(f4)
         f16 = self.down16(f8)
-        up = F.interpolate(f16, size=f8.shape[-2:], mode="nearest")
-        return self.head(self.fuse(torch.cat([f8, up], 1)))
+        g8 = self.fuse(torch.cat([f8, F.interpolate(f16, size=f8.shape[-2:], mode="nearest")], 1))
+        return self.head(
+            self.fuse4(torch.cat([f4, F.interpolate(g8, size=f4.shape[-2:], mode="nearest")], 1))
+        )
 
 
 def input_scale(width: int, height: int, scale: float, max_side: int) -> float:

@@ -1,8 +1,9 @@
 """Rendered, domain-randomised training frames with their instance truth (the simulator's id mask).
 
-Scenes come from the clean split (:mod:`.scenes`); each is viewed from several camera poses (an
-approach from the start pose towards an object, or a free view at a random range and bearing) and
-times (traffic moves). Every frame is randomised (:mod:`.augment`) and stored as JPEG bytes with one
+Scenes come from the clean split (:mod:`.scenes`); each is viewed from several camera poses (lined
+up on a pair of objects so that the nearer stands in front of the farther, an approach from the
+start pose towards a target candidate, or a free view at a random range and bearing) and times
+(traffic moves). Every frame is randomised (:mod:`.augment`) and stored as JPEG bytes with one
 label per visible object: its visible box (pixels), category, colour (as painted in this scene) and
 visible fraction. Only training imports this module (it imports the simulator).
 """
@@ -30,9 +31,15 @@ MAX_TIME_S = 120.0
 POSE_ATTEMPTS = 40
 #: Share of views taken on an approach: from the scene's start pose part of the way towards a
 #: target candidate (as an episode sees them); the others look from anywhere.
-APPROACH_SHARE = 0.5
+APPROACH_SHARE = 0.35
 APPROACH_PROGRESS = (0.0, 0.85)
 APPROACH_HEADING_RAD = 0.35
+#: Share of views lined up on a pair of objects, the nearer one in front of the farther (overlapping
+#: in view: the hard case for instance separation), from this range (m) behind the nearer one and
+#: this far off the line (radians).
+PAIR_SHARE = 0.25
+PAIR_RANGE_M = (12.0, 90.0)
+PAIR_OFFSET_RAD = 0.12
 
 
 @dataclass(frozen=True)
@@ -59,7 +66,21 @@ def sample_pose(scene, rng: np.random.Generator) -> tuple[tuple[float, float, fl
     water = scene.water_polygon
     obstacles = scene.obstacles(t)
     focus = [o for o in scene.objects if o.role == "target_candidate"]
-    if focus and rng.uniform() < APPROACH_SHARE:
+    mode = rng.uniform()
+    if mode < PAIR_SHARE and len(scene.objects) >= 2:
+        front, back = rng.choice(len(scene.objects), 2, replace=False)
+        fe, fn = scene.objects[int(front)].position(t)
+        be, bn = scene.objects[int(back)].position(t)
+        away = math.atan2(fn - bn, fe - be) + rng.uniform(-PAIR_OFFSET_RAD, PAIR_OFFSET_RAD)
+        distance = math.exp(rng.uniform(math.log(PAIR_RANGE_M[0]), math.log(PAIR_RANGE_M[1])))
+        east, north = fe + distance * math.cos(away), fn + distance * math.sin(away)
+        spot = Point(east, north)
+        if water.contains(spot) and all(g.distance(spot) >= CLEARANCE_M for g in obstacles):
+            heading = math.atan2(fn - north, fe - east) + rng.uniform(
+                -APPROACH_HEADING_RAD, APPROACH_HEADING_RAD
+            )
+            return (east, north, heading), t
+    elif focus and mode < PAIR_SHARE + APPROACH_SHARE:
         obj = focus[int(rng.integers(len(focus)))]
         oe, on = obj.position(t)
         se, sn, _ = scene.start_pose

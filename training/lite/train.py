@@ -71,7 +71,7 @@ class TrainLiteConfig(BaseModel):
     detector_out: Path = DEFAULT_DETECTOR_WEIGHTS
     views_per_scene: int = Field(4, ge=1, le=100)
     epochs: int = Field(10, ge=1, le=500)
-    detector_epochs: int = Field(24, ge=1, le=500)
+    detector_epochs: int = Field(16, ge=1, le=500)
     batch_size: int = Field(256, ge=8, le=8192)
     detector_batch_size: int = Field(24, ge=1, le=1024)
     learning_rate: float = Field(3e-3, gt=0.0, le=1.0)

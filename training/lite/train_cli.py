@@ -27,7 +27,7 @@ def register(app: typer.Typer) -> None:
         epochs: Annotated[int, typer.Option(help="Passes over the training crops (crop model).")] = 10,
         detector_epochs: Annotated[
             int, typer.Option(help="Passes over the training frames (detector).")
-        ] = 24,
+        ] = 16,
         work_dir: Annotated[
             Path, typer.Option(help="Folder for rendered frames and per-epoch checkpoints.")
         ] = DEFAULT_WORK_DIR,
