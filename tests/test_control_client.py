@@ -197,12 +197,19 @@ def test_grounding_server_killed_ages_out_safe_stops_and_resumes(policy: Any, gr
     thread = _start(client)
     try:
         wait_until(lambda: client.stats["grounded"] >= 3 and client.target.valid, 30, "a grounded target")
+        # On a loaded machine a slow answer can already cost a target (and a safe stop) before the kill:
+        # only what follows the kill is this test's.
+        stops_before = client.stats["safe_stops"]
         grounding_server.kill()
         killed = time.monotonic()
-        wait_until(lambda: "safe_stop" in commands.sources(), 10, "a safe stop")
-        first_stop = next(t for t, cmd in commands.items if cmd.source == "safe_stop")
+
+        def stops_after_kill() -> list[float]:
+            return [t for t, cmd in list(commands.items) if cmd.source == "safe_stop" and t >= killed]
+
+        wait_until(lambda: stops_after_kill(), 10, "a safe stop after the kill")
+        first_stop = stops_after_kill()[0]
         assert first_stop - killed >= 1.0  # the cached target first ages out, then 1 s without one
-        assert client.stats["grounding_errors"] >= 1 and client.stats["safe_stops"] == 1
+        assert client.stats["grounding_errors"] >= 1 and client.stats["safe_stops"] == stops_before + 1
         assert all(cmd.v_cmd == 0.0 for _, cmd in commands.items if cmd.source == "safe_stop")
         # Until the server is back the client keeps commanding zero speed at the control rate.
         stopped = len(commands.items)
