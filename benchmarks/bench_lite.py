@@ -1,15 +1,11 @@
 """Per-call times of the lite grounding backend and of the whole five-stage refresh, on one core.
 
-    .venv/bin/python benchmarks/bench_lite.py [--frames 30] [--repeats 3] [--core 0]
+    .venv/bin/python benchmarks/bench_lite.py [--frames 30] [--repeats 5] [--core 0]
 
-Frames are distinct simulator renders of the three tasks with all Exp-3 distractors present (Layout A,
-evaluation seeds), seen from each scene's start pose towards its target, at 640x480 and, downscaled,
-at 320x240. The process is pinned to one CPU core and torch to one thread; the grounder is warmed up
-first. Every timed call sees a frame other than the previous few (the backend's per-frame memo never
-hits), so each ``Grounder.ground`` is a full refresh. Prints one table: median and p95 of the calling
-thread's CPU time (the figure that counts when other processes share the core) and of wall-clock
-time per call, the goal where there is one, and the 1-minute load average at the start and end of
-each row's measurement.
+Frames are simulator renders (640x480) of the three tasks with all Exp-3 distractors present,
+seen from each scene's start pose. The process is pinned to one CPU core and torch to one thread.
+Prints a table of median / p90 / mean wall-clock milliseconds per call, and the median CPU time
+of the calling thread (the figure that counts when other processes share the core).
 """
 
 from __future__ import annotations
@@ -19,15 +15,8 @@ import os
 import statistics
 import time
 
-#: Goals of issue 12 on thread CPU time: (median, p95) ms of a full refresh per resolution.
-GOALS_MS = {(640, 480): (5.0, 10.0), (320, 240): (3.0, None)}
-#: Evaluation seeds (sgnav.evaluation starts there); the lite models never train on them.
-SEED_BASE = 1_000_000
-
 
 def _frames(count: int) -> list[tuple[object, str]]:
-    import math
-
     from sim_service.camera import CameraConfig
     from sim_service.render import Renderer
     from sim_service.world import TASK_DESCRIPTIONS, build_scene
@@ -36,114 +25,89 @@ def _frames(count: int) -> list[tuple[object, str]]:
     frames = []
     for k in range(count):
         task = 1 + k % 3
-        scene = build_scene(task, "A", "all", seed=SEED_BASE + k)
-        e, n, _ = scene.start_pose
-        te, tn = scene.target().position(0.0)
-        image, _ = renderer.render(scene, (e, n, math.atan2(tn - n, te - e)), 0.0)
+        scene = build_scene(task, "A", "all", seed=k)
+        image, _ = renderer.render(scene, scene.start_pose, 0.0)
         frames.append((image, TASK_DESCRIPTIONS[task]))
     return frames
 
 
-def _percentile(values: list[float], q: float) -> float:
-    import numpy as np
-
-    return float(np.percentile(values, q))
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--frames", type=int, default=30, help="distinct rendered frames (tasks cycle 1, 2, 3)"
-    )
-    parser.add_argument("--repeats", type=int, default=3, help="passes over the frames")
+    parser.add_argument("--frames", type=int, default=30, help="rendered frames (tasks cycle 1, 2, 3)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed calls per frame")
     parser.add_argument("--core", type=int, default=0, help="CPU core to pin the process to")
     args = parser.parse_args()
     os.sched_setaffinity(0, {args.core})
 
     import cv2
-    import torch
+    import numpy as np
     from rich.console import Console
     from rich.table import Table
 
     from grounding_service.config import GroundingConfig
-    from grounding_service.lite.backend import RECENT_FRAMES, LiteBackend
+    from grounding_service.lite.backend import LiteBackend
+    from grounding_service.lite.proposals import propose
     from grounding_service.parse import parse_description
     from grounding_service.pipeline import Grounder
 
     cv2.setNumThreads(1)
-    torch.set_num_threads(1)
     config = GroundingConfig()
     backend = LiteBackend(config)
     grounder = Grounder(config, backend)
     grounder.warmup()
-    base = _frames(max(args.frames, RECENT_FRAMES + 2))
-    sets = {
-        (640, 480): base,
-        (320, 240): [(cv2.resize(i, (320, 240), interpolation=cv2.INTER_AREA), d) for i, d in base],
-    }
-    rows: list[tuple[str, tuple[int, int], list[float], list[float], float, float]] = []
+    frames = _frames(args.frames)
+    times: dict[str, list[float]] = {}
 
-    def measure(name: str, size: tuple[int, int], call) -> None:
-        load_start = os.getloadavg()[0]
-        cpu, wall = [], []
-        frames = sets[size]
-        for image, description in frames[:3]:  # warm-up at this size (first-call allocations)
-            call(image.copy(), description)
+    cpu_times: dict[str, list[float]] = {}
+
+    def timed(name: str, call, *args):
+        start, start_cpu = time.perf_counter(), time.thread_time()
+        out = call(*args)
+        times.setdefault(name, []).append((time.perf_counter() - start) * 1e3)
+        cpu_times.setdefault(name, []).append((time.thread_time() - start_cpu) * 1e3)
+        return out
+
+    proposal_counts, scored_counts = [], []
+    for image, description in frames:
+        prompts = grounder.prompts.build(parse_description(description))
+        positive, negative = list(prompts.positive), list(prompts.negative)
         for _ in range(args.repeats):
-            for image, description in frames:
-                start, start_cpu = time.perf_counter(), time.thread_time()
-                call(image, description)
-                wall.append((time.perf_counter() - start) * 1e3)
-                cpu.append((time.thread_time() - start_cpu) * 1e3)
-        rows.append((name, size, cpu, wall, load_start, os.getloadavg()[0]))
+            result = timed("proposals (propose)", propose, image, backend.settings.proposals)
+            proposal_counts.append(len(result.proposals))
+            backend._recent.clear()  # time the crop model itself, not the per-frame memo
+            scored = timed("proposals + crop model, two stages", backend.candidates, image)
+            scored_counts.append(len(scored[0]))
+            backend._recent.clear()
+            b_pos, _ = timed("backend.detect", backend.detect, image, positive, negative)
+            kept = [d.box for d in b_pos][:5]
+            timed("backend.verify (<= 5 boxes, after detect)", backend.verify, image, kept, positive)
+            timed("backend.embed_text (P+ and P-)", backend.embed_text, positive + negative)
+            backend._recent.clear()
+            out = timed("Grounder.ground: full refresh", grounder.ground, image, description, "bench")
+            for stage, ms in out.timings_ms.items():
+                times.setdefault(f"  stage {stage} (reported)", []).append(ms)
 
-    prompts = {d: grounder.prompts.build(parse_description(d)) for _, d in base}
-    for size in sets:
-        measure("Grounder.ground: full refresh", size, lambda i, d: grounder.ground(i, d, "bench"))
-        measure("  backend.instances (detector)", size, lambda i, d: backend.instances(i))
-        measure(
-            "  backend.detect (detector + crop model)",
-            size,
-            lambda i, d: backend.detect(i, list(prompts[d].positive), list(prompts[d].negative)),
-        )
-
-    table = Table(title=f"lite backend, {len(base)} distinct frames x {args.repeats}, one core ({args.core})")
-    for column in (
-        "call",
-        "frame",
-        "calls",
-        "CPU median ms",
-        "CPU p95 ms",
-        "wall median ms",
-        "wall p95 ms",
-        "goal (CPU)",
-        "met",
-        "load avg start/end",
-    ):
-        table.add_column(column, justify="left" if column in ("call", "frame") else "right")
-    for name, size, cpu, wall, load_start, load_end in rows:
-        goal, met = "-", "-"
-        if name.startswith("Grounder") and size in GOALS_MS:
-            median_goal, p95_goal = GOALS_MS[size]
-            goal = f"median <= {median_goal:g}" + (f", p95 <= {p95_goal:g}" if p95_goal else "")
-            ok = statistics.median(cpu) <= median_goal and (
-                p95_goal is None or _percentile(cpu, 95) <= p95_goal
-            )
-            met = "yes" if ok else "NO"
+    table = Table(
+        title=f"lite backend, {len(frames)} frames x {args.repeats}, 640x480, one core ({args.core})"
+    )
+    for column in ("call", "median ms", "p90 ms", "mean ms", "median CPU ms"):
+        table.add_column(column, justify="left" if column == "call" else "right")
+    for name, values in times.items():
+        cpu = cpu_times.get(name)
         table.add_row(
             name,
-            f"{size[0]}x{size[1]}",
-            str(len(cpu)),
-            f"{statistics.median(cpu):.2f}",
-            f"{_percentile(cpu, 95):.2f}",
-            f"{statistics.median(wall):.2f}",
-            f"{_percentile(wall, 95):.2f}",
-            goal,
-            met,
-            f"{load_start:.2f} / {load_end:.2f}",
+            f"{statistics.median(values):.2f}",
+            f"{np.percentile(values, 90):.2f}",
+            f"{statistics.fmean(values):.2f}",
+            f"{statistics.median(cpu):.2f}" if cpu else "-",
         )
-    Console(width=200).print(table)
-    print(f"machine cores: {os.cpu_count()}; torch threads: {torch.get_num_threads()}")
+    Console().print(table)
+    print(
+        f"proposals per frame: median {statistics.median(proposal_counts):.0f}, max {max(proposal_counts)}; "
+        f"scored boxes (with refinements): median {statistics.median(scored_counts):.0f}, "
+        f"max {max(scored_counts)}"
+    )
+    print(f"load average during the run: {os.getloadavg()[0]:.2f} (machine cores: {os.cpu_count()})")
 
 
 if __name__ == "__main__":

@@ -1,16 +1,93 @@
-"""Lite backend, model-free parts: crop extraction, weights I/O, concept space, suppression."""
+"""Lite backend, model-free parts: pixel proposals, crop extraction, weights I/O, concept space."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import torch
 
 from grounding_service.lite import concept
+from grounding_service.lite.colour import FAMILY_NAMES, hue_family_map
+from grounding_service.lite.config import ProposalConfig
 from grounding_service.lite.crops import CROP_CHANNELS, CROP_SIZE, extract_crops
 from grounding_service.lite.model import CropNet, load_model, save_model, to_input
+from grounding_service.lite.proposals import propose
 from grounding_service.vocabulary import CATEGORIES, COLOUR_CLASSES
 from services.errors import ModelNotFoundError
+from services.geometry import iou
+
+HORIZON = 200
+
+
+def sea(seed: int = 0, width: int = 640, height: int = 480) -> np.ndarray:
+    """A sky gradient over noisy water, horizon at row HORIZON."""
+    rng = np.random.default_rng(seed)
+    image = np.zeros((height, width, 3), np.float32)
+    t = np.linspace(0, 1, HORIZON)[:, None]
+    image[:HORIZON] = (np.array([120, 170, 230]) * (1 - t) + np.array([200, 215, 235]) * t)[:, None, :]
+    t = np.linspace(0, 1, height - HORIZON)[:, None]
+    image[HORIZON:] = (np.array([40, 80, 110]) * (1 - t) + np.array([20, 50, 80]) * t)[:, None, :]
+    image[HORIZON:] += rng.normal(0, 6, (height - HORIZON, width, 1))
+    return np.clip(image, 0, 255).astype(np.uint8)
+
+
+def sea_with_objects(seed: int = 0) -> tuple[np.ndarray, list[tuple[float, float, float, float]]]:
+    """Sea with a magenta ball, a green pillar, a yellow boat with a grey cabin and a tiny red float."""
+    image = sea(seed)
+    cv2.circle(image, (150, 230), 8, (230, 0, 200), -1)
+    cv2.rectangle(image, (300, 215), (309, 245), (10, 160, 40), -1)
+    cv2.rectangle(image, (450, 225), (520, 245), (240, 210, 20), -1)
+    cv2.rectangle(image, (470, 212), (495, 224), (120, 120, 120), -1)
+    cv2.rectangle(image, (80, 300), (83, 306), (200, 20, 20), -1)
+    return image, [(142, 222, 159, 239), (300, 215, 310, 246), (450, 212, 521, 246), (80, 300, 84, 307)]
+
+
+def test_proposals_find_each_drawn_object_and_the_horizon() -> None:
+    image, objects = sea_with_objects()
+    result = propose(image)
+    assert abs(result.horizon_y - HORIZON) <= 6
+    for obj in objects:
+        assert max(iou(p.box, obj) for p in result.proposals) >= 0.7, obj
+
+
+def test_plain_sea_gives_no_proposals() -> None:
+    assert propose(sea(seed=3)).proposals == []
+
+
+def test_objects_in_the_sky_are_dropped_but_kept_on_the_water() -> None:
+    image = sea()
+    cv2.circle(image, (320, 80), 10, (250, 250, 250), -1)  # a cloud-like blob high in the sky
+    cv2.circle(image, (320, 300), 10, (250, 120, 0), -1)  # an orange float on the water
+    boxes = [p.box for p in propose(image).proposals]
+    assert boxes and all(box[1] > HORIZON for box in boxes)
+    assert max(iou(box, (310, 290, 331, 311)) for box in boxes) > 0.8
+
+
+def test_touching_objects_of_different_hue_are_split() -> None:
+    image = sea()
+    cv2.rectangle(image, (200, 260), (219, 280), (220, 20, 20), -1)  # red
+    cv2.rectangle(image, (220, 260), (239, 280), (220, 20, 200), -1)  # magenta, touching
+    boxes = [(p.box, p.source) for p in propose(image).proposals]
+    assert any(src == "contrast" and iou(b, (200, 260, 240, 281)) > 0.6 for b, src in boxes), boxes
+    assert any(src == "colour:red" and iou(b, (200, 260, 220, 281)) > 0.7 for b, src in boxes)
+    assert any(src == "colour:magenta" and iou(b, (220, 260, 240, 281)) > 0.7 for b, src in boxes)
+
+
+def test_proposal_budget_is_respected() -> None:
+    image = sea()
+    for i in range(60):
+        cv2.circle(image, (20 + (i % 15) * 40, 240 + (i // 15) * 50), 5, (230, 230, 20), -1)
+    assert len(propose(image, ProposalConfig(max_proposals=12)).proposals) == 12
+
+
+def test_hue_families() -> None:
+    pixels = np.array(
+        [[[230, 20, 20], [20, 200, 40], [230, 220, 20], [220, 20, 200], [128, 128, 128]]], np.uint8
+    )
+    labels = hue_family_map(cv2.cvtColor(pixels, cv2.COLOR_RGB2HSV), 90, 60)[0]
+    names = [FAMILY_NAMES[v - 1] if v else None for v in labels]
+    assert names == ["red", "green", "yellow", "magenta", None]
 
 
 def test_crops_are_square_context_windows_even_at_the_image_edge() -> None:

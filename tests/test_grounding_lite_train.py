@@ -1,4 +1,4 @@
-"""Lite training: clean split, crop labelling, randomisation, reproducibility and resuming, the command."""
+"""Lite crop-model training: crop labelling, reproducibility, the train-lite command."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ from grounding_service.lite.config import LiteConfig
 from grounding_service.lite.crops import apply_deltas
 from grounding_service.lite.model import load_model
 from training.lite.dataset import IGNORE, ObjectLabel, frame_crops, label_boxes
-from training.lite.scenes import TRAIN_SEED_MAX, TRAIN_SEED_MIN, check_training_seed, draw_scene
 from training.lite.train import TrainLiteConfig, model_classes, run
 
 CATEGORIES, COLOURS = model_classes()
@@ -31,12 +30,7 @@ def _scene() -> tuple[np.ndarray, list[ObjectLabel]]:
 
 def test_crops_are_labelled_by_overlap_with_the_labelled_objects() -> None:
     image, labels = _scene()
-    detector_boxes = [(58, 105, 75, 143), (150, 40, 190, 80)]
-    crops = frame_crops(
-        image, labels, CATEGORIES, COLOURS, np.random.default_rng(0), LiteConfig(), detector_boxes
-    )
-    assert len(crops) >= len(detector_boxes) + 2 * 3
-    assert np.allclose(crops.boxes[: len(detector_boxes)], detector_boxes)
+    crops = frame_crops(image, labels, CATEGORIES, COLOURS, np.random.default_rng(0), LiteConfig())
     assert len(crops) == len(crops.crops) == len(crops.iou) == len(crops.deltas) == len(crops.boxes)
     background = CATEGORIES.index("background")
     assert (crops.category == background).any()
@@ -82,93 +76,19 @@ def _state(path) -> dict[str, torch.Tensor]:
     return torch.load(path, weights_only=True)["state_dict"]
 
 
-def _same(a, b) -> bool:
-    first, second = _state(a), _state(b)
-    return first.keys() == second.keys() and all(torch.equal(first[k], second[k]) for k in first)
-
-
-TINY = {"frames": 3, "epochs": 1, "detector_epochs": 1, "views_per_scene": 3, "val_fraction": 0.34}
-
-
-def _config(tmp_path, name: str, work: str, **extra) -> TrainLiteConfig:
-    return TrainLiteConfig(
-        out=tmp_path / f"{name}-crops.pt",
-        detector_out=tmp_path / f"{name}-detector.pt",
-        work_dir=tmp_path / work,
-        **{**TINY, **extra},
-    )
-
-
-def test_training_is_reproducible_resumable_and_writes_loadable_models(tmp_path, monkeypatch) -> None:
-    from grounding_service.lite.detector import load_detector
-    from training.lite import train
-
-    first = _config(tmp_path, "a", "work-a")
-    metrics = run(first)
-    run(_config(tmp_path, "b", "work-b"))
-    assert _same(first.out, tmp_path / "b-crops.pt") and _same(first.detector_out, tmp_path / "b-detector.pt")
-    loaded = load_model(first.out)
+def test_training_is_reproducible_and_writes_a_loadable_model(tmp_path) -> None:
+    config = {"frames": 3, "epochs": 1, "views_per_scene": 3, "val_fraction": 0.34}
+    first = tmp_path / "a.pt"
+    second = tmp_path / "b.pt"
+    metrics = run(TrainLiteConfig(out=first, **config))
+    run(TrainLiteConfig(out=second, **config))
+    a, b = _state(first), _state(second)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    loaded = load_model(first)
     assert loaded.categories == CATEGORIES and loaded.metadata["frames"] == 3
-    assert "layout A" in loaded.metadata["split"] and loaded.metadata["wall_time_s"] >= 0
-    assert load_detector(first.detector_out).metadata["epochs"] == 1
-    assert 0.0 <= metrics["category_accuracy"] <= 1.0 and 0.0 <= metrics["detector"]["recall50"] <= 1.0
-
-    # Interrupted after the detector stage, then resumed: the same weights as the run without a break.
-    def interrupted(*args, **kwargs):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(train, "fit", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        run(_config(tmp_path, "c", "work-c"))
-    assert not (tmp_path / "c-crops.pt").exists() and list((tmp_path / "work-c").glob("detector-*.ckpt"))
-    monkeypatch.undo()
-    run(_config(tmp_path, "c", "work-c", resume=True))
-    assert _same(first.out, tmp_path / "c-crops.pt") and _same(first.detector_out, tmp_path / "c-detector.pt")
+    assert 0.0 <= metrics["category_accuracy"] <= 1.0
     assert not list(tmp_path.glob("*.tmp")), "a temporary file was left behind"
-    assert first.out.stat().st_mode & 0o004, "weights must be readable by other users (services, containers)"
-
-
-def test_training_scenes_are_layout_a_without_distractors_on_training_seeds_only() -> None:
-    from sgnav.evaluation.episode_loop import EVAL_SEED_BASE
-
-    assert TRAIN_SEED_MIN < TRAIN_SEED_MAX <= EVAL_SEED_BASE, (
-        "training seeds must never meet evaluation seeds"
-    )
-    protocols = set()
-    for k in range(12):
-        scene = draw_scene(np.random.default_rng([5, k]), task=1 + k % 3)
-        assert scene.layout == "A" and scene.distractors == "none"
-        assert TRAIN_SEED_MIN <= scene.seed < TRAIN_SEED_MAX
-        assert not [o for o in scene.objects if o.role == "distractor"]
-        protocols.add(scene.protocol)
-    assert protocols == {"paper", "randomised"}
-    with pytest.raises(AssertionError):
-        check_training_seed(EVAL_SEED_BASE)
-    assert TrainLiteConfig().frames > 0  # no option selects other layouts, distractor sets or photographs
-    assert not {"layouts", "distractors", "photos"} & set(TrainLiteConfig.model_fields)
-
-
-def test_randomised_scenes_repaint_objects_and_frames_keep_instance_truth() -> None:
-    from sim_service.world import build_scene
-    from training.lite.augment import decode_jpeg
-    from training.lite.frames import render_frames
-
-    repainted = 0
-    for k in range(4):
-        scene = draw_scene(np.random.default_rng([9, k]), task=3)
-        plain = build_scene(3, "A", "none", seed=scene.seed, protocol=scene.protocol)
-        repainted += sum(a.colour != b.colour for a, b in zip(scene.objects, plain.objects, strict=True))
-        assert all(o.colour in scene.palette for o in scene.objects)
-    assert repainted >= 8  # about a third of the paint changes (half redrawn, some to the same colour)
-    frames = render_frames(4, "train", 3, views_per_scene=2)
-    again = render_frames(4, "train", 3, views_per_scene=2)
-    assert [f.jpeg for f in frames] == [f.jpeg for f in again], "same seed, same frames"
-    for frame in frames:
-        image = decode_jpeg(frame.jpeg)
-        assert image.shape == (480, 640, 3)
-        for label in frame.labels:
-            x1, y1, x2, y2 = label.box
-            assert 0 <= x1 < x2 <= 640 and 0 <= y1 < y2 <= 480 and 0 < label.visible_fraction <= 1
+    assert first.stat().st_mode & 0o004, "weights must be readable by other users (services, containers)"
 
 
 def test_train_lite_command_validates_its_options(tmp_path) -> None:

@@ -1,12 +1,9 @@
-"""The embedded CPU grounding backend: a small instance detector + a small crop classifier.
+"""The embedded CPU grounding backend: pixel proposals + a small crop classifier.
 
 Nothing here reads scene data: ``detect`` and ``verify`` see only the frame's pixels and the
-prompt words. One ``detect`` call runs the instance detector once on a shrunk frame
-(:mod:`.detector`: one box per object centre, whatever its colour), classifies every instance's
-full-resolution crop once (:mod:`.model`: category, colour, localisation quality and a box
-correction, applied and scored once more), and scores each crop against every phrase of P+ and P-
-together (:func:`.concept.match_scores`); each box goes to its single best phrase. ``embed_text``
-is the sentence encoder (:mod:`grounding_service.text_encoder`, all-MiniLM-L6-v2).
+prompt words. One ``detect`` call segments the frame once (:mod:`.proposals`), classifies every
+proposal crop once (:mod:`.model`), and scores each crop against every phrase of P+ and P-
+together (:func:`.concept.match_scores`); each box goes to its single best phrase.
 """
 
 from __future__ import annotations
@@ -22,14 +19,13 @@ from grounding_service.backends.base import Detection
 from grounding_service.lite import concept
 from grounding_service.lite.config import LiteConfig
 from grounding_service.lite.crops import CropOutputs, apply_deltas, extract_crops
-from grounding_service.lite.horizon import estimate_horizon
+from grounding_service.lite.proposals import propose
 from grounding_service.vocabulary import PARENT_CATEGORIES
 from services.errors import InputError
 from services.geometry import Box, area, clip_box_min_size, iou_matrix, paired_iou
 
 if TYPE_CHECKING:
     from grounding_service.config import GroundingConfig
-    from grounding_service.lite.detector import LoadedDetector
     from grounding_service.lite.model import LoadedModel
 #: When assigning a box to one phrase, a phrase that leaves the category at parent level ("boat")
 #: or names no colour is multiplied by this per missing attribute, so the most specific true
@@ -115,19 +111,19 @@ class LiteBackend:
         lite: Overrides ``config.lite`` (tests, benchmarks).
 
     Note:
-        Loading the models sets torch's intra-op threads to ``lite.num_threads`` (process-wide),
-        because one small frame and a few 24x24 crops run fastest, and least disruptively, on one core.
+        Loading the model sets torch's intra-op threads to ``lite.num_threads`` (process-wide),
+        because a few 32x32 crops run fastest, and least disruptively, on one core.
     """
 
     name = "lite"
     #: Thresholds calibrated for this backend's similarity scale (see ``verify``): a verified
-    #: crop needs p(match) > 0.5. ``tau_excl`` applies to sentence-encoder cosines (``embed_text``).
+    #: crop needs p(match) > 0.5; text cosines of conflicting phrases sit near 0.6, of
+    #: generalisations near 0.77, of near-duplicates above 0.9.
     threshold_defaults: dict[str, float] = {"tau_s": 0.0, "tau_excl": 0.9}
 
     def __init__(self, config: GroundingConfig | None = None, lite: LiteConfig | None = None):
         self.settings: LiteConfig = lite or (config.lite if config is not None else LiteConfig())
         self._model: LoadedModel | None = None
-        self._detector: LoadedDetector | None = None
         self._lock = threading.Lock()
         self._recent: dict[tuple, _FrameMemo] = {}
 
@@ -146,29 +142,12 @@ class LiteBackend:
                     self._model = load_model(self.settings.weights)
         return self._model
 
-    @property
-    def detector(self) -> LoadedDetector:
-        """The instance detector, loaded on first use."""
-        if self._detector is None:
-            with self._lock:
-                if self._detector is None:
-                    import torch
-
-                    from grounding_service.lite.detector import load_detector
-
-                    torch.set_num_threads(self.settings.num_threads)
-                    self._detector = load_detector(self.settings.detector_weights)
-        return self._detector
-
     def warmup(self) -> None:
-        """Load the weights and the text encoder, and run one pass over a synthetic frame."""
-        from grounding_service import text_encoder
-
+        """Load the weights and run one pass over a synthetic frame."""
         frame = np.zeros((96, 128, 3), np.uint8)
         frame[48:, :] = (30, 60, 90)
         frame[40:60, 60:70] = (230, 20, 200)
         self.detect(frame, ["magenta floating marker"], ["red floating marker"])
-        text_encoder.load()
 
     def classify(self, image: np.ndarray, boxes: list[Box]) -> CropOutputs:
         """Crop-model outputs for boxes (pixels).
@@ -195,49 +174,27 @@ class LiteBackend:
             return CropOutputs.empty(len(self.model.categories), len(self.model.colours))
         return memo.gather(wanted)
 
-    def instances(self, image: np.ndarray) -> tuple[list[Box], np.ndarray, float]:
-        """The detector's instance boxes (pixels, clipped, at least 2 px a side), their objectness,
-        and the horizon row (pixels) estimated on the detector's shrunk frame."""
-        from grounding_service.lite.detector import input_scale, shrink
-
-        image = _check_image(image)
-        settings = self.settings.detector
-        height, width = image.shape[:2]
-        factor = input_scale(width, height, settings.input_scale, settings.max_input_side)
-        small = shrink(image, factor)
-        boxes, objectness = self.detector.detect_shrunk(
-            small, factor, settings.min_objectness, settings.max_instances
-        )
-        horizon = estimate_horizon(small) * height / small.shape[0]
-        return [clip_box_min_size(tuple(b), width, height) for b in boxes.tolist()], objectness, horizon
-
-    def candidates(
-        self, image: np.ndarray, phrases: list[str] | None = None, n_positive: int = 0
-    ) -> tuple[list[Box], list[str], CropOutputs, np.ndarray, float]:
-        """Every scored box of a frame: the detector's instances, then the crop model's refinements.
-
-        Args:
-            image: HxWx3 uint8 RGB frame.
-            phrases: the prompt phrases of this call, if any: boxes are refined in the order of
-                their best score for the first ``n_positive`` phrases (P+), then for any phrase
-                (boxes no phrase describes are not worth a second crop); without phrases, the most
-                object-like first.
-            n_positive: how many of ``phrases`` are P+.
+    def candidates(self, image: np.ndarray) -> tuple[list[Box], list[str], CropOutputs, float]:
+        """Every scored box of a frame: proposals, then the model's refinements of the object-like ones.
 
         Returns:
-            ``(boxes, sources, outputs, objectness, horizon_y)``: pixels, where each box came from
-            ("detector" or "detector+refined"), the crop model's outputs for each box, the
-            detector objectness of the instance each box stands for, and the horizon row.
+            ``(boxes, sources, outputs, horizon_y)``: pixels, where each box came from, the crop
+            model's outputs for each box, and the proposal stage's horizon row.
         """
 
         image = _check_image(image)
-        boxes, objectness, horizon_y = self.instances(image)
+        result = propose(image, self.settings.proposals)
+        boxes = [p.box for p in result.proposals]
+        sources = [p.source for p in result.proposals]
         if not boxes:
-            empty = CropOutputs.empty(len(self.model.categories), len(self.model.colours))
-            return [], [], empty, np.zeros(0, np.float32), horizon_y
+            return (
+                [],
+                [],
+                CropOutputs.empty(len(self.model.categories), len(self.model.colours)),
+                result.horizon_y,
+            )
         height, width = image.shape[:2]
-        all_boxes, all_sources = list(boxes), ["detector"] * len(boxes)
-        all_objectness = list(objectness.tolist())
+        all_boxes, all_sources = list(boxes), list(sources)
         rounds = [self.classify(image, boxes)]
         latest = list(range(len(boxes)))  # indices (into all_boxes) of the last round's boxes
         for _ in range(self.settings.refine_rounds):
@@ -248,19 +205,10 @@ class LiteBackend:
                 outputs.iou < self.settings.refine_max_iou
             )
             rows = np.flatnonzero(wanted)
-            # At most refine_max_boxes of them (the budget of a refresh), the most promising first.
-            if phrases:
-                match = concept.match_scores(
-                    outputs.p_category[rows],
-                    outputs.p_colour[rows],
-                    phrases,
-                    self.settings.unknown_category_weight,
-                )
-                # P+ first (the target is among them); P- matches only break ties.
-                rank = -(match[:, :n_positive].max(axis=1, initial=0.0) + 1e-3 * match.max(axis=1))
-            else:
-                rank = outputs.p_category[rows, -1]
-            rows = rows[np.argsort(rank, kind="stable")][: self.settings.refine_max_boxes]
+            # At most refine_max_boxes of them (the budget of a refresh), the most object-like first.
+            rows = rows[np.argsort(outputs.p_category[rows, -1], kind="stable")][
+                : self.settings.refine_max_boxes
+            ]
             origins = np.asarray([all_boxes[latest[row]] for row in rows], np.float64).reshape(-1, 4)
             moved = [
                 clip_box_min_size(
@@ -278,16 +226,9 @@ class LiteBackend:
                 break
             latest = list(range(len(all_boxes), len(all_boxes) + len(refined)))
             all_boxes += refined
-            all_sources += ["detector+refined"] * len(refined)
-            all_objectness += [all_objectness[k] for k in refined_from]
+            all_sources += [f"{all_sources[k]}+refined" for k in refined_from]
             rounds.append(self.classify(image, refined))
-        return (
-            all_boxes,
-            all_sources,
-            CropOutputs.stack(rounds),
-            np.asarray(all_objectness, np.float32),
-            horizon_y,
-        )
+        return all_boxes, all_sources, CropOutputs.stack(rounds), result.horizon_y
 
     # ------------------------------------------------------------------ protocol
     def detect(
@@ -302,22 +243,20 @@ class LiteBackend:
 
         Returns:
             ``(B+, B-)``: boxes in pixels, each assigned to its single best phrase (ties go to P+),
-            score = p(phrase matches crop) x predicted localisation IoU x detector objectness to the
-            power ``objectness_power``, at least ``min_score``, overlapping duplicates suppressed
-            across all phrases (greedy NMS, best score kept).
+            score = p(phrase matches crop) x predicted localisation IoU, at least ``min_score``,
+            overlapping duplicates suppressed across all phrases (greedy NMS, best score kept).
         """
         image = _check_image(image)
         phrases = list(positive) + list(negative)
         if not phrases:
             return [], []
-        boxes, sources, outputs, objectness, horizon_y = self.candidates(image, phrases, len(positive))
+        boxes, sources, outputs, horizon_y = self.candidates(image)
         if not boxes:
             return [], []
         match = concept.match_scores(
             outputs.p_category, outputs.p_colour, phrases, self.settings.unknown_category_weight
         )
-        quality = outputs.iou * np.power(objectness, self.settings.objectness_power)
-        scores = match * quality[:, None]
+        scores = match * outputs.iou[:, None]
         best = (scores * self._specificity(tuple(phrases))[None, :]).argmax(axis=1)  # first max: P+ wins ties
         best_score = scores[np.arange(len(boxes)), best]
         # One box per object: duplicates (a seed and its refinement) are suppressed whatever
@@ -340,7 +279,6 @@ class LiteBackend:
                     "match": float(match[i, j]),
                     "iou": float(outputs.iou[i]),
                     "source": sources[i],
-                    "objectness": float(objectness[i]),
                     "horizon_y": horizon_y,
                 },
             )
@@ -369,14 +307,8 @@ class LiteBackend:
         return (2.0 * match - 1.0).astype(np.float32)
 
     def embed_text(self, texts: list[str]) -> np.ndarray:
-        """L2-normalised sentence embeddings (all-MiniLM-L6-v2), (len(texts), 384).
-
-        The pipeline caches them per string (prompt sets are cached per description), so a
-        refresh with a known description never runs the encoder.
-        """
-        from grounding_service import text_encoder
-
-        return np.asarray(text_encoder.encode(list(texts)), np.float32)
+        """L2-normalised concept vectors of texts (:mod:`.concept`), (len(texts), CONCEPT_DIM)."""
+        return concept.text_vectors(list(texts))
 
     # ------------------------------------------------------------------ helpers
     @staticmethod

@@ -1,6 +1,7 @@
 """Every tunable number of the lite backend, in one validated place.
 
 Pixel quantities refer to the full-resolution input image unless a name says otherwise.
+Colour differences are weighted L1 distances in OpenCV's 8-bit YCrCb, hue and saturation in its 8-bit HSV.
 """
 
 from __future__ import annotations
@@ -11,23 +12,61 @@ from pydantic import BaseModel, ConfigDict, Field
 
 #: The shipped crop-model weights (trained by ``sgnav models train-lite``).
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "lite_crops.pt"
-#: The shipped instance-detector weights (trained by the same command).
-DEFAULT_DETECTOR_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "lite_detector.pt"
 
 
-class DetectorConfig(BaseModel):
-    """The instance detector (see ``detector``): input size and which peaks become candidates."""
+class ProposalConfig(BaseModel):
+    """Class-agnostic proposal stage: colour seeds and local-contrast regions (see ``proposals``)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    input_scale: float = Field(0.5, gt=0.0, le=1.0, description="Detector input = frame size x this")
-    max_input_side: int = Field(
-        360, ge=32, le=4096, description="... but the input's longer side at most this (pixels)"
+    downscale: int = Field(2, ge=1, le=8, description="Segment at 1/downscale resolution (speed)")
+    min_saturation: int = Field(90, ge=0, le=255, description="Colour seed: HSV saturation at least this")
+    min_value: int = Field(60, ge=0, le=255, description="Colour seed: HSV value at least this")
+    seed_families: tuple[str, ...] = Field(
+        ("red", "orange", "yellow", "green", "magenta"),
+        description="Hue families that seed proposals (blue is left out: it is the colour of water and sky)",
     )
-    min_objectness: float = Field(
-        0.12, gt=0.0, lt=1.0, description="Centre-heatmap peaks at least this likely become instances"
+    outline_step_fraction: float = Field(
+        0.25,
+        gt=0.0,
+        le=1.0,
+        description="A colour region splits where its outline jumps by this share of its height",
     )
-    max_instances: int = Field(16, ge=1, le=256, description="At most this many instances per frame")
+    contrast_downscale: int = Field(
+        2, ge=1, le=8, description="Outlines are found at a further 1/contrast_downscale of the reduced image"
+    )
+    contrast_window_px: int = Field(
+        5, ge=3, le=63, description="Local background = box blur of this side (outline-image pixels)"
+    )
+    luma_weight: float = Field(1.0, ge=0.0, le=4.0, description="Weight of luma (Y) in the local contrast")
+    chroma_weight: float = Field(2.0, ge=0.0, le=4.0, description="Weight of Cr and Cb in the local contrast")
+    contrast_threshold: int = Field(
+        24, ge=1, le=254, description="Edge pixel: weighted YCrCb distance to the local background above this"
+    )
+    line_row_fraction: float = Field(
+        0.35,
+        gt=0.0,
+        le=1.0,
+        description="Rows with a larger share of edge pixels (horizon lines) are cleared",
+    )
+    min_area_px: int = Field(2, ge=1, description="Smallest region kept, pixels of the reduced image")
+    max_area_fraction: float = Field(0.3, gt=0.0, le=1.0, description="Largest proposal, fraction of image")
+    median_column_step: int = Field(
+        8, ge=1, le=32, description="Horizon: row-median colours over every n-th column (reduced image)"
+    )
+    sky_margin_fraction: float = Field(
+        0.03, ge=0.0, le=1.0, description="Drop regions ending this far (fraction of H) above the horizon"
+    )
+    dedupe_iou: float = Field(
+        0.7, gt=0.0, le=1.0, description="A box this close to an earlier one is dropped"
+    )
+    max_proposals: int = Field(30, ge=1, le=256, description="At most this many crops reach the model")
+    contrast_quota: int = Field(
+        10,
+        ge=0,
+        le=256,
+        description="Places among max_proposals kept for contrast regions when there are any",
+    )
 
 
 class LiteConfig(BaseModel):
@@ -36,27 +75,21 @@ class LiteConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     weights: Path = Field(DEFAULT_WEIGHTS, description="Crop-model weights file (.pt, tensors + metadata)")
-    detector_weights: Path = Field(
-        DEFAULT_DETECTOR_WEIGHTS, description="Instance-detector weights file (.pt, tensors + metadata)"
-    )
-    detector: DetectorConfig = Field(default_factory=DetectorConfig)
+    proposals: ProposalConfig = Field(default_factory=ProposalConfig)
     crop_context: float = Field(
         1.6,
         ge=1.0,
         le=3.0,
         description="Square crop side = context x the box's longer side (shape stays visible)",
     )
-    objectness_power: float = Field(
-        0.5, ge=0.0, le=4.0, description="Box score = p(match) x predicted IoU x objectness ** this"
-    )
     min_score: float = Field(
         0.3, ge=0.0, le=1.0, description="Detections below this phrase score are dropped"
     )
     refine_rounds: int = Field(
-        2, ge=0, le=5, description="Box-regression rounds after the first pass (each scores its new boxes)"
+        1, ge=0, le=5, description="Box-regression rounds after the first pass (each scores its new boxes)"
     )
     refine_max_boxes: int = Field(
-        8, ge=0, le=256, description="At most this many boxes are refined per round"
+        12, ge=0, le=256, description="At most this many boxes are refined per round"
     )
     refine_min_object: float = Field(
         0.3, ge=0.0, le=1.0, description="Proposals at least this likely an object get a regressed second box"

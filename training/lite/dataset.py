@@ -1,11 +1,11 @@
-"""Training crops for the lite crop model, cut from rendered frames with their object labels.
+"""Training crops for the lite crop model, generated from simulator renders.
 
-Frames come with their per-object labels (category, colour, pixel box; :mod:`.frames`) and are
-cut into crops the way inference cuts them. Crops come from four sources per frame:
-  * the trained instance detector's boxes (``extra`` boxes), so the model learns exactly the boxes
-    it will see, including loose and misplaced ones;
+Training data is the one place the lite backend meets the simulator: frames are rendered with
+their per-object labels (category, colour, pixel box) and cut into crops the way inference cuts
+them. Crops come from three sources per frame:
+  * the proposal stage itself (:func:`.proposals.propose`), so the model learns exactly the boxes
+    it will see, including partial and merged ones;
   * jittered labelled boxes (more positives, robustness to loose boxes);
-  * the union box of two overlapping objects (what a merged detection looks like: not either);
   * random boxes anywhere (water, sky, shoreline, structures: background).
 Each crop is labelled by the labelled object it overlaps best (IoU):
   * IoU >= POSITIVE_IOU: that object's category and colour;
@@ -28,6 +28,7 @@ import numpy as np
 
 from grounding_service.lite.config import LiteConfig
 from grounding_service.lite.crops import crop_window, extract_crops, regression_targets
+from grounding_service.lite.proposals import propose
 from services import geometry
 from services.geometry import Box
 
@@ -45,11 +46,9 @@ MIN_VISIBLE_FRACTION = 0.5
 #: Labelled boxes with a shorter side (pixels) are too small to learn from.
 MIN_LABEL_SIDE_PX = 2.0
 #: Jittered copies per labelled object per frame, and their relative shift / log-scale spread.
-JITTER_PER_OBJECT = 3
-JITTER_SHIFT = 0.2
-JITTER_LOG_SCALE = 0.3
-#: Union boxes of overlapping labelled pairs per frame, at most.
-UNIONS_PER_FRAME = 2
+JITTER_PER_OBJECT = 2
+JITTER_SHIFT = 0.15
+JITTER_LOG_SCALE = 0.2
 #: Random boxes per frame, their side range (pixels) and aspect (w/h) range.
 RANDOM_PER_FRAME = 4
 RANDOM_SIDE_PX = (6.0, 160.0)
@@ -125,7 +124,6 @@ def frame_crops(
     colours: tuple[str, ...],
     rng: np.random.Generator,
     settings: LiteConfig | None = None,
-    extra: list[Box] | None = None,
 ) -> CropSet:
     """Labelled training crops of one frame.
 
@@ -135,20 +133,17 @@ def frame_crops(
         categories: model category names, background last.
         colours: model colour names.
         rng: seeded generator (jitter and random boxes).
-        settings: lite settings (crop context); defaults if None.
-        extra: more boxes to label (the instance detector's on this frame), pixels.
+        settings: lite settings (proposal stage, crop context); defaults if None.
 
     Returns:
         The frame's crops and targets.
     """
     settings = settings or LiteConfig()
     height, width = image.shape[:2]
-    boxes = [tuple(float(v) for v in b) for b in (extra or [])]
-    learnable = _learnable(labels)
+    boxes = [p.box for p in propose(image, settings.proposals).proposals]
     for i, label in enumerate(labels):
-        if i in learnable:
+        if i in _learnable(labels):
             boxes += [_jittered(label.box, rng) for _ in range(JITTER_PER_OBJECT)]
-    boxes += _unions(labels, rng)
     boxes += [_random_box(width, height, rng) for _ in range(RANDOM_PER_FRAME)]
     category, colour, iou, deltas = label_boxes(boxes, labels, categories, colours, settings.crop_context)
     return CropSet(
@@ -159,23 +154,6 @@ def frame_crops(
         deltas=deltas,
         boxes=np.asarray(boxes, np.float32).reshape(-1, 4),
     )
-
-
-def _unions(labels: list[ObjectLabel], rng: np.random.Generator) -> list[Box]:
-    """Union boxes of up to UNIONS_PER_FRAME overlapping label pairs (merged-detection look-alikes)."""
-    pairs = [
-        (a.box, b.box)
-        for i, a in enumerate(labels)
-        for b in labels[i + 1 :]
-        if a.box[0] < b.box[2] and b.box[0] < a.box[2] and a.box[1] < b.box[3] and b.box[1] < a.box[3]
-    ]
-    if not pairs:
-        return []
-    chosen = rng.permutation(len(pairs))[:UNIONS_PER_FRAME]
-    return [
-        (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
-        for a, b in (pairs[k] for k in chosen)
-    ]
 
 
 def _learnable(labels: list[ObjectLabel]) -> set[int]:

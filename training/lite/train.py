@@ -1,45 +1,47 @@
-"""Reproducible training of the lite models on simulator renders (``sgnav models train-lite``).
+"""Reproducible training of the lite crop model on simulator renders (``sgnav models train-lite``).
 
-Stages (each seeded; the same config gives the same weights, resumed or not):
-
-1. render: clean-split scenes (:mod:`.scenes`: Layout A, no Exp-3 distractors, training seeds
-   below the evaluation seeds, both protocols), viewed from several poses and times, each frame
-   domain-randomised (:mod:`.augment`) with instance truth from the id mask (:mod:`.frames`);
-2. detector: the CenterNet-style instance detector on random windows of the frames
-   (:mod:`.detector_train`), validated by recall and false alarms on held-out scenes;
-3. crops: the crop model on crops of the detector's own boxes, jittered truth boxes, merged pairs
-   and background (:mod:`.dataset`), validated on held-out scenes.
-
-Work in progress lives in ``work_dir`` (the rendered frames and a checkpoint after every epoch of
-each model); ``resume`` carries on from there after an interruption. Photographs are never read.
+Scenes are drawn over tasks, layouts, distractor sets and seeds; each scene is viewed from several
+camera poses on the water at varied ranges and headings and times (traffic moves; sun, waves and
+haze follow the scene seed). Renders are cut into labelled crops (:mod:`.dataset`); a held-out
+set of scenes (other seeds) measures the result. Same config -> same weights.
 
 This is the only lite module that imports the simulator; the runtime backend never does.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import pickle
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from grounding_service.lite.config import DEFAULT_DETECTOR_WEIGHTS, DEFAULT_WEIGHTS, LiteConfig
+from grounding_service.lite.config import DEFAULT_WEIGHTS, LiteConfig
 from grounding_service.vocabulary import CATEGORIES, COLOUR_CLASSES
 
+#: Camera placement around a chosen object: range (metres) drawn log-uniform, heading offset
+#: (radians) uniform within this of the bearing to the object, and clearance from obstacles (metres).
+RANGE_M = (8.0, 110.0)
+HEADING_JITTER_RAD = 0.6
+CLEARANCE_M = 3.0
+#: Time (seconds) at which a view is rendered is drawn uniformly from [0, this): traffic moves.
+MAX_TIME_S = 120.0
+#: Attempts to find a free camera position before falling back to the scene's start pose.
+POSE_ATTEMPTS = 40
+DISTRACTOR_SETS = ("none", "colour", "shape", "semantic", "all")
+#: How often each distractor set is drawn: "all" most, since look-alikes beside (and overlapping
+#: in view with) the targets are the hard cases.
+DISTRACTOR_WEIGHTS = (0.15, 0.15, 0.15, 0.15, 0.4)
+#: Share of views taken on an approach: from the scene's start pose part of the way towards a
+#: target candidate or distractor (as an episode sees them); the others look from anywhere.
+APPROACH_SHARE = 0.5
+#: On an approach, the camera has covered this fraction of the way, and looks this far off the
+#: bearing (radians, uniform).
+APPROACH_PROGRESS = (0.0, 0.8)
+APPROACH_HEADING_RAD = 0.3
 #: Weight of the box-regression loss (offsets are small numbers: window sides).
 REGRESSION_WEIGHT = 5.0
-#: Detector peaks kept when cutting training crops of its boxes (lower than at run time: hard negatives).
-CROP_MIN_OBJECTNESS = 0.06
-#: Validation: an object counts when its shorter side reaches this (pixels) and this much of it is visible.
-VAL_MIN_SIDE_PX, VAL_MIN_VISIBLE = 4.0, 0.5
-#: Default folder of work in progress.
-DEFAULT_WORK_DIR = Path(tempfile.gettempdir()) / "sgnav-train-lite"
 
 
 class TrainLiteConfig(BaseModel):
@@ -47,110 +49,129 @@ class TrainLiteConfig(BaseModel):
 
     Attributes:
         frames: Rendered training frames (validation adds ``val_fraction`` of this on other scenes).
-        seed: Seeds scene choice, camera poses, randomisation, crop sampling, initialisation and batching.
-        out: Crop-model weights file written (atomically) at the end.
-        detector_out: Detector weights file written (atomically) at the end.
+        seed: Seeds scene choice, camera poses, crop sampling, initialisation and batching.
+        out: Weights file written (atomically) at the end.
         views_per_scene: Camera poses rendered per scene.
-        epochs: Passes over the training crops (crop model).
-        detector_epochs: Passes over the training frames (detector).
+        layouts: Harbour layouts drawn from.
+        epochs: Passes over the training crops.
         batch_size: Crops per optimiser step.
-        detector_batch_size: Frame windows per optimiser step.
-        learning_rate: AdamW peak learning rate (one-cycle schedule), both models.
+        learning_rate: AdamW peak learning rate (cosine decay to zero).
         weight_decay: AdamW weight decay.
         val_fraction: Validation frames as a fraction of ``frames``.
         threads: torch intra-op threads (the machine is shared: keep it small).
-        work_dir: Folder for the rendered frames and per-epoch checkpoints.
-        resume: Carry on from the checkpoints in ``work_dir`` (of the same settings).
     """
 
     model_config = ConfigDict(extra="forbid")
 
-    frames: int = Field(3600, ge=3)
+    frames: int = Field(1800, ge=3)
     seed: int = Field(0, ge=0)
     out: Path = DEFAULT_WEIGHTS
-    detector_out: Path = DEFAULT_DETECTOR_WEIGHTS
-    views_per_scene: int = Field(4, ge=1, le=100)
-    epochs: int = Field(10, ge=1, le=500)
-    detector_epochs: int = Field(16, ge=1, le=500)
+    views_per_scene: int = Field(5, ge=1, le=100)
+    layouts: tuple[str, ...] = ("A", "B", "C", "D")
+    epochs: int = Field(18, ge=1, le=500)
     batch_size: int = Field(256, ge=8, le=8192)
-    detector_batch_size: int = Field(24, ge=1, le=1024)
     learning_rate: float = Field(3e-3, gt=0.0, le=1.0)
     weight_decay: float = Field(1e-4, ge=0.0, le=1.0)
-    val_fraction: float = Field(0.15, gt=0.0, le=1.0)
+    val_fraction: float = Field(0.2, gt=0.0, le=1.0)
     threads: int = Field(1, ge=1, le=64)
-    work_dir: Path = DEFAULT_WORK_DIR
-    resume: bool = False
-
-    def fingerprint(self, stage: str = "crops") -> str:
-        """Hash of the settings that change a stage's result: "frames", "detector" or "crops" (each
-        stage also depends on the ones before it; paths, threads and resume never count)."""
-        keys = {
-            "frames": ("frames", "seed", "views_per_scene", "val_fraction"),
-            "detector": ("detector_epochs", "detector_batch_size", "learning_rate", "weight_decay"),
-            "crops": ("epochs", "batch_size"),
-        }
-        stages = list(keys)[: list(keys).index(stage) + 1]
-        fields = {k: getattr(self, k) for s in stages for k in keys[s]}
-        return hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
 def model_classes() -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """(category names with background last, colour names) the crop model is trained on."""
+    """(category names with background last, colour names) the model is trained on."""
     from grounding_service.lite.model import BACKGROUND
 
     return (*CATEGORIES, BACKGROUND), tuple(COLOUR_CLASSES)
 
 
-# --------------------------------------------------------------------------- checkpoints
-def _work_file(config: TrainLiteConfig, stage: str) -> Path:
-    return Path(config.work_dir) / f"{stage}-{config.fingerprint(stage)}"
+def sample_pose(scene, rng: np.random.Generator) -> tuple[tuple[float, float, float], float]:
+    """A camera pose looking roughly at an object, and a render time.
+
+    Either an approach (from the start pose part of the way towards a target candidate or
+    distractor) or a free view (open water at a random range and bearing from a random object).
+
+    Args:
+        scene: a ``sim_service.world.Scene``.
+        rng: seeded generator.
+
+    Returns:
+        ``((east_m, north_m, heading_rad), t_s)``; the scene's start pose if no free spot is found.
+    """
+    from shapely.geometry import Point
+
+    t = float(rng.uniform(0.0, MAX_TIME_S))
+    water = scene.water_polygon
+    obstacles = scene.obstacles(t)
+    focus = [o for o in scene.objects if o.role in ("target_candidate", "distractor")]
+    if focus and rng.uniform() < APPROACH_SHARE:
+        obj = focus[int(rng.integers(len(focus)))]
+        oe, on = obj.position(t)
+        se, sn, _ = scene.start_pose
+        progress = rng.uniform(*APPROACH_PROGRESS)
+        east, north = se + progress * (oe - se), sn + progress * (on - sn)
+        heading = math.atan2(on - north, oe - east) + rng.uniform(-APPROACH_HEADING_RAD, APPROACH_HEADING_RAD)
+        spot = Point(east, north)
+        if water.contains(spot) and all(g.distance(spot) >= CLEARANCE_M for g in obstacles):
+            return (east, north, heading), t
+    for _ in range(POSE_ATTEMPTS):
+        obj = scene.objects[int(rng.integers(len(scene.objects)))]
+        oe, on = obj.position(t)
+        distance = math.exp(rng.uniform(math.log(RANGE_M[0]), math.log(RANGE_M[1])))
+        bearing = rng.uniform(-math.pi, math.pi)
+        east, north = oe + distance * math.cos(bearing), on + distance * math.sin(bearing)
+        spot = Point(east, north)
+        if not water.contains(spot) or any(g.distance(spot) < CLEARANCE_M for g in obstacles):
+            continue
+        heading = math.atan2(on - north, oe - east) + rng.uniform(-HEADING_JITTER_RAD, HEADING_JITTER_RAD)
+        return (east, north, heading), t
+    return tuple(scene.start_pose), t
 
 
-def _save_pickle(path: Path, value) -> None:
-    from services.files import atomic_path
+def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=None):
+    """Render ``n_frames`` views of seeded scenes and cut them into labelled crops.
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as temp, open(temp, "wb") as fh:
-        pickle.dump(value, fh, protocol=pickle.HIGHEST_PROTOCOL)
+    Args:
+        n_frames: frames to render.
+        split: "train" or "val": the two draw scene seeds from independent streams.
+        config: training settings.
+        progress: optional ``(rich.progress.Progress, task_id)`` advanced once per frame.
 
+    Returns:
+        A :class:`~.dataset.CropSet`.
+    """
+    import zlib
 
-def _load_pickle(path: Path):
-    with open(path, "rb") as fh:
-        return pickle.load(fh)  # our own work file, written by _save_pickle
+    from sim_service.camera import CameraConfig
+    from sim_service.render import Renderer
+    from sim_service.world import build_scene
+    from training.lite.dataset import CropSet, ObjectLabel, frame_crops
 
-
-def _save_checkpoint(path: Path, state: dict) -> None:
-    import torch
-
-    from services.files import atomic_path
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as temp:
-        torch.save(state, temp)
-
-
-def _load_checkpoint(path: Path) -> dict | None:
-    import torch
-
-    if not path.is_file():
-        return None
-    return torch.load(path, map_location="cpu", weights_only=True)
-
-
-def load_or_render(config: TrainLiteConfig, progress) -> tuple[list, list]:
-    """The training and validation frames: from ``work_dir`` when resuming, else rendered (and saved)."""
-    from training.lite.frames import render_frames
-
-    path = _work_file(config, "frames").with_suffix(".pkl")
-    if config.resume and path.is_file():
-        return _load_pickle(path)
-    n_val = max(1, round(config.frames * config.val_fraction))
-    task = progress.add_task("render train frames", total=config.frames)
-    train = render_frames(config.frames, "train", config.seed, config.views_per_scene, (progress, task))
-    task = progress.add_task("render val frames", total=n_val)
-    val = render_frames(n_val, "val", config.seed, config.views_per_scene, (progress, task))
-    _save_pickle(path, (train, val))
-    return train, val
+    categories, colours = model_classes()
+    renderer = Renderer(CameraConfig())
+    settings = LiteConfig()
+    stream = zlib.crc32(split.encode())
+    parts = []
+    frame = 0
+    scene_index = 0
+    while frame < n_frames:
+        rng = np.random.default_rng([config.seed, stream, scene_index])
+        task = 1 + scene_index % 3
+        layout = config.layouts[(scene_index // 3) % len(config.layouts)]
+        distractors = DISTRACTOR_SETS[int(rng.choice(len(DISTRACTOR_SETS), p=DISTRACTOR_WEIGHTS))]
+        scene = build_scene(task, layout, distractors, seed=int(rng.integers(10_000, 2**31 - 1)))
+        for _ in range(min(config.views_per_scene, n_frames - frame)):
+            pose, t = sample_pose(scene, rng)
+            image, frame_truth = renderer.render(scene, pose, t)
+            labels = [
+                ObjectLabel(tuple(o.box), o.category, o.colour, float(o.visible_fraction))
+                for o in frame_truth.objects
+                if o.box is not None
+            ]
+            parts.append(frame_crops(image, labels, categories, colours, rng, settings))
+            frame += 1
+            if progress is not None:
+                progress[0].advance(progress[1])
+        scene_index += 1
+    return CropSet.concatenate(parts)
 
 
 def _augment(x, generator):
@@ -199,208 +220,11 @@ def _augment_rgb(x, generator):
     return x.clamp(0.0, 1.0), flip
 
 
-# --------------------------------------------------------------------------- detector
-def _frame_arrays(frames: list, settings: LiteConfig) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Each frame shrunk to the detector's input, with its boxes (input pixels) and visible fractions."""
-    from training.lite.augment import decode_jpeg
-    from training.lite.detector_train import shrink
-
-    out = []
-    for frame in frames:
-        small, factor = shrink(
-            decode_jpeg(frame.jpeg), settings.detector.input_scale, settings.detector.max_input_side
-        )
-        boxes = np.asarray([label.box for label in frame.labels], np.float32).reshape(-1, 4) * factor
-        visible = np.asarray([label.visible_fraction for label in frame.labels], np.float32)
-        out.append((small, boxes, visible))
-    return out
-
-
-def _detector_batch(arrays: list, index: np.ndarray, rng: np.random.Generator):
-    import torch
-
-    from training.lite.detector_train import sample_window, targets
-
-    images, heats, weights, regressions, centres = [], [], [], [], []
-    for k in index.tolist():
-        small, boxes, visible = arrays[k]
-        window, moved = sample_window(small, boxes, rng)
-        heat, weight, regression, centre = targets(moved, visible, window.shape[0], window.shape[1])
-        images.append(window)
-        heats.append(heat)
-        weights.append(weight)
-        regressions.append(regression)
-        centres.append(centre)
-    x = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float() / 255.0
-    gain = torch.from_numpy(rng.uniform(0.75, 1.25, (len(index), 1, 1, 1)).astype(np.float32))
-    tint = torch.from_numpy(rng.uniform(0.92, 1.08, (len(index), 3, 1, 1)).astype(np.float32))
-    x = (x * gain * tint).clamp(0.0, 1.0) * 2.0 - 1.0
-    return (
-        x,
-        torch.from_numpy(np.stack(heats)),
-        torch.from_numpy(np.stack(weights)),
-        torch.from_numpy(np.stack(regressions)),
-        torch.from_numpy(np.stack(centres)),
-    )
-
-
-def fit_detector(frames: list, config: TrainLiteConfig, progress=None):
-    """Train the instance detector (checkpointed every epoch); returns it in eval mode."""
-    import torch
-
-    from grounding_service.lite.detector import DetectorNet
-    from training.lite.detector_train import OFFSET_WEIGHT, SIZE_WEIGHT, focal_loss
-
-    settings = LiteConfig()
-    arrays = _frame_arrays(frames, settings)
-    torch.manual_seed(config.seed)
-    net = DetectorNet()
-    steps_per_epoch = math.ceil(len(arrays) / config.detector_batch_size)
-    optimiser = torch.optim.AdamW(net.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
-    schedule = torch.optim.lr_scheduler.OneCycleLR(
-        optimiser,
-        max_lr=config.learning_rate,
-        total_steps=config.detector_epochs * steps_per_epoch,
-        pct_start=0.15,
-    )
-    path = _work_file(config, "detector").with_suffix(".ckpt")
-    start = 0
-    state = _load_checkpoint(path) if config.resume else None
-    if state is not None:
-        net.load_state_dict(state["net"])
-        optimiser.load_state_dict(state["optimiser"])
-        schedule.load_state_dict(state["schedule"])
-        start = int(state["epoch"])
-    task = (
-        progress[0].add_task("train detector", total=config.detector_epochs, completed=start)
-        if progress
-        else None
-    )
-    net.train()
-    for epoch in range(start, config.detector_epochs):
-        rng = np.random.default_rng([config.seed, 11, epoch])
-        order = rng.permutation(len(arrays))
-        for begin in range(0, len(order), config.detector_batch_size):
-            x, heat, weight, regression, centres = _detector_batch(
-                arrays, order[begin : begin + config.detector_batch_size], rng
-            )
-            out = net(x)
-            focal, count = focal_loss(out[:, 0], heat, weight)
-            loss = focal / count.clamp(min=1)
-            if count > 0:
-                mask = centres[:, None].expand(-1, 2, -1, -1)
-                offset = torch.sigmoid(out[:, 1:3])[mask]
-                size = out[:, 3:5][mask]
-                loss = loss + OFFSET_WEIGHT * torch.abs(offset - regression[:, 0:2][mask]).mean()
-                loss = loss + SIZE_WEIGHT * torch.abs(size - regression[:, 2:4][mask]).mean()
-            optimiser.zero_grad(set_to_none=True)
-            loss.backward()
-            optimiser.step()
-            schedule.step()
-        _save_checkpoint(
-            path,
-            {
-                "net": net.state_dict(),
-                "optimiser": optimiser.state_dict(),
-                "schedule": schedule.state_dict(),
-                "epoch": epoch + 1,
-            },
-        )
-        if progress:
-            progress[0].advance(task)
-    return net.eval()
-
-
-def _inference_detector(net):
-    """A BatchNorm-folded copy of a trained detector, as the backend runs it."""
-    import copy
-
-    from grounding_service.lite.detector import LoadedDetector, fold_batchnorm
-
-    folded = copy.deepcopy(net).eval()
-    fold_batchnorm(folded)
-    return LoadedDetector(net=folded, metadata={})
-
-
-def evaluate_detector(net, frames: list) -> dict:
-    """Recall (IoU >= 0.5 and >= 0.3) of clear objects and false peaks per frame, on held-out frames."""
-    from services.geometry import iou_matrix
-    from training.lite.augment import decode_jpeg
-
-    detector, settings = _inference_detector(net), LiteConfig().detector
-    found50 = found30 = total = false = peaks = 0
-    for frame in frames:
-        image = decode_jpeg(frame.jpeg)
-        boxes, _ = detector.detect(
-            image,
-            settings.input_scale,
-            settings.max_input_side,
-            settings.min_objectness,
-            settings.max_instances,
-        )
-        truth = np.asarray([label.box for label in frame.labels], np.float64).reshape(-1, 4)
-        clear = np.asarray(
-            [
-                min(b[2] - b[0], b[3] - b[1]) >= VAL_MIN_SIDE_PX and label.visible_fraction >= VAL_MIN_VISIBLE
-                for b, label in zip(truth, frame.labels, strict=True)
-            ],
-            bool,
-        )
-        overlaps = (
-            iou_matrix(truth, boxes) if len(boxes) and len(truth) else np.zeros((len(truth), len(boxes)))
-        )
-        best = overlaps.max(axis=1) if len(boxes) else np.zeros(len(truth))
-        found50 += int((best[clear] >= 0.5).sum())
-        found30 += int((best[clear] >= 0.3).sum())
-        total += int(clear.sum())
-        peaks += len(boxes)
-        false += int((overlaps.max(axis=0) < 0.1).sum()) if len(truth) else len(boxes)
-    return {
-        "objects": total,
-        "recall50": found50 / max(total, 1),
-        "recall30": found30 / max(total, 1),
-        "false_per_frame": false / max(len(frames), 1),
-        "peaks_per_frame": peaks / max(len(frames), 1),
-    }
-
-
-# --------------------------------------------------------------------------- crop model
-def cut_crops(frames: list, net, config: TrainLiteConfig, stream: int, progress=None):
-    """Labelled crops of every frame: the detector's boxes, jittered truth, merged pairs, background."""
-    from training.lite.augment import decode_jpeg
-    from training.lite.dataset import CropSet, frame_crops
-
-    categories, colours = model_classes()
-    settings = LiteConfig()
-    detector = _inference_detector(net)
-    task = progress[0].add_task(f"cut crops ({len(frames)} frames)", total=len(frames)) if progress else None
-    parts = []
-    for k, frame in enumerate(frames):
-        image = decode_jpeg(frame.jpeg)
-        boxes, _ = detector.detect(
-            image,
-            settings.detector.input_scale,
-            settings.detector.max_input_side,
-            CROP_MIN_OBJECTNESS,
-            settings.detector.max_instances,
-        )
-        rng = np.random.default_rng([config.seed, stream, k])
-        parts.append(
-            frame_crops(
-                image, list(frame.labels), categories, colours, rng, settings, list(map(tuple, boxes))
-            )
-        )
-        if progress:
-            progress[0].advance(task)
-    return CropSet.concatenate(parts)
-
-
 def fit(train_set, config: TrainLiteConfig, progress=None):
-    """Train a fresh :class:`~.model.CropNet` (checkpointed every epoch); returns it in eval mode.
+    """Train a fresh :class:`~.model.CropNet` on a crop set; returns it in eval mode.
 
     Losses: cross-entropy on category (class-balanced by inverse square-root frequency) and on
-    colour (objects only), binary cross-entropy of the IoU head against the crop's best IoU,
-    smooth L1 on the box regression.
+    colour (objects only), binary cross-entropy of the IoU head against the crop's best IoU.
     """
     import torch
     import torch.nn.functional as F
@@ -410,6 +234,7 @@ def fit(train_set, config: TrainLiteConfig, progress=None):
 
     categories, colours = model_classes()
     torch.manual_seed(config.seed)
+    generator = torch.Generator().manual_seed(config.seed)
     net = CropNet(len(categories), len(colours))
     crops = torch.from_numpy(train_set.crops).permute(0, 3, 1, 2).contiguous()
     category = torch.from_numpy(train_set.category)
@@ -424,25 +249,11 @@ def fit(train_set, config: TrainLiteConfig, progress=None):
     schedule = torch.optim.lr_scheduler.OneCycleLR(
         optimiser, max_lr=config.learning_rate, total_steps=config.epochs * steps_per_epoch, pct_start=0.15
     )
-    path = _work_file(config, "crops").with_suffix(".ckpt")
-    start = 0
-    state = _load_checkpoint(path) if config.resume else None
-    if state is not None:
-        net.load_state_dict(state["net"])
-        optimiser.load_state_dict(state["optimiser"])
-        schedule.load_state_dict(state["schedule"])
-        start = int(state["epoch"])
-    task = (
-        progress[0].add_task(f"train crop model ({len(crops)} crops)", total=config.epochs, completed=start)
-        if progress
-        else None
-    )
     net.train()
-    for epoch in range(start, config.epochs):
-        generator = torch.Generator().manual_seed(config.seed * 1000 + epoch)
+    for _ in range(config.epochs):
         order = torch.randperm(len(crops), generator=generator)
-        for begin in range(0, len(crops), config.batch_size):
-            index = order[begin : begin + config.batch_size]
+        for start in range(0, len(crops), config.batch_size):
+            index = order[start : start + config.batch_size]
             x, flipped = _augment(crops[index].float() / 255.0, generator)
             x = x * 2.0 - 1.0
             target_deltas = deltas[index]
@@ -465,17 +276,8 @@ def fit(train_set, config: TrainLiteConfig, progress=None):
             loss.backward()
             optimiser.step()
             schedule.step()
-        _save_checkpoint(
-            path,
-            {
-                "net": net.state_dict(),
-                "optimiser": optimiser.state_dict(),
-                "schedule": schedule.state_dict(),
-                "epoch": epoch + 1,
-            },
-        )
-        if progress:
-            progress[0].advance(task)
+        if progress is not None:
+            progress[0].advance(progress[1])
     return net.eval()
 
 
@@ -543,7 +345,7 @@ def report_table(metrics: dict):
     """A rich table of :func:`evaluate`'s metrics."""
     from rich.table import Table
 
-    table = Table(title="lite models: validation (held-out scenes)")
+    table = Table(title="lite crop model: validation (held-out scenes)")
     table.add_column("class")
     table.add_column("crops", justify="right")
     table.add_column("accuracy", justify="right")
@@ -564,73 +366,48 @@ def report_table(metrics: dict):
         "",
         f"{r['mean_iou_before']:.2f} -> {r['mean_iou_after']:.2f}",
     )
-    d = metrics.get("detector")
-    if d:
-        table.add_row(
-            "[b]detector: recall at IoU 0.5 / 0.3[/b]",
-            str(d["objects"]),
-            f"{d['recall50']:.1%} / {d['recall30']:.1%}",
-        )
-        table.add_row("[b]detector: false peaks per frame[/b]", "", f"{d['false_per_frame']:.2f}")
     return table
 
 
 def run(config: TrainLiteConfig) -> dict:
-    """Render, train both models, validate and save: the whole ``sgnav models train-lite`` command.
+    """Render, train, validate and save: the whole ``sgnav models train-lite`` command.
 
     Returns:
-        The validation metrics of the crop model, with the detector's under ``"detector"`` (also
-        stored in the weights files' metadata).
+        The validation metrics (also stored in the weights file's metadata).
     """
     import torch
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from grounding_service.lite.detector import save_detector
     from grounding_service.lite.model import save_model
 
     torch.set_num_threads(config.threads)
     console = Console(stderr=True)
+    n_val = max(1, round(config.frames * config.val_fraction))
     started = time.perf_counter()
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console) as progress:
-        train_frames, val_frames = load_or_render(config, progress)
-        detector = fit_detector(train_frames, config, (progress, None))
-        train_set = cut_crops(train_frames, detector, config, 21, (progress, None))
-        val_set = cut_crops(val_frames, detector, config, 22, (progress, None))
-        net = fit(train_set, config, (progress, None))
-    detector_metrics = evaluate_detector(detector, val_frames)
+        task = progress.add_task("render train frames", total=config.frames)
+        train_set = render_crops(config.frames, "train", config, (progress, task))
+        task = progress.add_task("render val frames", total=n_val)
+        val_set = render_crops(n_val, "val", config, (progress, task))
+        task = progress.add_task(f"train ({len(train_set)} crops)", total=config.epochs)
+        net = fit(train_set, config, (progress, task))
     metrics = evaluate(net, val_set)
-    metrics["detector"] = detector_metrics
     console.print(report_table(metrics))
     categories, colours = model_classes()
-    wall_s = time.perf_counter() - started
-    common = {
+    metadata = {
         "frames": config.frames,
         "seed": config.seed,
-        "split": "layout A, distractors none, protocols paper+randomised, scene seeds [10000, 1000000)",
-        "wall_time_s": round(wall_s, 1),
+        "epochs": config.epochs,
+        "train_crops": len(train_set),
+        "val_crops": len(val_set),
+        "category_accuracy": metrics["category_accuracy"],
+        "colour_accuracy": metrics["colour_accuracy"],
     }
-    save_detector(
-        detector, Path(config.detector_out), {**common, "epochs": config.detector_epochs, **detector_metrics}
-    )
-    save_model(
-        net,
-        categories,
-        colours,
-        Path(config.out),
-        {
-            **common,
-            "epochs": config.epochs,
-            "train_crops": len(train_set),
-            "val_crops": len(val_set),
-            "category_accuracy": metrics["category_accuracy"],
-            "colour_accuracy": metrics["colour_accuracy"],
-        },
-    )
-    size_kib = (Path(config.out).stat().st_size + Path(config.detector_out).stat().st_size) / 1024
+    save_model(net, categories, colours, Path(config.out), metadata)
     console.print(
-        f"saved {config.out} and {config.detector_out} ({size_kib:.0f} KiB together); "
-        f"wall time {wall_s:.0f} s (resumed: {config.resume})"
+        f"saved {config.out} ({Path(config.out).stat().st_size / 1024:.0f} KiB) "
+        f"in {time.perf_counter() - started:.0f} s"
     )
     return metrics
