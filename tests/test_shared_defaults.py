@@ -45,7 +45,11 @@ def test_control_run_options_default_to_control_config() -> None:
     assert {"method", "seed", "lockstep", "grounding_timeout_s", "max_steps", "checkpoint_dir"} <= shared
     for name in shared:
         assert options[name] == ControlConfig.model_fields[name].default, name
-    assert options["mode"] == BusConfig.model_fields["mode"].default
+    # The bus flags override a --bus-config file only when given: unset, the mode is BusConfig's own.
+    assert options["mode"] is None and options["bus_config"] is None
+    from services.bus import bus_config_from
+
+    assert bus_config_from(None, "test", mode=options["mode"]).mode == BusConfig.model_fields["mode"].default
 
 
 def test_train_options_default_to_train_config() -> None:
