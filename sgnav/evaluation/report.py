@@ -302,7 +302,7 @@ def _gallery(
     jobs = [j for name in ("exp1", "exp3", "exp4") for j in per_experiment.get(name, [])]
     cells = {j.folder: j.cell for j in jobs}
     records = [store.read(j.folder, j.seed, j.index) for j in jobs if j.cell.method == "sgnav"]
-    items = gallery.build(records, runner, cells, config.out / GALLERY_DIR)
+    items = gallery.build(records, runner, cells, config.out / GALLERY_DIR, record=config.record_gallery)
     _write_json(
         config.out / GALLERY_DIR / "gallery.json",
         [
