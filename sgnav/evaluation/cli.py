@@ -56,6 +56,9 @@ def eval_command(
     ] = None,
     plots: Annotated[bool, typer.Option(help="Draw figures")] = True,
     gallery: Annotated[bool, typer.Option(help="Replay episodes for the grounding gallery")] = True,
+    record_gallery: Annotated[
+        bool, typer.Option(help="Also record each gallery episode to gallery/<outcome>.mcap (Foxglove)")
+    ] = False,
     policy_factory: Annotated[
         str,
         typer.Option(
@@ -111,6 +114,7 @@ def eval_command(
             "max_episode_steps": max_episode_steps,
             "plots": plots,
             "gallery": gallery,
+            "record_gallery": record_gallery,
             "policy_factory": policy_factory,
             "progress": progress,
         },

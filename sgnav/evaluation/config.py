@@ -48,6 +48,8 @@ class EvalConfig(BaseModel):
     runtime_frames: int = Field(default=1000, ge=1, description="refresh frames per task (Tasks 1, 3)")
     plots: bool = True
     gallery: bool = True
+    #: Also write each gallery episode as an MCAP recording (ROS 2 profile) beside its image.
+    record_gallery: bool = False
     #: Stop after this many new episodes (the rest follows with ``resume``); None: run all.
     limit: int | None = Field(default=None, ge=0)
     progress: bool = True

@@ -10,6 +10,7 @@ target state, no rendering) and are told the episode's task, layout and seed bef
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib
@@ -42,6 +43,8 @@ EVAL_SEED_BASE = 1_000_000
 EVAL_SEED_STRIDE = 10_000
 #: Default policy loader, ``module:function(method, seed, checkpoint_dir)``.
 DEFAULT_POLICY_FACTORY = "control_client.policies:load_policy"
+#: Camera size (width, height) of a recorded episode (``sgnav eval --record-gallery``), as the demo's video.
+RECORD_FRAME_SIZE: tuple[int, int] = (640, 480)
 #: Distractor kinds encoded in Exp-3 distractor ids ``distractor_<kind>_<colour>_<category>``.
 _DISTRACTOR_PREFIX = "distractor_"
 
@@ -348,8 +351,18 @@ class EpisodeRunner:
         return self._envs[key], grounder
 
     # ------------------------------------------------------------------ one episode
-    def run(self, cell: Cell, policy_seed: int, index: int, key: str, capture: bool = False) -> EpisodeOutput:
-        """Run episode ``index`` of ``cell`` with the policy of ``policy_seed``."""
+    def run(
+        self,
+        cell: Cell,
+        policy_seed: int,
+        index: int,
+        key: str,
+        capture: bool = False,
+        record_to: Path | None = None,
+    ) -> EpisodeOutput:
+        """Run episode ``index`` of ``cell`` with the policy of ``policy_seed``; with ``record_to``, also
+        record it as an MCAP file there (camera at :data:`RECORD_FRAME_SIZE` every step, grounding,
+        state, commands). Recording only observes: the episode is the same with or without it."""
         env, grounder = self.env(cell, policy_seed)
         policy = self.policy(cell.method, policy_seed)
         description = instruction(cell.task, cell.instruction_type)
@@ -382,15 +395,35 @@ class EpisodeRunner:
         def observe(step: int, info: dict) -> None:
             self._observe(step, info, grounder, env.unwrapped.scene.target_id, refreshes, out)
 
-        summary = rollout(
-            env,
-            timed_act,
-            seed=seed,
-            options=options,
-            on_reset=lambda _obs, info: observe(0, info),
-            before_step=before_step,
-            on_step=lambda step: observe(step.index, step.info),
-        )
+        with contextlib.ExitStack() as recording:
+            recorder = None
+            if record_to is not None:
+                from services.recording import EnvRecorder
+
+                recorder = recording.enter_context(EnvRecorder(record_to, env))
+
+            def on_reset(obs: Any, info: dict) -> None:
+                observe(0, info)
+                if recorder is not None:
+                    recorder.reset(obs, info)
+
+            def on_step(step: Any) -> None:
+                observe(step.index, step.info)
+                if recorder is not None:
+                    frame, _truth = env.unwrapped.render_camera(*RECORD_FRAME_SIZE)
+                    recorder.step(step, frame, grounder.last if grounder is not None else None)
+
+            summary = rollout(
+                env,
+                timed_act,
+                seed=seed,
+                options=options,
+                on_reset=on_reset,
+                before_step=before_step,
+                on_step=on_step,
+            )
+            if recorder is not None:
+                recorder.done(summary)
         scene = env.unwrapped.scene
         out.record = self._record(
             cell, policy_seed, index, seed, key, description, scene, env, summary, refreshes

@@ -126,7 +126,11 @@ def _write_png(path: Path, image: np.ndarray) -> None:
 
 
 def build(
-    records: Sequence[EpisodeRecord], runner: Any, cells: dict[str, Any], out_dir: Path
+    records: Sequence[EpisodeRecord],
+    runner: Any,
+    cells: dict[str, Any],
+    out_dir: Path,
+    record: bool = False,
 ) -> list[GalleryItem]:
     """Replay the chosen episodes with capture on and write one annotated frame per outcome.
 
@@ -135,6 +139,7 @@ def build(
         runner: The :class:`~sgnav.evaluation.episode_loop.EpisodeRunner` that made them.
         cells: Record key prefix (store folder) -> the cell the record belongs to.
         out_dir: Folder for ``<outcome>.png``.
+        record: Also write the replayed episode as ``<outcome>.mcap`` (ROS 2 profile MCAP).
     """
     items: list[GalleryItem] = []
     for outcome, record in choose(records).items():
@@ -142,7 +147,10 @@ def build(
         cell = cells.get(folder)
         if cell is None:
             continue
-        replay = runner.run(cell, record.policy_seed, record.episode_index, key=record.key, capture=True)
+        recording = out_dir / f"{outcome}.mcap" if record else None
+        replay = runner.run(
+            cell, record.policy_seed, record.episode_index, key=record.key, capture=True, record_to=recording
+        )
         matches = replay.record.model_dump(exclude={"checkpoint"}) == record.model_dump(
             exclude={"checkpoint"}
         )
