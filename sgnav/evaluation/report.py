@@ -342,15 +342,26 @@ def _trajectory_figure(name: str, by: str, episodes: EpisodesOf, seed: int, path
 
 
 # --------------------------------------------------------------------------- markdown
+def _clean(commit: str | None) -> str:
+    """What the commit label says about the checkout (``run_meta.commit_label`` names changes)."""
+    if not commit or commit == "unknown" or "uncommitted" in commit:
+        return ""
+    return " (a clean checkout: no uncommitted changes)"
+
+
 def _command_lines(meta: dict[str, Any]) -> list[str]:
     invocations = run_invocations(meta) or [{"command": "sgnav eval", "commit": meta.get("commit")}]
     if len(invocations) == 1:
-        return [f"- command: `{invocations[0]['command']}`", f"- commit: `{meta.get('commit', 'unknown')}`"]
+        commit = meta.get("commit", "unknown")
+        return [f"- command: `{invocations[0]['command']}`", f"- commit: `{commit}`{_clean(commit)}"]
     lines = ["- commands, in order (each `--resume` adds the episodes its store lacks):"]
     for entry in invocations:
-        facts = [f"at commit `{entry['commit']}`" if entry.get("commit") else "commit not recorded"]
+        commit = entry.get("commit")
+        facts = [f"at commit `{commit}`{_clean(commit)}" if commit else "commit not recorded"]
         if entry.get("new_episodes") is not None:
             facts.append(f"{entry['new_episodes']} new episodes")
+        if entry.get("note"):  # what happened to it, added by hand to run.json (e.g. killed)
+            facts.append(str(entry["note"]))
         lines.append(f"  1. `{entry['command']}` ({', '.join(facts)})")
     return lines
 
@@ -383,7 +394,10 @@ def render_markdown(
         f"- wall time: {meta.get('wall_time_s', 0.0) / 60:.1f} min; finished {meta.get('finished', '')}",
     ]
     if meta.get("reduced"):
-        lines.append(f"- **reduced run**: {meta['reduced']}")
+        lines.append(
+            f"- **reduced run**: {meta['reduced']}; the full protocol (100 episodes a cell, every "
+            "experiment and the runtime table) is run once the policies are retrained (a later issue)"
+        )
     timed, seconds = meta.get("episodes_timed", 0), meta.get("episode_seconds", 0.0)
     if timed and meta.get("full_protocol_episodes"):
         pace = seconds / timed
@@ -393,6 +407,9 @@ def render_markdown(
             f"({meta.get('episodes')} distinct episodes in this run); the full protocol (Exp 1-5, 100 "
             f"episodes, 3 seeds) has {full} distinct episodes: about {full * pace / 3600:.1f} h at this pace"
         )
+    notes = [f"- {note}" for note in meta.get("notes", [])]  # added by hand to run.json
+    if notes:
+        lines += ["", "Notes on this run:", "", *notes]
     lines += ["", PROTOCOLS_TEXT, *_checkpoint_lines(checkpoints or []), DEFINITIONS]
     for name in [*EXPERIMENTS, "runtime"]:
         if name not in rows:
