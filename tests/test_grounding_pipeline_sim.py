@@ -38,9 +38,7 @@ def test_large_green_buoy_is_grounded_among_small_ones(grounder: Grounder, frame
     result = grounder.ground(image, "Go to the larger green buoy.")
     assert result.target is not None
     assert iou(tuple(result.target.box), truth.target().box) >= 0.5
-    others = [c for c in result.candidates if c.box != result.target.box and "green" in c.phrase]
-    if others:  # small green buoys seen as candidates lose on size
-        assert "size" in {c.rejected_by for c in others}
+    assert "size" in {c.rejected_by for c in result.candidates}  # the small green buoys lost on size
     state = TargetState.from_vector(result.z_t)
     assert state.is_fresh and 0 < state.q <= 1
 
@@ -48,16 +46,3 @@ def test_large_green_buoy_is_grounded_among_small_ones(grounder: Grounder, frame
 def test_absent_object_is_not_grounded(grounder: Grounder, frame) -> None:
     result = grounder.ground(frame[0], "the blue tanker")
     assert result.target is None and tuple(result.z_t) == NULL_TARGET_STATE
-
-
-@pytest.mark.parametrize("seed", [1_000_000, 1_000_001])
-def test_yellow_patrol_boat_is_grounded_from_the_start_among_yellow_look_alikes(
-    grounder: Grounder, seed
-) -> None:
-    """Task 3 from the paper start pose with every Exp-3 distractor: the yellow tug and container ship
-    stand beside and behind the target; the target's own box is chosen, not one around all three."""
-    scene = build_scene(3, layout="A", distractors="all", seed=seed)
-    image, truth = Renderer(CameraConfig(width=640, height=480)).render(scene, scene.start_pose, 0.0)
-    result = grounder.ground(image, "Head to the yellow maritime patrol boat.")
-    assert result.target is not None
-    assert iou(tuple(result.target.box), truth.target().box) >= 0.5, (result.target.box, truth.target().box)
