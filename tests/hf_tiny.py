@@ -196,3 +196,14 @@ def build_tiny_owlv2(directory: Path) -> Path:
     Owlv2Processor(image_processor=image_processor, tokenizer=tokenizer).save_pretrained(directory)
     model.save_pretrained(directory)
     return directory
+
+
+def tiny_hf_settings(directory: Path) -> dict:
+    """``GroundingConfig.hf`` settings for a tiny GroundingDINO and CLIP built under ``directory``, on the
+    CPU; the box threshold is low because random weights score every box low."""
+    return {
+        "detector": str(build_tiny_grounding_dino(directory / "dino")),
+        "clip": str(build_tiny_clip(directory / "clip")),
+        "device": "cpu",
+        "dino_box_threshold": 0.05,
+    }

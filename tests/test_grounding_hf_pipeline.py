@@ -21,7 +21,7 @@ from grounding_service import Grounder, GroundingConfig  # noqa: E402
 from grounding_service.backends.hf_config import HFBackendConfig  # noqa: E402
 from services.target_state import TargetState  # noqa: E402
 from sgnav.cli import main  # noqa: E402
-from tests.hf_tiny import build_tiny_clip, build_tiny_grounding_dino  # noqa: E402
+from tests.hf_tiny import tiny_hf_settings  # noqa: E402
 
 DESCRIPTION = "the yellow patrol boat"
 
@@ -29,13 +29,7 @@ DESCRIPTION = "the yellow patrol boat"
 @pytest.fixture(scope="module")
 def hf_settings(tmp_path_factory: pytest.TempPathFactory) -> dict:
     torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("hf-pipeline")
-    return {
-        "detector": str(build_tiny_grounding_dino(root / "dino")),
-        "clip": str(build_tiny_clip(root / "clip")),
-        "device": "cpu",
-        "dino_box_threshold": 0.05,
-    }
+    return tiny_hf_settings(tmp_path_factory.mktemp("hf-pipeline"))
 
 
 @pytest.fixture(scope="module")

@@ -30,7 +30,7 @@ from sgnav.evaluation.ray_grounding import (  # noqa: E402
     verify_batch,
 )
 from sgnav.evaluation.runner import run  # noqa: E402
-from tests.hf_tiny import build_tiny_clip, build_tiny_grounding_dino  # noqa: E402
+from tests.hf_tiny import tiny_hf_settings  # noqa: E402
 
 SCRIPTED = "sgnav.evaluation.scripted:load"
 
@@ -38,13 +38,7 @@ SCRIPTED = "sgnav.evaluation.scripted:load"
 @pytest.fixture(scope="module")
 def hf_settings(tmp_path_factory: pytest.TempPathFactory) -> dict:
     torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("hf-ray")
-    return {
-        "detector": str(build_tiny_grounding_dino(root / "dino")),
-        "clip": str(build_tiny_clip(root / "clip")),
-        "device": "cpu",
-        "dino_box_threshold": 0.05,
-    }
+    return tiny_hf_settings(tmp_path_factory.mktemp("hf-ray"))
 
 
 @pytest.fixture(scope="module")
