@@ -26,7 +26,7 @@ import base64
 import json
 import math
 import struct
-from typing import Annotated, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -165,6 +165,26 @@ class VehicleState(_Message):
     o_env: list[float] = Field(description="The policy's environment observation, exactly as in training")
     episode_step: int = Field(ge=0, default=0)
     done: bool = False
+
+    @classmethod
+    def of_env(cls, env: Any, vehicle: str, seq: int, episode_step: int, done: bool = False) -> VehicleState:
+        """The state of a simulator environment (``sim_service.env.HarbourEnv``: its ``dynamics.state``
+        and ``o_env()``), as the simulator service publishes it and recordings log it."""
+        s = env.dynamics.state
+        return cls(
+            vehicle=vehicle,
+            seq=seq,
+            stamp_s=s.time_s,
+            east_m=s.east_m,
+            north_m=s.north_m,
+            heading_rad=s.heading_rad,
+            surge_mps=s.surge_mps,
+            sway_mps=s.sway_mps,
+            yaw_rate_rps=s.yaw_rate_rps,
+            o_env=[float(v) for v in env.o_env()],
+            episode_step=episode_step,
+            done=done,
+        )
 
 
 class Command(_Message):

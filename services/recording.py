@@ -656,21 +656,7 @@ class EnvRecorder:
         self.recorder.__exit__(exc_type, exc, tb)
 
     def _state(self, index: int) -> VehicleState:
-        env = self.env.unwrapped
-        s = env.dynamics.state
-        return VehicleState(
-            vehicle=self.vehicle,
-            seq=index,
-            stamp_s=s.time_s,
-            east_m=s.east_m,
-            north_m=s.north_m,
-            heading_rad=s.heading_rad,
-            surge_mps=s.surge_mps,
-            sway_mps=s.sway_mps,
-            yaw_rate_rps=s.yaw_rate_rps,
-            o_env=[float(v) for v in env.o_env()],
-            episode_step=index,
-        )
+        return VehicleState.of_env(self.env.unwrapped, self.vehicle, seq=index, episode_step=index)
 
     def reset(self, obs: Any, info: dict) -> None:
         scene = self.env.unwrapped.scene

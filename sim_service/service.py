@@ -392,19 +392,8 @@ class SimService:
         )
         self._pub_frame.put(encode_frame(header, frame, jpeg_quality=cfg.jpeg_quality))
         self.stats.frames += 1
-        state = VehicleState(
-            vehicle=cfg.vehicle,
-            seq=self._seq,
-            stamp_s=s.time_s,
-            east_m=s.east_m,
-            north_m=s.north_m,
-            heading_rad=s.heading_rad,
-            surge_mps=s.surge_mps,
-            sway_mps=s.sway_mps,
-            yaw_rate_rps=s.yaw_rate_rps,
-            o_env=env.o_env().tolist(),
-            episode_step=env.elapsed_steps,
-            done=done,
+        state = VehicleState.of_env(
+            env, cfg.vehicle, seq=self._seq, episode_step=env.elapsed_steps, done=done
         )
         self._pub_state.put(encode_message(state))
 
