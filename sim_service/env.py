@@ -67,7 +67,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from services.errors import ConfigError, InputError
 from services.target_state import DEFAULT_REFRESH_INTERVAL_STEPS, Z_DIM, null_target_state
-from sim_service import ENV_ID, REGISTERED_MAX_EPISODE_STEPS  # noqa: F401  (re-exported)
+from sim_service import ENV_ID, REGISTERED_MAX_EPISODE_STEPS, seeds  # noqa: F401  (re-exported)
 from sim_service.camera import CameraConfig
 from sim_service.dynamics import ASVDynamics, DynamicsConfig, validate_action, wrap_angle
 from sim_service.paths import shortest_path_m
@@ -189,7 +189,8 @@ class HarbourEnv(gym.Env):
             raise ConfigError(f"reset options {unknown} unknown: use {sorted(RESET_OPTIONS)}")
         cfg = self.config
         task = int(options.get("task") or cfg.tasks[int(self.np_random.integers(len(cfg.tasks)))])
-        scene_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
+        # without a seed, the episode is a training one: drawn from the training range only
+        scene_seed = int(seed) if seed is not None else seeds.draw_training_seed(self.np_random)
         self.scene = scene = build_scene(
             task,
             str(options.get("layout") or cfg.layout),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from services.errors import ConfigError
@@ -58,19 +59,45 @@ def test_protocol_names_agree_everywhere():
     assert config.PROTOCOLS == PROTOCOLS == ("paper", "randomised")
 
 
-def test_evaluation_validation_and_tape_seeds_are_disjoint():
-    from sgnav.evaluation.episode_loop import EVAL_SEED_BASE, EVAL_SEED_STRIDE, episode_seed
+def test_seed_ranges_are_disjoint_and_every_use_stays_in_its_own():
+    from sgnav.evaluation.episode_loop import EVAL_SEED_STRIDE, MAX_POLICY_SEED, episode_seed
     from sgnav.evaluation.scripted import TAPE_SEED_BASE, TAPE_SELECTION_EPISODES
+    from sim_service import seeds
     from training.ppo.config import VALIDATION_SEED_BASE
     from training.ppo.quick_eval import QUICK_EVAL_SEED_BASE
 
-    assert VALIDATION_SEED_BASE == QUICK_EVAL_SEED_BASE
-    # every evaluation seed of policy seeds 0..99 lies below the validation seeds ...
-    highest = episode_seed(99, EVAL_SEED_STRIDE - 1)
-    assert EVAL_SEED_BASE <= highest < VALIDATION_SEED_BASE
-    # ... whose quick evaluation (1000 per task, tasks 1-3) lies below the tapes' seeds
-    assert VALIDATION_SEED_BASE + 1000 * 3 + 1000 < TAPE_SEED_BASE
-    assert TAPE_SEED_BASE + TAPE_SELECTION_EPISODES > TAPE_SEED_BASE > highest
+    spans = sorted(seeds.RANGES.values(), key=lambda r: r.start)
+    for low, high in zip(spans, spans[1:], strict=False):
+        assert low.stop <= high.start
+    assert seeds.use_of(episode_seed(0, 0)) == seeds.use_of(
+        episode_seed(MAX_POLICY_SEED, EVAL_SEED_STRIDE - 1)
+    )
+    assert seeds.use_of(episode_seed(0, 0)) == "evaluation"
+    with pytest.raises(ConfigError, match="policy seeds"):
+        episode_seed(MAX_POLICY_SEED + 1, 0)
+    assert VALIDATION_SEED_BASE == QUICK_EVAL_SEED_BASE == seeds.VALIDATION.start
+    assert seeds.use_of(QUICK_EVAL_SEED_BASE + 1000 * 3 + 999) == "validation"
+    assert seeds.use_of(TAPE_SEED_BASE) == seeds.use_of(TAPE_SEED_BASE + TAPE_SELECTION_EPISODES) == "tape"
+    # every training run's first episodes, and the env's own draws, are training seeds
+    for run_seed in (0, 2, 999):
+        assert seeds.use_of(seeds.training_run_start(run_seed) + 50_000) == "training"
+    rng = np.random.default_rng(0)
+    assert all(seeds.use_of(seeds.draw_training_seed(rng)) == "training" for _ in range(1000))
+
+
+def test_an_unseeded_reset_draws_a_training_scene():
+    from sim_service import seeds
+    from sim_service.env import EnvConfig, HarbourEnv
+
+    env = HarbourEnv(EnvConfig())
+    env.reset(seed=3)
+    assert env.scene.seed == 3
+    drawn = []
+    for _ in range(5):
+        env.reset()
+        drawn.append(env.scene.seed)
+    assert all(seeds.use_of(s) == "training" for s in drawn), drawn
+    env.close()
 
 
 def test_training_protocol_and_equal_budgets():

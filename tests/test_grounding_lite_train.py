@@ -98,3 +98,32 @@ def test_train_lite_command_validates_its_options(tmp_path) -> None:
         main(["models", "train-lite", "--frames", "0", "--out", str(tmp_path / "x.pt")])
     assert exit_info.value.code == 2
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_training_scenes_are_layout_a_training_seeds_of_both_protocols() -> None:
+    from sim_service import seeds
+    from training.lite.train import TRAINING_LAYOUTS, training_scene
+
+    config = TrainLiteConfig()
+    scenes = [training_scene(config, i, np.random.default_rng([0, i])) for i in range(60)]
+    assert {s.layout for s in scenes} == set(TRAINING_LAYOUTS) == {"A"}
+    assert {s.protocol for s in scenes} == {"paper", "randomised"}
+    assert {s.task for s in scenes} == {1, 2, 3}
+    assert all(seeds.use_of(s.seed) == "training" for s in scenes)
+
+
+@pytest.mark.parametrize("layouts", [("B",), ("A", "C"), ()])
+def test_held_out_layouts_cannot_be_trained_on(layouts) -> None:
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="held-out"):
+        TrainLiteConfig(layouts=layouts)
+
+
+def test_shipped_weights_were_trained_on_layout_a_training_seeds_only() -> None:
+    from grounding_service.lite.config import DEFAULT_WEIGHTS
+
+    metadata = torch.load(DEFAULT_WEIGHTS, map_location="cpu", weights_only=True)["metadata"]
+    assert metadata["layouts"] == ["A"]
+    assert set(metadata["protocols"]) == {"paper", "randomised"}
+    assert "sim_service.seeds.TRAINING" in metadata["scene_seeds"]

@@ -33,14 +33,17 @@ from sgnav.evaluation.episodes import (
     identify,
 )
 from sgnav.evaluation.experiments import SCRIPTED_METHODS, VARIANTS, Cell
+from sim_service import seeds
 from sim_service.rollout import EpisodeSummary, deterministic, rollout
 from sim_service.world_data import ROUND_CATEGORIES
 
-#: Base of the evaluation episode seeds, far from training's seeds: episode ``i`` of policy seed
-#: ``s`` is seeded ``EVAL_SEED_BASE + EVAL_SEED_STRIDE * s + i`` for every method and task, so all
-#: methods meet the same scenes.
-EVAL_SEED_BASE = 1_000_000
+#: Evaluation episode seeds (``sim_service.seeds.EVALUATION``, apart from every trained use): episode
+#: ``i`` of policy seed ``s`` is seeded ``EVAL_SEED_BASE + EVAL_SEED_STRIDE * s + i`` for every method
+#: and task, so all methods meet the same scenes.
+EVAL_SEED_BASE = seeds.EVALUATION.start
 EVAL_SEED_STRIDE = 10_000
+#: Policy seeds whose episodes stay inside the evaluation range.
+MAX_POLICY_SEED = len(seeds.EVALUATION) // EVAL_SEED_STRIDE - 1
 #: Default policy loader, ``module:function(method, seed, checkpoint_dir)``.
 DEFAULT_POLICY_FACTORY = "control_client.policies:load_policy"
 #: Camera size (width, height) of a recorded episode (``sgnav eval --record-gallery``), as the demo's video.
@@ -53,6 +56,8 @@ def episode_seed(policy_seed: int, index: int) -> int:
     """The reset seed of evaluation episode ``index`` for policy seed ``policy_seed``."""
     if not 0 <= index < EVAL_SEED_STRIDE:
         raise ConfigError(f"--episodes: at most {EVAL_SEED_STRIDE} episodes per seed, got index {index}")
+    if not 0 <= policy_seed <= MAX_POLICY_SEED:
+        raise ConfigError(f"--seeds: policy seeds 0..{MAX_POLICY_SEED}, got {policy_seed}")
     return EVAL_SEED_BASE + EVAL_SEED_STRIDE * int(policy_seed) + int(index)
 
 

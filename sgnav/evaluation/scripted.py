@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from services.target_state import Z_DIM, TargetState
+from sim_service import seeds
 
 #: Yaw command per unit of horizontal image offset of the box centre (offset in [-0.5, 0.5]).
 STEER_GAIN = 2.5
@@ -61,9 +62,8 @@ def load(method: str, seed: int, checkpoint_dir: Path | None = None) -> Scripted
 
 # --------------------------------------------------------------------------- blind baselines
 #: Seed of the nominal ``paper`` scene a tape is built on, and the base of the ``paper`` seeds its
-#: candidates are scored on (``TAPE_SEED_BASE + 1 ..``): far from the evaluation seeds
-#: (``episode_loop.EVAL_SEED_BASE``) and from training's quick-evaluation seeds (5,000,000+).
-TAPE_SEED_BASE = 7_000_000
+#: candidates are scored on (``TAPE_SEED_BASE + 1 ..``): the tape range of ``sim_service.seeds``.
+TAPE_SEED_BASE = seeds.TAPE.start
 #: ``paper`` episodes each candidate tape is replayed on to pick the best one.
 TAPE_SELECTION_EPISODES = 8
 #: Candidate tapes: (path clearance m, look-ahead m, cruise v_cmd) of the ground-truth pursuit

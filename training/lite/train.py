@@ -1,6 +1,8 @@
 """Reproducible training of the lite crop model on simulator renders (``sgnav models train-lite``).
 
-Scenes are drawn over tasks, layouts, distractor sets and seeds; each scene is viewed from several
+Scenes are drawn over tasks, protocols (the ``paper`` placements and ``randomised`` ones), distractor
+sets and training seeds (``sim_service.seeds.TRAINING``) of Layout A only: Layouts B-D are held out
+for Experiment 4, and no evaluation seed is ever rendered; each scene is viewed from several
 camera poses on the water at varied ranges and headings and times (traffic moves; sun, waves and
 haze follow the scene seed). Renders are cut into labelled crops (:mod:`.dataset`); a held-out
 set of scenes (other seeds) measures the result. Same config -> same weights.
@@ -12,13 +14,16 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from grounding_service.lite.config import DEFAULT_WEIGHTS, LiteConfig
 from grounding_service.vocabulary import CATEGORIES, COLOUR_CLASSES
+from sim_service import seeds
 
 #: Camera placement around a chosen object: range (metres) drawn log-uniform, heading offset
 #: (radians) uniform within this of the bearing to the object, and clearance from obstacles (metres).
@@ -40,6 +45,10 @@ APPROACH_SHARE = 0.5
 #: bearing (radians, uniform).
 APPROACH_PROGRESS = (0.0, 0.8)
 APPROACH_HEADING_RAD = 0.3
+#: The layouts the lite model may be trained on: B-D are Experiment 4's held-out layouts.
+TRAINING_LAYOUTS: tuple[str, ...] = ("A",)
+#: Scene protocols the training scenes alternate between.
+TRAINING_PROTOCOLS: tuple[str, ...] = ("paper", "randomised")
 #: Weight of the box-regression loss (offsets are small numbers: window sides).
 REGRESSION_WEIGHT = 5.0
 
@@ -52,7 +61,8 @@ class TrainLiteConfig(BaseModel):
         seed: Seeds scene choice, camera poses, crop sampling, initialisation and batching.
         out: Weights file written (atomically) at the end.
         views_per_scene: Camera poses rendered per scene.
-        layouts: Harbour layouts drawn from.
+        layouts: Harbour layouts drawn from (only :data:`TRAINING_LAYOUTS`: the others are held out).
+        protocols: Scene protocols drawn from, in turn.
         epochs: Passes over the training crops.
         batch_size: Crops per optimiser step.
         learning_rate: AdamW peak learning rate (cosine decay to zero).
@@ -67,13 +77,32 @@ class TrainLiteConfig(BaseModel):
     seed: int = Field(0, ge=0)
     out: Path = DEFAULT_WEIGHTS
     views_per_scene: int = Field(5, ge=1, le=100)
-    layouts: tuple[str, ...] = ("A", "B", "C", "D")
+    layouts: tuple[str, ...] = TRAINING_LAYOUTS
+    protocols: tuple[Literal["paper", "randomised"], ...] = TRAINING_PROTOCOLS
     epochs: int = Field(18, ge=1, le=500)
     batch_size: int = Field(256, ge=8, le=8192)
     learning_rate: float = Field(3e-3, gt=0.0, le=1.0)
     weight_decay: float = Field(1e-4, ge=0.0, le=1.0)
     val_fraction: float = Field(0.2, gt=0.0, le=1.0)
     threads: int = Field(1, ge=1, le=64)
+
+    @field_validator("layouts")
+    @classmethod
+    def _training_layouts_only(cls, layouts: tuple[str, ...]) -> tuple[str, ...]:
+        held_out = sorted(set(layouts) - set(TRAINING_LAYOUTS))
+        if held_out or not layouts:
+            raise ValueError(
+                f"layouts {held_out or '()'}: the lite model trains on {list(TRAINING_LAYOUTS)} only "
+                "(the other layouts are Experiment 4's held-out evaluation layouts)"
+            )
+        return layouts
+
+    @field_validator("protocols")
+    @classmethod
+    def _some_protocol(cls, protocols: tuple[str, ...]) -> tuple[str, ...]:
+        if not protocols:
+            raise ValueError("protocols: give at least one of 'paper', 'randomised'")
+        return protocols
 
 
 def model_classes() -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -126,6 +155,29 @@ def sample_pose(scene, rng: np.random.Generator) -> tuple[tuple[float, float, fl
     return tuple(scene.start_pose), t
 
 
+@dataclass(frozen=True)
+class TrainingScene:
+    """The ``build_scene`` arguments of one training scene."""
+
+    task: int
+    layout: str
+    distractors: str
+    seed: int
+    protocol: str
+
+
+def training_scene(config: TrainLiteConfig, scene_index: int, rng: np.random.Generator) -> TrainingScene:
+    """Scene ``scene_index``: task, layout and protocol in turn; distractors and seed from ``rng``."""
+    layouts, protocols = config.layouts, config.protocols
+    return TrainingScene(
+        task=1 + scene_index % 3,
+        layout=layouts[(scene_index // 3) % len(layouts)],
+        distractors=DISTRACTOR_SETS[int(rng.choice(len(DISTRACTOR_SETS), p=DISTRACTOR_WEIGHTS))],
+        seed=seeds.draw_training_seed(rng),
+        protocol=protocols[(scene_index // (3 * len(layouts))) % len(protocols)],
+    )
+
+
 def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=None):
     """Render ``n_frames`` views of seeded scenes and cut them into labelled crops.
 
@@ -154,10 +206,8 @@ def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=No
     scene_index = 0
     while frame < n_frames:
         rng = np.random.default_rng([config.seed, stream, scene_index])
-        task = 1 + scene_index % 3
-        layout = config.layouts[(scene_index // 3) % len(config.layouts)]
-        distractors = DISTRACTOR_SETS[int(rng.choice(len(DISTRACTOR_SETS), p=DISTRACTOR_WEIGHTS))]
-        scene = build_scene(task, layout, distractors, seed=int(rng.integers(10_000, 2**31 - 1)))
+        spec = training_scene(config, scene_index, rng)
+        scene = build_scene(spec.task, spec.layout, spec.distractors, seed=spec.seed, protocol=spec.protocol)
         for _ in range(min(config.views_per_scene, n_frames - frame)):
             pose, t = sample_pose(scene, rng)
             image, frame_truth = renderer.render(scene, pose, t)
@@ -400,6 +450,10 @@ def run(config: TrainLiteConfig) -> dict:
         "frames": config.frames,
         "seed": config.seed,
         "epochs": config.epochs,
+        "layouts": list(config.layouts),
+        "protocols": list(config.protocols),
+        "scene_seeds": f"sim_service.seeds.TRAINING [{seeds.TRAINING.start}, {seeds.TRAINING.stop})",
+        "wall_time_s": round(time.perf_counter() - started, 1),
         "train_crops": len(train_set),
         "val_crops": len(val_set),
         "category_accuracy": metrics["category_accuracy"],

@@ -8,9 +8,9 @@ Equal budgets: every preset gives every method the same number of training episo
 PPO hyper-parameters (``METHOD_PRESETS`` is empty); only ``--timesteps`` / ``--episodes`` or a
 config file change a run's budget. Selection (:data:`SELECTION_RULE`): the checkpoint at the end of
 the budget is the one shipped, for every method; none is picked by its evaluation. Seeds
-(:data:`VALIDATION_SEED_BASE`): training's quick evaluation runs on episode seeds 5,000,000+, apart
-from the evaluation's (``sgnav.evaluation.episode_loop.EVAL_SEED_BASE``: 1,000,000 + 10,000 x policy
-seed + index).
+(``sim_service.seeds``): training episodes come from the training range (100,000,000+), the quick
+evaluation from the validation range (:data:`VALIDATION_SEED_BASE`, 5,000,000+), both apart from the
+evaluation's (1,000,000 + 10,000 x policy seed + index).
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     method: MethodName = "sgnav"
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, le=999)
     preset: str = "paper"
     timesteps: int | None = Field(None, ge=1)
     episodes: int | None = Field(9000, ge=1, description="Paper protocol: 9,000 episodes a method")
@@ -93,7 +93,7 @@ QUICK_EPISODES = 1000
 SELECTION_RULE = "final checkpoint of the run (no selection)"
 #: Base of the quick evaluation's episode seeds (``training.ppo.quick_eval``): the only validation
 #: seeds, disjoint from the evaluation's.
-VALIDATION_SEED_BASE = 5_000_000
+VALIDATION_SEED_BASE = 5_000_000  # == sim_service.seeds.VALIDATION.start (this module stays light)
 
 #: Named budgets, each the same for every method. ``paper`` is the protocol of the paper (9,000
 #: episodes a method); ``quick`` is this project's reduced budget (9,000 episodes x 4 methods x 3 seeds

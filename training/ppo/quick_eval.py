@@ -10,11 +10,12 @@ from __future__ import annotations
 from collections import Counter
 from typing import Any
 
+from sim_service import seeds
 from sim_service.rollout import EpisodeSummary, deterministic, rollout
 
-#: Episode seeds of the quick evaluation: ``QUICK_EVAL_SEED_BASE + 1000 * task + i``; training's episode
-#: seeds are below 1000 * 1000 + n_envs for every seed < 1000, so the two never meet.
-QUICK_EVAL_SEED_BASE = 5_000_000
+#: Episode seeds of the quick evaluation: ``QUICK_EVAL_SEED_BASE + 1000 * task + i``, in the validation
+#: range of ``sim_service.seeds`` (training's episodes come from the training range).
+QUICK_EVAL_SEED_BASE = seeds.VALIDATION.start
 
 
 def run_episode(model: Any, env: Any, seed: int, task: int) -> EpisodeSummary:

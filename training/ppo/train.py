@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from sim_service import seeds
 from training.ppo.callbacks import write_json_atomic
 from training.ppo.config import (  # noqa: F401 - re-exported: the training API lives here too
     METHOD_PRESETS,
@@ -141,8 +142,8 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
 
         model = PPO(spec_for(config.method).policy, vec, tensorboard_log=tb, **ppo_kwargs(config))
     # PPO seeds env i with seed + i, which would replay seed s+1's episodes in seed s's env 1: spread
-    # the seeds apart (env i's first episode: seed * 1000 + i; later resets follow its own RNG).
-    vec.seed(config.seed * 1000 + done_episodes)
+    # the runs apart inside the training seed range (later resets draw from that range too).
+    vec.seed(seeds.training_run_start(config.seed) + done_episodes)
     outcomes = EpisodeOutcomeCallback(config.episodes if config.timesteps is None else None, done_episodes)
     checkpoints = PeriodicCheckpointCallback(ckpt_dir, config.checkpoint_every, outcomes)
     callbacks = [outcomes, checkpoints]
