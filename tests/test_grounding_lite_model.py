@@ -89,21 +89,7 @@ DETECT_PROMPTS = {
 TASK_TARGETS = {1: "magenta_floating_marker", 2: "large_green_buoy", 3: "yellow_patrol_boat"}
 
 
-@pytest.mark.parametrize(
-    "task",
-    [
-        1,
-        2,
-        pytest.param(
-            3,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="known miss: from the start pose the yellow target's colour region merges with the "
-                "yellow tug and container ship behind it, so its box is too wide (IoU about 0.3)",
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("task", [1, 2, 3])
 def test_detect_finds_each_task_target_and_assigns_every_box_to_one_phrase(backend, renders, task) -> None:
     for _, image, labels in (r for r in renders if r[0] == task):
         positive, negative = DETECT_PROMPTS[task]
