@@ -265,8 +265,9 @@ def test_blind_baselines_cannot_pass_the_randomised_protocol():
 
 #: ``sgnav eval --experiment 1 --episodes 2 --seeds 0`` (shipped checkpoints, lite grounding, full
 #: 600-step episodes) as written at the commit that last changed the file (``git log`` on it; last:
-#: the lite crop weights retrained on Layout A training scenes only). The same seeds must keep giving these tables; a change that means to alter them (new
-#: weights, checkpoints, dynamics, metric definitions) regenerates the file with that command.
+#: the lite crop weights retrained on Layout A training scenes only). The same seeds must keep
+#: giving these tables; a change that means to alter them (new weights, checkpoints, dynamics,
+#: metric definitions) regenerates the file with that command.
 GOLDEN_EXP1 = ROOT / "tests" / "data" / "eval_exp1_2ep_seed0.csv"
 
 
@@ -331,3 +332,27 @@ def test_cell_keys_follow_the_scene_files_they_are_built_from(tmp_path):
     )
     with pytest.raises(ConfigError, match="protocol"):
         EpisodeRunner(protocol="jittered")
+
+
+def test_cell_keys_follow_the_weights_content_not_their_path(tmp_path):
+    import shutil
+
+    from grounding_service.lite.config import DEFAULT_WEIGHTS
+    from sgnav.evaluation.episode_loop import EpisodeRunner
+    from sgnav.evaluation.experiments import Cell
+
+    copies = [tmp_path / "a" / "w.pt", tmp_path / "b" / "w.pt", tmp_path / "c" / "w.pt"]
+    for path in copies:
+        path.parent.mkdir()
+        shutil.copy(DEFAULT_WEIGHTS, path)
+    copies[2].write_bytes(copies[2].read_bytes() + b"\0")  # other content
+    keys = []
+    for path in copies:
+        config = path.parent / "grounding.yaml"
+        config.write_text(f"lite:\n  weights: {path}\n")
+        keys.append(
+            EpisodeRunner(policy_factory=SCRIPTED, grounding_config=config).cell_key(
+                Cell("", "sgnav", 1, ""), 0
+            )
+        )
+    assert keys[0] == keys[1] != keys[2]

@@ -298,6 +298,9 @@ class EpisodeRunner:
         from sgnav.evaluation.episodes import cell_key
 
         grounding = self.grounding(cell.variant).model_dump(mode="json") if cell.uses_grounding else None
+        if grounding is not None:
+            # the weights count by content (``weights``), not by where the checkout lies
+            grounding["lite"].pop("weights", None)
         return cell_key(
             **cell.episode_fields(),
             protocol=self.protocol,
