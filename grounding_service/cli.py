@@ -1,7 +1,8 @@
 """``sgnav ground --image PATH --description TEXT [...]``: ground descriptions in one image file.
 
 With ``--json`` it prints the contract's GroundingResult (one object; a list when ``--description``
-repeats), else a readable summary. Sub-commands (``stream``) are registered on the same group.
+repeats), else a readable summary; either way ``timings_ms`` is a warm pass (see :func:`run`).
+Sub-commands (``stream``) are registered on the same group.
 """
 
 from __future__ import annotations
@@ -68,15 +69,24 @@ def run(
     config: GroundingConfig,
     backend: GroundingBackend | None = None,
 ) -> list[GroundingResult]:
-    """Ground each description in the image file, in order (one Grounder, stateless calls)."""
+    """Ground each description in the image file, in order (one Grounder, stateless calls).
+
+    Each description is grounded twice and the second result returned, so its ``timings_ms`` are a
+    warm refresh as a running server or stream sees it (weights loaded, the sentence encoder and
+    the description's prompt embeddings cached), not the one-off cost of a first call.
+    """
     from grounding_service.pipeline import Grounder
 
     if not descriptions:
         raise InputError("give at least one --description")
     image = decode_image(image_path)
     grounder = Grounder(config, backend)
-    grounder.warmup()  # load weights first, so timings_ms shows the pass itself
-    return [grounder.ground(image, text) for text in descriptions]
+    grounder.warmup()
+    results = []
+    for text in descriptions:
+        grounder.ground(image, text)  # warm-up pass: first-use costs stay out of timings_ms
+        results.append(grounder.ground(image, text))
+    return results
 
 
 def render_json(results: list[GroundingResult]) -> str:

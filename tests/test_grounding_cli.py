@@ -128,3 +128,18 @@ def test_cli_without_image_shows_help(capsys: pytest.CaptureFixture[str]) -> Non
     with pytest.raises(SystemExit) as exit_info:
         main(["ground"])
     assert exit_info.value.code == 2 and "--description" in capsys.readouterr().out
+
+
+def test_reported_timings_are_a_warm_pass_of_each_description(png: Path) -> None:
+    backend = SynthBackend()
+    descriptions = ["the magenta ball", "the yellow patrol boat"]
+    results = cli.run(png, descriptions, GroundingConfig(), backend)
+    warmup = SynthBackend()
+    warmup.warmup()
+    # the backend's own warm-up, then a warm-up pass and the reported pass for each description
+    assert backend.calls["detect"] == warmup.calls["detect"] + 2 * len(descriptions)
+    # the warm pass answers as a fresh grounder's first would
+    from grounding_service.pipeline import Grounder
+
+    fresh = Grounder(GroundingConfig(), SynthBackend()).ground(cli.decode_image(png), descriptions[0])
+    assert results[0].target.box == fresh.target.box and results[0].z_t == fresh.z_t
