@@ -150,3 +150,26 @@ def test_train_all_two_at_a_time_writes_the_manifest(tmp_path: Path) -> None:
     assert json.loads((tmp_path / "out" / MANIFEST).read_text()) == manifest
     table = manifest_table(manifest)
     assert "| oracle | 256 |" in table and "| no_target | 256 |" in table
+
+
+def test_training_envs_skip_what_only_evaluation_reads() -> None:
+    from training.ppo.config import build_config
+    from training.ppo.train import make_vec_env
+
+    vec = make_vec_env(build_config("ci", method="oracle"))
+    try:
+        env = vec.envs[0].unwrapped
+        assert not env.config.truth_in_info and not env.config.compute_shortest_path
+        vec.seed(100_000_000)
+        vec.reset()
+        for _ in range(12):
+            *_, infos = vec.step([vec.action_space.sample() for _ in range(vec.num_envs)])
+            assert all("refresh_truth" not in info for info in infos)
+    finally:
+        vec.close()
+    # a run's own env settings still win
+    vec = make_vec_env(build_config("ci", method="oracle", env={"truth_in_info": True}))
+    try:
+        assert vec.envs[0].unwrapped.config.truth_in_info
+    finally:
+        vec.close()

@@ -46,13 +46,19 @@ def ppo_kwargs(config: TrainConfig) -> dict[str, Any]:
     }
 
 
+#: Env settings of training envs (a run's ``env`` settings override them): nothing reads the refresh
+#: truth in ``info`` or the episode's shortest path while training, and the vectorised env
+#: deep-copies every step's ``info``.
+TRAINING_ENV_DEFAULTS: dict[str, Any] = {"truth_in_info": False, "compute_shortest_path": False}
+
+
 def _make_one(method: str, rank_seed: int, env: dict[str, Any], grounder: Any = None) -> Any:
     """One monitored env (module level, so SubprocVecEnv can pickle it)."""
     from stable_baselines3.common.monitor import Monitor
 
     from training.ppo.envs import make_env
 
-    return Monitor(make_env(method, rank_seed, grounder=grounder, **env))
+    return Monitor(make_env(method, rank_seed, grounder=grounder, **{**TRAINING_ENV_DEFAULTS, **env}))
 
 
 def make_vec_env(config: TrainConfig, grounder: Any = None) -> Any:
