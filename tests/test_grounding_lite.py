@@ -134,24 +134,6 @@ def test_missing_or_foreign_weights_raise_a_clear_error(tmp_path) -> None:
         load_model(foreign)
 
 
-def _cos(a: str, b: str) -> float:
-    va, vb = concept.text_vectors([a, b])
-    return float(va @ vb)
-
-
-def test_text_concepts_order_compatible_above_conflicting_above_unrelated() -> None:
-    vectors = concept.text_vectors(["buoy", "green navigation buoy", "pier", ""])
-    np.testing.assert_allclose(np.linalg.norm(vectors, axis=1), 1.0, atol=1e-6)
-    assert _cos("yellow patrol boat", "yellow patrol boat") == pytest.approx(1.0)
-    assert (
-        _cos("buoy", "green navigation buoy") > _cos("buoy", "green floating marker") > _cos("buoy", "tanker")
-    )
-    assert _cos("yellow patrol boat", "patrol boat") > _cos("yellow patrol boat", "red patrol boat")
-    assert _cos("yellow patrol boat", "red patrol boat") > _cos("yellow patrol boat", "red tanker")
-    assert _cos("large green buoy", "green buoy") > _cos("large green buoy", "small green buoy")
-    assert _cos("pier", "buoy") == 0.0 and _cos("pier", "yellow boat") == 0.0
-
-
 def _probabilities(category: str, colour: str, confidence: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
     p_category = np.full((1, len(CATEGORIES) + 1), (1 - confidence) / len(CATEGORIES), np.float32)
     p_category[0, CATEGORIES.index(category)] = confidence
@@ -187,19 +169,6 @@ def test_match_scores_follow_category_parent_and_colour() -> None:
     assert scores["the thing"] == pytest.approx(0.25 * p_category[0, :-1].sum(), abs=1e-5)
 
 
-def test_crop_concepts_align_with_their_description() -> None:
-    p_category, p_colour = _probabilities("buoy", "green", confidence=0.95)
-    crop = concept.crop_vectors(p_category, p_colour)[0]
-    texts = concept.text_vectors(["green buoy", "red buoy", "green tugboat", "pier"])
-    sims = texts @ crop
-    assert sims[0] > 0.9 and sims[0] > sims[1] > sims[3] and sims[0] > sims[2] > sims[3]
-    background = np.zeros((1, len(CATEGORIES) + 1), np.float32)
-    background[0, -1] = 1.0
-    assert float((texts @ concept.crop_vectors(background, p_colour)[0]).max()) == pytest.approx(
-        0.0, abs=1e-6
-    )
-
-
 def test_suppression_drops_overlaps_and_looser_boxes_of_the_same_phrase_only() -> None:
     from grounding_service.lite.backend import _nms
 
@@ -213,3 +182,16 @@ def test_suppression_drops_overlaps_and_looser_boxes_of_the_same_phrase_only() -
     scores = np.array([0.9, 0.8, 0.7, 0.6, 0.5])
     labels = np.array([0, 0, 0, 1, 0])
     assert _nms(list(range(5)), boxes, scores, labels, iou=0.5, contain=0.8) == [0, 3, 4]
+
+
+def test_embed_text_is_the_sentence_encoder() -> None:
+    from grounding_service import text_encoder
+    from grounding_service.lite.backend import LiteBackend
+
+    texts = ["tugboat", "towing vessel", "magenta sphere"]
+    vectors = LiteBackend().embed_text(texts)
+    assert vectors.shape == (3, text_encoder.DIM)
+    np.testing.assert_allclose(np.linalg.norm(vectors, axis=1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(vectors, text_encoder.encode(texts), atol=1e-6)
+    # a paraphrase is nearer than an unrelated object
+    assert vectors[0] @ vectors[1] > vectors[0] @ vectors[2]

@@ -116,9 +116,11 @@ class LiteBackend:
     """
 
     name = "lite"
-    #: Thresholds calibrated for this backend's similarity scale (see ``verify``): a verified
-    #: crop needs p(match) > 0.5; text cosines of conflicting phrases sit near 0.6, of
-    #: generalisations near 0.77, of near-duplicates above 0.9.
+    #: Thresholds calibrated for this backend's similarity scales: a verified crop needs
+    #: p(match) > 0.5 (``verify``); ``tau_excl`` is on all-MiniLM-L6-v2 cosines, where pairs of
+    #: the lexicon's synonyms of one category reach 0.49 (median) and 0.76 (p90), and pairs of
+    #: two categories' synonyms 0.51 (p90) and 0.82 (max): from 0.9 up no pair of two categories
+    #: is dropped from P- (the lexicon's own rules already exclude the known synonyms).
     threshold_defaults: dict[str, float] = {"tau_s": 0.0, "tau_excl": 0.9}
 
     def __init__(self, config: GroundingConfig | None = None, lite: LiteConfig | None = None):
@@ -307,8 +309,12 @@ class LiteBackend:
         return (2.0 * match - 1.0).astype(np.float32)
 
     def embed_text(self, texts: list[str]) -> np.ndarray:
-        """L2-normalised concept vectors of texts (:mod:`.concept`), (len(texts), CONCEPT_DIM)."""
-        return concept.text_vectors(list(texts))
+        """Sentence embeddings of texts (all-MiniLM-L6-v2, :mod:`grounding_service.text_encoder`),
+        (len(texts), 384), L2-normalised: the P- exclusion rule compares them by cosine, as the
+        paper's text encoder would, instead of looking the words up in the concept tables."""
+        from grounding_service import text_encoder
+
+        return text_encoder.encode(list(texts))
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
