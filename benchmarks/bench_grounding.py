@@ -1,20 +1,31 @@
-"""Grounding benchmark: accuracy, rejection, real photographs and per-stage latency (issue 3).
+"""Grounding benchmark: accuracy, rejection, the description suite, real photographs and speed (issue 12).
 
 Usage::
 
-    python benchmarks/bench_grounding.py --seeds 20            # all four sections, lite backend
-    python benchmarks/bench_grounding.py --seeds 5 --section latency --backend hf
+    python benchmarks/bench_grounding.py --seeds 20                 # every section, lite backend
+    python benchmarks/bench_grounding.py --seeds 5 --section speed --backend hf
 
-Sections:
-  accuracy   simulator snapshots per task x instruction type (paper Table 5), Exp-3 distractors
-             present; correct = selected box IoU >= 0.5 with the instructed target's truth box.
-  rejection  descriptions of objects absent from the scene; correct = no target.
+Sections (scenes are Layout A with every Exp-3 distractor, on evaluation seeds from 1,000,000 up,
+which the lite models never train on):
+  accuracy   per task x instruction type (paper Table 5), from the start pose and on the approach,
+             on ``paper`` and ``randomised`` scenes; correct = selected box IoU >= 0.5 with the
+             instructed target's truth box. Start view: the episode's start position, facing the
+             target when the start heading does not show it (randomised starts may face away).
+             Approach view: 30-70 % of the way to the target, facing it (+- 8 deg).
+  rejection  descriptions of objects absent from the scene, on every accuracy view; correct = no target.
+  suite      the public description suite (grounding_service/data/description_suite.yaml) on seeded
+             randomised Exp-3 scenes: each entry on ``--suite-seeds`` scenes, seen on the approach to
+             its instructed object (the task's target, or the scene objects its spec names, any one of
+             them); absent entries are correct when nothing is grounded.
   realworld  ../shared/realworld/floating-buoys photographs (read in place, never copied): "the red
              buoy", "the green buoy", "the white buoy", "the black buoy" per image; precision and
-             recall against the YOLO labels (no target is correct where the class is absent).
-  latency    per-stage time of the grounder at 640x480 (median and p90, ms) over the snapshots.
+             recall against the YOLO labels at IoU >= 0.5 (no target is correct where the class is
+             absent). The pipeline runs with its default thresholds, chosen on renders only.
+  speed      thread CPU time of a full refresh (``Grounder.ground`` on a frame not seen before) at
+             640x480 and 320x240, one core, after warm-up; the load average beside it.
 
-Ground truth is read here, for scoring only; the grounder sees pixels and words.
+Everything ends in one summary table with the goals. Ground truth is read here, for scoring only;
+the grounder sees pixels and words.
 """
 
 from __future__ import annotations
@@ -24,6 +35,7 @@ import math
 import os
 import sys
 import tempfile
+import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,19 +48,33 @@ from rich.progress import track
 from rich.table import Table
 
 from services.geometry import iou
+from sim_service.seeds import EVALUATION as EVALUATION_SEEDS
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 SHARED = ROOT / ".." / "shared"
 REALWORLD = SHARED / "realworld" / "floating-buoys"
+SUITE = ROOT / "grounding_service" / "data" / "description_suite.yaml"
 
+#: Scenes are drawn from the evaluation seed range (``sim_service.seeds.EVALUATION``), which nothing
+#: trained ever sees; the suite's scenes start SUITE_SEED_OFFSET further on.
+SEED_BASE = EVALUATION_SEEDS.start
+SUITE_SEED_OFFSET = 5_000
 INSTRUCTION_TYPES = ("seen", "synonym", "attribute", "context", "long")
-#: A snapshot counts when the instructed target shows at least this fraction of itself.
+PROTOCOLS = ("paper", "randomised")
+VIEWS = ("start", "approach")
+TASK_TARGETS = {1: "magenta_floating_marker", 2: "large_green_buoy", 3: "yellow_patrol_boat"}
+TASK_NAMES = {1: "1 magenta floating marker", 2: "2 large green buoy", 3: "3 yellow patrol boat"}
+#: A view counts when the instructed object shows at least this fraction of itself.
 MIN_VISIBLE = 0.5
 #: Correct selection: IoU with the truth box at least this.
 IOU_OK = 0.5
-#: Attempts at drawing a viewpoint that sees the target before a seed is skipped.
+#: Attempts at drawing an approach viewpoint that sees the object before a seed is skipped.
 POSE_TRIES = 8
+#: Goals of issue 12.
+GOAL_ACCURACY, GOAL_REJECTION, GOAL_SUITE = 0.97, 0.98, 0.97
+GOAL_PRECISION, GOAL_RECALL = 0.9, 0.7
+GOAL_SPEED_MS = {(640, 480): (5.0, 10.0), (320, 240): (3.0, None)}
 #: Absent-object descriptions; each is used only where no scene object matches it.
 ABSENT_DESCRIPTIONS = (
     "the blue tanker",
@@ -66,11 +92,15 @@ ABSENT_DESCRIPTIONS = (
 )
 #: Real-photo descriptions -> YOLO class index (classes.txt of floating-buoys).
 REAL_QUERIES = {"the red buoy": 0, "the green buoy": 1, "the white buoy": 2, "the black buoy": 5}
-console = Console(width=150)
+console = Console(width=160)
 
 
 @dataclass
-class Snapshot:
+class View:
+    """One rendered 640x480 view with its truth and the scene's task wordings."""
+
+    protocol: str
+    view: str
     task: int
     seed: int
     image: np.ndarray
@@ -90,38 +120,71 @@ class Tally:
         return self.correct / self.total if self.total else float("nan")
 
 
-# --------------------------------------------------------------------------- snapshots
-def snapshots(seeds: int, layout: str, distractors: str) -> tuple[list[Snapshot], int]:
-    """One rendered 640x480 view per task and seed that sees the target; returns (snapshots, skipped)."""
+# --------------------------------------------------------------------------- views
+def _renderer():
     from sim_service.camera import CameraConfig
     from sim_service.render import Renderer
+
+    return Renderer(CameraConfig(width=640, height=480))
+
+
+def _visible(truth: Any, object_id: str) -> bool:
+    seen = truth.get(object_id)
+    return seen.box is not None and seen.visible_fraction >= MIN_VISIBLE
+
+
+def approach_view(renderer, scene, object_id: str, rng: np.random.Generator):
+    """A view 30-70 % of the way from the start towards ``object_id``, facing it; None if none sees it."""
+    obj = scene.get(object_id)
+    for _ in range(POSE_TRIES):
+        t = float(rng.uniform(0.0, 20.0))
+        e0, n0, _ = scene.start_pose
+        te, tn = obj.position(t)
+        frac = float(rng.uniform(0.3, 0.7))
+        e, n = e0 + frac * (te - e0), n0 + frac * (tn - n0)
+        heading = math.atan2(tn - n, te - e) + float(np.clip(rng.normal(0.0, math.radians(8)), -0.3, 0.3))
+        image, truth = renderer.render(scene, (e, n, heading), t)
+        if _visible(truth, object_id):
+            return image, truth
+    return None
+
+
+def start_view(renderer, scene, object_id: str):
+    """The start pose's view, turned towards ``object_id`` when the start heading does not show it."""
+    image, truth = renderer.render(scene, scene.start_pose, 0.0)
+    if _visible(truth, object_id):
+        return image, truth
+    e, n, _ = scene.start_pose
+    te, tn = scene.get(object_id).position(0.0)
+    image, truth = renderer.render(scene, (e, n, math.atan2(tn - n, te - e)), 0.0)
+    return (image, truth) if _visible(truth, object_id) else None
+
+
+def views(
+    seeds: int, layout: str, distractors: str, protocols: tuple[str, ...]
+) -> tuple[list[View], Counter]:
+    """Start and approach views per protocol, task and seed that see the target; returns (views, skipped)."""
     from sim_service.world import build_scene
 
-    renderer = Renderer(CameraConfig(width=640, height=480))
-    out: list[Snapshot] = []
-    skipped = 0
-    jobs = [(task, seed) for task in (1, 2, 3) for seed in range(seeds)]
-    for task, seed in track(jobs, description="rendering snapshots", console=console):
-        scene = build_scene(task, layout=layout, distractors=distractors, seed=seed)
+    renderer = _renderer()
+    out: list[View] = []
+    skipped: Counter = Counter()
+    jobs = [(p, task, seed) for p in protocols for task in (1, 2, 3) for seed in range(seeds)]
+    for protocol, task, seed in track(jobs, description="rendering views", console=console):
+        scene = build_scene(
+            task, layout=layout, distractors=distractors, seed=SEED_BASE + seed, protocol=protocol
+        )
         rng = np.random.default_rng([seed, task, 3])
-        target = scene.target()
-        for _ in range(POSE_TRIES):
-            t = float(rng.uniform(0.0, 20.0))
-            e0, n0, _ = scene.start_pose
-            te, tn = target.position(t)
-            frac = float(rng.uniform(0.0, 0.6))
-            e, n = e0 + frac * (te - e0), n0 + frac * (tn - n0)
-            heading = math.atan2(tn - n, te - e) + float(
-                np.clip(rng.normal(0.0, math.radians(12)), -0.45, 0.45)
-            )
-            image, truth = renderer.render(scene, (e, n, heading), t)
-            seen = truth.target()
-            if seen.box is not None and seen.visible_fraction >= MIN_VISIBLE:
-                present = {(o.category, o.colour) for o in truth.objects if o.box is not None}
-                out.append(Snapshot(task, seed, image, truth, dict(scene.descriptions), present))
-                break
-        else:
-            skipped += 1
+        for kind, got in (
+            ("start", start_view(renderer, scene, scene.target_id)),
+            ("approach", approach_view(renderer, scene, scene.target_id, rng)),
+        ):
+            if got is None:
+                skipped[(protocol, kind)] += 1
+                continue
+            image, truth = got
+            present = {(o.category, o.colour) for o in truth.objects if o.box is not None}
+            out.append(View(protocol, kind, task, seed, image, truth, dict(scene.descriptions), present))
     return out, skipped
 
 
@@ -139,24 +202,22 @@ def _pick_label(result: Any, truth: Any) -> str:
 
 
 # --------------------------------------------------------------------------- sections
-def bench_accuracy(grounder: Any, shots: list[Snapshot]) -> tuple[dict, list[dict]]:
-    tallies: dict[tuple[int, str], Tally] = defaultdict(Tally)
-    timings: list[dict] = []
+def bench_accuracy(grounder: Any, shots: list[View]) -> dict:
+    tallies: dict[tuple[str, str, int, str], Tally] = defaultdict(Tally)
     for shot in track(shots, description="accuracy", console=console):
         truth_box = shot.truth.target().box
         for kind in INSTRUCTION_TYPES:
             result = grounder.ground(shot.image, shot.descriptions[kind])
-            timings.append(result.timings_ms)
-            tally = tallies[(shot.task, kind)]
+            tally = tallies[(shot.protocol, shot.view, shot.task, kind)]
             tally.total += 1
             ok = result.target is not None and iou(result.target.box, truth_box) >= IOU_OK
             tally.correct += ok
             if not ok:
                 tally.picks[_pick_label(result, shot.truth)] += 1
-    return tallies, timings
+    return tallies
 
 
-def bench_rejection(grounder: Any, shots: list[Snapshot]) -> Tally:
+def bench_rejection(grounder: Any, shots: list[View]) -> Tally:
     from grounding_service.parse import parse_description
     from grounding_service.vocabulary import category_matches
 
@@ -172,6 +233,104 @@ def bench_rejection(grounder: Any, shots: list[Snapshot]) -> Tally:
             if result.target is not None:
                 tally.picks[f"{text} -> {_pick_label(result, shot.truth)}"] += 1
     return tally
+
+
+def suite_objects(entry: dict, scene: Any) -> list[str]:
+    """Ids of the scene objects a suite entry instructs: the task's target, else those its spec names."""
+    from grounding_service.vocabulary import category_matches
+
+    if entry.get("task"):
+        return [TASK_TARGETS[int(entry["task"])]]
+    want = entry["expect"]
+    hits = [
+        o
+        for o in scene.objects
+        if category_matches(o.category, want.get("category")) and want.get("colour") in (None, o.colour)
+    ]
+    if want.get("size") in ("large", "small") and hits:
+        extreme = (max if want["size"] == "large" else min)(o.size_m for o in hits)
+        hits = [o for o in hits if abs(o.size_m - extreme) <= 0.01 * extreme]
+    return [o.id for o in hits]
+
+
+def bench_suite(grounder: Any, seeds: int, layout: str) -> dict:
+    """The description suite end to end on seeded randomised Exp-3 scenes; tallies per kind."""
+    import yaml
+
+    from sim_service.world import build_scene
+
+    entries = yaml.safe_load(SUITE.read_text(encoding="utf-8"))["descriptions"]
+    renderer = _renderer()
+    tallies: dict[str, Tally] = defaultdict(Tally)
+    misses: list[str] = []
+    no_object = 0
+    jobs = [(i, j) for j in range(seeds) for i in range(len(entries))]
+    scenes: dict[tuple[int, int], Any] = {}
+    for i, j in track(jobs, description="description suite", console=console):
+        entry = entries[i]
+        task = int(entry.get("task") or 1)
+        key = (task, j)
+        if key not in scenes:
+            scenes[key] = build_scene(
+                task,
+                layout=layout,
+                distractors="all",
+                seed=SEED_BASE + SUITE_SEED_OFFSET + j,
+                protocol="randomised",
+            )
+        scene = scenes[key]
+        rng = np.random.default_rng([i, j, 17])
+        absent = entry["expect"] == "none"
+        wanted = [] if absent else suite_objects(entry, scene)
+        if not absent and not wanted:
+            no_object += 1
+            continue
+        got = approach_view(renderer, scene, wanted[0] if wanted else scene.target_id, rng)
+        if got is None:
+            no_object += 1
+            continue
+        image, truth = got
+        result = grounder.ground(image, entry["text"])
+        tally = tallies[entry["kind"]]
+        tally.total += 1
+        if absent:
+            ok = result.target is None
+        else:
+            boxes = [truth.get(w).box for w in wanted if truth.get(w).box is not None]
+            ok = result.target is not None and max(iou(result.target.box, b) for b in boxes) >= IOU_OK
+        tally.correct += ok
+        if not ok:
+            misses.append(f"[{entry['kind']}] {entry['text']!r} -> {_pick_label(result, truth)}")
+    return {"tallies": tallies, "misses": misses, "skipped": no_object}
+
+
+def bench_speed(grounder: Any, shots: list[View], repeats: int = 2) -> dict:
+    """Thread CPU time (ms) of full refreshes on frames not seen just before, at 640x480 and 320x240."""
+    import cv2
+
+    frames = [(shot.image, shot.descriptions["seen"]) for shot in shots[:30]]
+    out = {}
+    for size in GOAL_SPEED_MS:
+        batch = [
+            (img if img.shape[1] == size[0] else cv2.resize(img, size, interpolation=cv2.INTER_AREA), d)
+            for img, d in frames
+        ]
+        for img, d in batch[:3]:
+            grounder.ground(img.copy(), d)
+        load_start = os.getloadavg()[0]
+        cpu = []
+        for _ in range(repeats):
+            for img, d in batch:
+                start = time.thread_time()
+                grounder.ground(img, d, "speed")
+                cpu.append((time.thread_time() - start) * 1e3)
+        out[size] = {
+            "median": float(np.median(cpu)),
+            "p95": float(np.percentile(cpu, 95)),
+            "calls": len(cpu),
+            "load": (load_start, os.getloadavg()[0]),
+        }
+    return out
 
 
 def _yolo_boxes(path: Path, width: int, height: int) -> list[tuple[int, tuple[float, float, float, float]]]:
@@ -224,27 +383,13 @@ def bench_realworld(grounder: Any) -> dict[str, Counter] | str:
     return counts
 
 
-def latency_table(timings: list[dict]) -> Table:
-    table = Table("stage", "median (ms)", "p90 (ms)", title=f"latency at 640x480 ({len(timings)} calls)")
-    for stage in ("prompts", "detect", "filter", "verify", "state", "total"):
-        values = np.array([t[stage] for t in timings])
-        table.add_row(stage, f"{np.median(values):.3f}", f"{np.percentile(values, 90):.3f}")
-    return table
-
-
 # --------------------------------------------------------------------------- report
-def accuracy_table(tallies: dict, title: str) -> Table:
-    table = Table("task", *INSTRUCTION_TYPES, "all", title=title)
-    names = {1: "1 magenta floating marker", 2: "2 large green buoy", 3: "3 yellow patrol boat"}
+def accuracy_table(tallies: dict, protocol: str, view: str) -> Table:
+    table = Table("task", *INSTRUCTION_TYPES, "all", title=f"accuracy: {protocol} scenes, {view} views")
     for task in (1, 2, 3):
-        cells = [tallies[(task, k)] for k in INSTRUCTION_TYPES]
+        cells = [tallies[(protocol, view, task, k)] for k in INSTRUCTION_TYPES]
         total = Tally(sum(c.correct for c in cells), sum(c.total for c in cells))
-        table.add_row(names[task], *(f"{c.rate:.1%} ({c.total})" for c in cells), f"{total.rate:.1%}")
-    per_type = [
-        Tally(sum(tallies[(t, k)].correct for t in (1, 2, 3)), sum(tallies[(t, k)].total for t in (1, 2, 3)))
-        for k in INSTRUCTION_TYPES
-    ]
-    table.add_row("all tasks", *(f"{c.rate:.1%}" for c in per_type), "", style="bold")
+        table.add_row(TASK_NAMES[task], *(f"{c.rate:.1%} ({c.total})" for c in cells), f"{total.rate:.1%}")
     return table
 
 
@@ -291,30 +436,124 @@ def _write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
+def _met(ok: bool | None) -> str:
+    return "-" if ok is None else ("yes" if ok else "NO")
+
+
+def summary_table(report: dict, tallies: dict | None, load: tuple[float, float]) -> Table:
+    """Every figure in one table, with its goal."""
+    table = Table("measure", "value", "goal", "met", title="grounding benchmark: summary")
+    if tallies:
+        for protocol in PROTOCOLS:
+            for view in VIEWS:
+                for task in (1, 2, 3):
+                    cells = [tallies[(protocol, view, task, k)] for k in INSTRUCTION_TYPES]
+                    if not any(c.total for c in cells):
+                        continue
+                    worst = min((c.rate, k) for c, k in zip(cells, INSTRUCTION_TYPES, strict=True) if c.total)
+                    total = Tally(sum(c.correct for c in cells), sum(c.total for c in cells))
+                    weakest = f" (weakest: {worst[1]} {worst[0]:.1%})" if worst[0] < 1.0 else ""
+                    table.add_row(
+                        f"accuracy {protocol} {view}, task {TASK_NAMES[task]}",
+                        f"{total.rate:.1%} of {total.total}{weakest}",
+                        f">= {GOAL_ACCURACY:.0%} each type",
+                        _met(worst[0] >= GOAL_ACCURACY),
+                    )
+    if "rejection" in report:
+        correct, total = report["rejection"]
+        rate = correct / total if total else float("nan")
+        table.add_row(
+            "absent-object rejection",
+            f"{rate:.1%} of {total}",
+            f">= {GOAL_REJECTION:.0%}",
+            _met(rate >= GOAL_REJECTION),
+        )
+    if "suite" in report:
+        correct, total = report["suite"]["all"]
+        rate = correct / total if total else float("nan")
+        table.add_row(
+            "description suite (randomised Exp-3)",
+            f"{rate:.1%} of {total}",
+            f">= {GOAL_SUITE:.0%}",
+            _met(rate >= GOAL_SUITE),
+        )
+    real = report.get("realworld")
+    if isinstance(real, str):
+        table.add_row("real photographs", real, f"P >= {GOAL_PRECISION}, R >= {GOAL_RECALL}", "-")
+    elif real:
+        c = Counter()
+        for counts in real.values():
+            c.update(counts)
+        fp = c["fp_wrong"] + c["fp_absent"]
+        precision = c["tp"] / (c["tp"] + fp) if c["tp"] + fp else float("nan")
+        recall = c["tp"] / c["present"] if c["present"] else float("nan")
+        table.add_row(
+            f"real photographs ({REALWORLD.name}), precision / recall",
+            f"{precision:.2f} / {recall:.2f}",
+            f"P >= {GOAL_PRECISION}, R >= {GOAL_RECALL}",
+            _met(precision >= GOAL_PRECISION and recall >= GOAL_RECALL),
+        )
+    for size, figures in (report.get("speed_ms") or {}).items():
+        median_goal, p95_goal = GOAL_SPEED_MS[tuple(int(v) for v in size.split("x"))]
+        ok = figures["median"] <= median_goal and (p95_goal is None or figures["p95"] <= p95_goal)
+        table.add_row(
+            f"full refresh {size}, thread CPU (load avg {figures['load'][0]:.2f} / {figures['load'][1]:.2f})",
+            f"median {figures['median']:.2f} ms, p95 {figures['p95']:.2f} ms",
+            f"median <= {median_goal:g} ms" + (f", p95 <= {p95_goal:g} ms" if p95_goal else ""),
+            _met(ok),
+        )
+    cores = os.cpu_count()
+    table.caption = (
+        f"load average (1 min) at start / end of the run: {load[0]:.2f} / {load[1]:.2f}; {cores} cores"
+    )
+    return table
+
+
+def _write_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(data, fh, indent=2, default=str)
+    os.replace(tmp, path)
+
+
 def main(
-    seeds: Annotated[int, typer.Option(min=1, help="Seeds per task (>= 20 for the reported figures).")] = 20,
+    seeds: Annotated[
+        int, typer.Option(min=1, help="Seeds per task and protocol (>= 20 for reported figures).")
+    ] = 20,
+    suite_seeds: Annotated[int, typer.Option(min=1, help="Scenes per description-suite entry.")] = 2,
     backend: Annotated[str, typer.Option(help="lite or hf.")] = "lite",
     config: Annotated[Path | None, typer.Option(help="GroundingConfig YAML/JSON.")] = None,
     layout: Annotated[str, typer.Option(help="Scene layout.")] = "A",
     distractors: Annotated[
         str, typer.Option(help="Exp-3 distractor set: none|colour|shape|semantic|all.")
     ] = "all",
+    protocol: Annotated[
+        list[str] | None, typer.Option(help="paper|randomised (repeatable; default both).")
+    ] = None,
     section: Annotated[
-        list[str] | None, typer.Option(help="accuracy|rejection|realworld|latency (repeatable).")
+        list[str] | None, typer.Option(help="accuracy|rejection|suite|realworld|speed (repeatable).")
     ] = None,
     filtering: Annotated[bool, typer.Option(help="Harbour-aware filtering (Exp-5 ablation switch).")] = True,
     verification: Annotated[bool, typer.Option(help="Semantic verification (Exp-5 ablation switch).")] = True,
+    core: Annotated[int | None, typer.Option(help="Pin the benchmark to this CPU core (speed figures).")] = 0,
     out: Annotated[Path | None, typer.Option(help="Also write the figures as JSON here.")] = None,
     show_misses: Annotated[bool, typer.Option(help="List what was picked instead, per cell.")] = False,
 ) -> None:
-    """Run the grounding benchmark and print its tables."""
+    """Run the grounding benchmark and print its tables, then one summary table."""
+    import cv2
     import torch
 
     from grounding_service.cli import build_config
     from grounding_service.pipeline import Grounder
 
+    if core is not None:
+        os.sched_setaffinity(0, {core})
     torch.set_num_threads(1)
-    sections = set(section or ("accuracy", "rejection", "realworld", "latency"))
+    cv2.setNumThreads(1)
+    load_start = os.getloadavg()[0]
+    sections = set(section or ("accuracy", "rejection", "suite", "realworld", "speed"))
+    protocols = tuple(protocol or PROTOCOLS)
     cfg = build_config(config, backend)
     cfg = cfg.model_copy(update={"filtering": filtering, "semantic_verification": verification})
     grounder = Grounder(cfg)
@@ -322,57 +561,66 @@ def main(
     report: dict[str, Any] = {
         "backend": backend,
         "seeds": seeds,
+        "seed_base": SEED_BASE,
         "layout": layout,
         "distractors": distractors,
+        "protocols": list(protocols),
         "filtering": filtering,
         "semantic_verification": verification,
     }
-    timings: list[dict] = []
-    if sections & {"accuracy", "rejection", "latency"}:
-        shots, skipped = snapshots(seeds, layout, distractors)
-        report["snapshots"], report["skipped_seeds"] = len(shots), skipped
-        if "accuracy" in sections or "latency" in sections:
-            tallies, timings = bench_accuracy(grounder, shots)
-            title = (
-                f"grounding accuracy, {backend}, layout {layout}, distractors {distractors}, "
-                f"{len(shots)} snapshots ({skipped} seeds without a view of the target)"
-            )
-            console.print(accuracy_table(tallies, title))
-            report["accuracy"] = {f"{t}/{k}": [v.correct, v.total] for (t, k), v in tallies.items()}
-            if show_misses:
-                for (task, kind), tally in sorted(tallies.items()):
-                    if tally.picks:
-                        console.print(
-                            f"task {task} {kind}: "
-                            + ", ".join(f"{n} x{c}" for n, c in tally.picks.most_common())
-                        )
-        if "rejection" in sections:
-            rej = bench_rejection(grounder, shots)
-            table = Table(
-                "descriptions", "no target", "rate", title="rejection of absent objects (goal >= 95 %)"
-            )
-            table.add_row(str(rej.total), str(rej.correct), f"{rej.rate:.1%}")
-            console.print(table)
-            report["rejection"] = [rej.correct, rej.total]
-            if show_misses and rej.picks:
-                console.print(", ".join(f"{n} x{c}" for n, c in rej.picks.most_common()))
+    tallies = None
+    shots: list[View] = []
+    if sections & {"accuracy", "rejection", "speed"}:
+        shots, skipped = views(seeds, layout, distractors, protocols)
+        report["views"], report["skipped_views"] = (
+            len(shots),
+            {f"{p}/{v}": n for (p, v), n in skipped.items()},
+        )
+        console.print(f"{len(shots)} views; without a view of the target: {dict(skipped) or 'none'}")
+    if "accuracy" in sections:
+        tallies = bench_accuracy(grounder, shots)
+        for p in protocols:
+            for v in VIEWS:
+                console.print(accuracy_table(tallies, p, v))
+        report["accuracy"] = {"/".join(map(str, k)): [t.correct, t.total] for k, t in tallies.items()}
+        if show_misses:
+            for key, tally in sorted(tallies.items()):
+                if tally.picks:
+                    console.print(f"{key}: " + ", ".join(f"{n} x{c}" for n, c in tally.picks.most_common()))
+    if "rejection" in sections:
+        rej = bench_rejection(grounder, shots)
+        report["rejection"] = [rej.correct, rej.total]
+        if show_misses and rej.picks:
+            console.print("rejection misses: " + ", ".join(f"{n} x{c}" for n, c in rej.picks.most_common()))
+    if "suite" in sections:
+        suite = bench_suite(grounder, suite_seeds, layout)
+        table = Table(
+            "kind", "correct", "rate", title=f"description suite, {suite_seeds} randomised Exp-3 scenes each"
+        )
+        for kind, t in sorted(suite["tallies"].items()):
+            table.add_row(kind, f"{t.correct}/{t.total}", f"{t.rate:.1%}")
+        console.print(table)
+        total = Tally(
+            sum(t.correct for t in suite["tallies"].values()), sum(t.total for t in suite["tallies"].values())
+        )
+        report["suite"] = {
+            "all": [total.correct, total.total],
+            "kinds": {k: [t.correct, t.total] for k, t in suite["tallies"].items()},
+            "skipped": suite["skipped"],
+        }
+        if show_misses:
+            console.print("suite misses:\n" + "\n".join(suite["misses"]))
     if "realworld" in sections:
         counts = bench_realworld(grounder)
         if isinstance(counts, str):
-            console.print(f"real photographs: {counts}")
             report["realworld"] = counts
         else:
             console.print(realworld_table(counts))
             report["realworld"] = {q: dict(c) for q, c in counts.items()}
-    if "latency" in sections and timings:
-        console.print(latency_table(timings))
-        report["latency_ms"] = {
-            s: {
-                "median": float(np.median([t[s] for t in timings])),
-                "p90": float(np.percentile([t[s] for t in timings], 90)),
-            }
-            for s in timings[0]
-        }
+    if "speed" in sections and shots:
+        speed = bench_speed(grounder, shots)
+        report["speed_ms"] = {f"{w}x{h}": v for (w, h), v in speed.items()}
+    console.print(summary_table(report, tallies, (load_start, os.getloadavg()[0])))
     if out is not None:
         _write_json(out, report)
 
