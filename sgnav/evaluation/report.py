@@ -102,9 +102,11 @@ Protocols (`--protocol`, `sim_service/world.py`, `sim_service/randomised.py`):
   target's stand-off region exists and the target is in view from it), else redrawn from the seed.
   Layout structures and fixed objects (channel gates, moored ships) stay the layout's own.
 
-Evaluation episode seeds are `1,000,000 + 10,000 * policy seed + episode index` for every method;
-training's quick evaluation (the only validation used to select a shipped checkpoint) uses seeds
-5,000,000+ and the tapes seeds 7,000,000+, both disjoint from them.
+Seeds (`sim_service/seeds.py`, disjoint ranges): evaluation episodes are `1,000,000 + 10,000 *
+policy seed + episode index` for every method; training's quick evaluation (the only validation
+used to select a shipped checkpoint) uses 5,000,000+, the tapes 7,000,000+, and everything trained
+(PPO episodes, the lite crop model's renders) draws from 100,000,000+ only. The lite crop model
+trains on Layout A alone (`paper` and `randomised` scenes); Layouts B-D are held out.
 """
 
 
