@@ -34,7 +34,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
@@ -47,6 +46,7 @@ from rich.console import Console
 from rich.progress import track
 from rich.table import Table
 
+from services.files import atomic_write_text
 from services.geometry import iou
 from sim_service.seeds import EVALUATION as EVALUATION_SEEDS
 
@@ -428,14 +428,6 @@ def realworld_table(counts: dict[str, Counter]) -> Table:
     return table
 
 
-def _write_json(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=2, default=str)
-    os.replace(tmp, path)
-
-
 def _met(ok: bool | None) -> str:
     return "-" if ok is None else ("yes" if ok else "NO")
 
@@ -507,14 +499,6 @@ def summary_table(report: dict, tallies: dict | None, load: tuple[float, float])
         f"load average (1 min) at start / end of the run: {load[0]:.2f} / {load[1]:.2f}; {cores} cores"
     )
     return table
-
-
-def _write_json(path: Path, data: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(data, fh, indent=2, default=str)
-    os.replace(tmp, path)
 
 
 def main(
@@ -622,7 +606,8 @@ def main(
         report["speed_ms"] = {f"{w}x{h}": v for (w, h), v in speed.items()}
     console.print(summary_table(report, tallies, (load_start, os.getloadavg()[0])))
     if out is not None:
-        _write_json(out, report)
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out, json.dumps(report, indent=2, default=str))
 
 
 if __name__ == "__main__":
