@@ -9,7 +9,10 @@ seed comes from it, and so do the lite model's scenes.
 
 from __future__ import annotations
 
-import numpy as np
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # numpy only for the hint: light configs import this module
+    import numpy as np
 
 #: Evaluation episodes (``sgnav eval``): policy seed ``s``, episode ``i`` -> ``start + stride * s + i``.
 EVALUATION = range(1_000_000, 2_000_000)

@@ -63,7 +63,6 @@ def test_seed_ranges_are_disjoint_and_every_use_stays_in_its_own():
     from sgnav.evaluation.episode_loop import EVAL_SEED_STRIDE, MAX_POLICY_SEED, episode_seed
     from sgnav.evaluation.scripted import TAPE_SEED_BASE, TAPE_SELECTION_EPISODES
     from sim_service import seeds
-    from training.ppo.config import VALIDATION_SEED_BASE
     from training.ppo.quick_eval import QUICK_EVAL_SEED_BASE
 
     spans = sorted(seeds.RANGES.values(), key=lambda r: r.start)
@@ -75,7 +74,7 @@ def test_seed_ranges_are_disjoint_and_every_use_stays_in_its_own():
     assert seeds.use_of(episode_seed(0, 0)) == "evaluation"
     with pytest.raises(ConfigError, match="policy seeds"):
         episode_seed(MAX_POLICY_SEED + 1, 0)
-    assert VALIDATION_SEED_BASE == QUICK_EVAL_SEED_BASE == seeds.VALIDATION.start
+    assert QUICK_EVAL_SEED_BASE == seeds.VALIDATION.start
     assert seeds.use_of(QUICK_EVAL_SEED_BASE + 1000 * 3 + 999) == "validation"
     assert seeds.use_of(TAPE_SEED_BASE) == seeds.use_of(TAPE_SEED_BASE + TAPE_SELECTION_EPISODES) == "tape"
     # every training run's first episodes, and the env's own draws, are training seeds

@@ -9,7 +9,7 @@ PPO hyper-parameters (``METHOD_PRESETS`` is empty); only ``--timesteps`` / ``--e
 config file change a run's budget. Selection (:data:`SELECTION_RULE`): the checkpoint at the end of
 the budget is the one shipped, for every method; none is picked by its evaluation. Seeds
 (``sim_service.seeds``): training episodes come from the training range (100,000,000+), the quick
-evaluation from the validation range (:data:`VALIDATION_SEED_BASE`, 5,000,000+), both apart from the
+evaluation from the validation range (``sim_service.seeds.VALIDATION``, 5,000,000+), both apart from the
 evaluation's (1,000,000 + 10,000 x policy seed + index).
 """
 
@@ -91,9 +91,6 @@ class TrainConfig(BaseModel):
 QUICK_EPISODES = 1000
 #: How a shipped checkpoint is chosen, for every method alike: the last one of the equal budget.
 SELECTION_RULE = "final checkpoint of the run (no selection)"
-#: Base of the quick evaluation's episode seeds (``training.ppo.quick_eval``): the only validation
-#: seeds, disjoint from the evaluation's.
-VALIDATION_SEED_BASE = 5_000_000  # == sim_service.seeds.VALIDATION.start (this module stays light)
 
 #: Named budgets, each the same for every method. ``paper`` is the protocol of the paper (9,000
 #: episodes a method); ``quick`` is this project's reduced budget (9,000 episodes x 4 methods x 3 seeds
