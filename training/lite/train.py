@@ -78,7 +78,7 @@ class TrainLiteConfig(BaseModel):
     out: Path = DEFAULT_WEIGHTS
     views_per_scene: int = Field(5, ge=1, le=100)
     layouts: tuple[str, ...] = TRAINING_LAYOUTS
-    protocols: tuple[Literal["paper", "randomised"], ...] = TRAINING_PROTOCOLS
+    protocols: tuple[Literal["paper", "randomised"], ...] = Field(TRAINING_PROTOCOLS, min_length=1)
     epochs: int = Field(18, ge=1, le=500)
     batch_size: int = Field(256, ge=8, le=8192)
     learning_rate: float = Field(3e-3, gt=0.0, le=1.0)
@@ -96,13 +96,6 @@ class TrainLiteConfig(BaseModel):
                 "(the other layouts are Experiment 4's held-out evaluation layouts)"
             )
         return layouts
-
-    @field_validator("protocols")
-    @classmethod
-    def _some_protocol(cls, protocols: tuple[str, ...]) -> tuple[str, ...]:
-        if not protocols:
-            raise ValueError("protocols: give at least one of 'paper', 'randomised'")
-        return protocols
 
 
 def model_classes() -> tuple[tuple[str, ...], tuple[str, ...]]:
