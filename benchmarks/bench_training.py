@@ -45,8 +45,7 @@ def measure(method: str, rollouts: int, protocol: str, seed: int) -> dict[str, f
     class PhaseTimer(BaseCallback):
         """Splits time at rollout boundaries: SB3 updates between ``on_rollout_end`` and the next start."""
 
-        def __init__(self) -> None:
-            super().__init__()
+        def _mark(self) -> None:
             self.mark = (time.process_time(), time.perf_counter())
 
         def _lap(self, phase: str) -> None:
@@ -54,6 +53,9 @@ def measure(method: str, rollouts: int, protocol: str, seed: int) -> dict[str, f
             phases[f"{phase}_cpu"] += cpu - self.mark[0]
             phases[f"{phase}_wall"] += wall - self.mark[1]
             self.mark = (cpu, wall)
+
+        def _on_training_start(self) -> None:
+            self._mark()  # learn()'s set-up (env resets) is neither phase
 
         def _on_rollout_start(self) -> None:
             self._lap("update")
@@ -71,7 +73,6 @@ def measure(method: str, rollouts: int, protocol: str, seed: int) -> dict[str, f
     timer = PhaseTimer()
     model.learn(total_timesteps=steps, callback=timer)
     vec.close()
-    # the first lap (set-up before the first rollout) is not an update
     return {"steps": float(model.num_timesteps), **phases}
 
 
