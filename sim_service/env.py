@@ -363,9 +363,12 @@ class HarbourEnv(gym.Env):
         frame = None
         if source is not None:
             truth = None
-            if source.frame_size is not None:
+            wants_truth = source.privileged or self.config.truth_in_info
+            if source.frame_size is not None and wants_truth:
                 frame, truth = self._renderer(*source.frame_size).render(self.scene, pose, t)
-            elif source.privileged or self.config.truth_in_info:
+            elif source.frame_size is not None:
+                frame = self._renderer(*source.frame_size).frame(self.scene, pose, t)
+            elif wants_truth:
                 camera = self.config.camera
                 truth = self._renderer(camera.width, camera.height).truth_only(self.scene, pose, t)
             self._z = self._checked_z(source.refresh(frame, truth if source.privileged else None))
@@ -373,7 +376,7 @@ class HarbourEnv(gym.Env):
         if self.config.observation == "image":
             width, height = self.config.image_size
             if frame is None or frame.shape[:2] != (height, width):
-                frame, _ = self._renderer(width, height).render(self.scene, pose, t)
+                frame = self._renderer(width, height).frame(self.scene, pose, t)
             self._image = np.ascontiguousarray(frame.transpose(2, 0, 1))
         return True
 

@@ -77,6 +77,13 @@ class Renderer:
         assert frame is not None
         return frame, self._truth(scene, pose, t, mask, drawn)
 
+    def frame(self, scene: Scene, pose: Pose, t: float = 0.0) -> np.ndarray:
+        """The frame of :meth:`render` alone, (H, W, 3) uint8 RGB: the same pixels, without the cost
+        of the ground truth (for observers that must not, or need not, see it)."""
+        frame, _, _ = self._draw(scene, pose, t, colour=True, with_truth=False)
+        assert frame is not None
+        return frame
+
     def truth_only(self, scene: Scene, pose: Pose, t: float = 0.0) -> FrameTruth:
         """Ground truth at ``pose`` and ``t`` without shading pixels (id mask only)."""
         _, mask, drawn = self._draw(scene, pose, t, colour=False)
@@ -210,10 +217,11 @@ class Renderer:
 
     # ------------------------------------------------------------------ frame
     def _draw(
-        self, scene: Scene, pose: Pose, t: float, colour: bool
+        self, scene: Scene, pose: Pose, t: float, colour: bool, with_truth: bool = True
     ) -> tuple[np.ndarray | None, np.ndarray, list[DrawnObject]]:
         """Draw a frame. With ``colour``, into RGBA whose alpha channel is the id mask (one fill
-        paints colour and id together); without, into the id mask alone, with the same fills."""
+        paints colour and id together); without, into the id mask alone, with the same fills.
+        ``with_truth`` False skips counting each object's unoccluded pixels (truth only)."""
         cache = self._prepare(scene)
         rot, origin = self.camera.rotation(pose[2]), self.camera.origin(pose)
         drawn = cache.objects.project(pose, t, colour)
@@ -242,7 +250,8 @@ class Renderer:
             for part in d.parts:
                 for rgb, polys in part.fills:
                     cv2.fillPoly(canvas, polys, (*rgb, value) if colour else value)
-            d.unoccluded_px = self._unoccluded(mask, d)
+            if with_truth:
+                d.unoccluded_px = self._unoccluded(mask, d)
         if colour:
             return cv2.cvtColor(canvas, cv2.COLOR_RGBA2RGB), cv2.extractChannel(canvas, 3), drawn
         return None, mask, drawn

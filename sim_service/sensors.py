@@ -78,6 +78,11 @@ def geometry_segments(geometry: BaseGeometry) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(starts), np.concatenate(ends)
 
 
+def _next_vertices(ring: np.ndarray) -> np.ndarray:
+    """Each vertex's successor on a closed ring (``np.roll(ring, -1, axis=0)``, without its overhead)."""
+    return np.concatenate((ring[1:], ring[:1]))
+
+
 @dataclass(frozen=True)
 class Owner:
     """One thing the sensor can hit: a scene object, a structure or the water boundary."""
@@ -150,32 +155,53 @@ class ObstacleField:
         if self._time == t:
             return
         self._time = t
+        shapes = [footprint_at(t) for _, footprint_at in self._moving]
+        if hasattr(self, "_ax") and self._write_moving(shapes):
+            return
         # Moving owners come last in ``owners``, so appending keeps segments grouped by owner.
         a_parts, ab_parts, o_parts = [self._static_a], [self._static_ab], [self._static_owner]
         first = len(self.owners) - len(self._moving)
-        for k, (_, footprint_at) in enumerate(self._moving):
-            shape = footprint_at(t)
+        for k, shape in enumerate(shapes):
             if isinstance(shape, np.ndarray):  # closed ring of vertices (N x 2), no shapely needed
-                a, b = shape, np.roll(shape, -1, axis=0)
+                a, b = shape, _next_vertices(shape)
             else:
                 a, b = geometry_segments(shape)
             a_parts.append(a)
             ab_parts.append(b - a)
             o_parts.append(np.full(len(a), first + k, dtype=np.intp))
-        if len(a_parts) > 1 or not hasattr(self, "_a"):
-            self._a = np.concatenate(a_parts)
-            self._ab = np.concatenate(ab_parts)
-            self._owner = owner = np.concatenate(o_parts)
-            self._ax, self._ay = self._a[:, 0].copy(), self._a[:, 1].copy()
-            self._ex, self._ey = self._ab[:, 0].copy(), self._ab[:, 1].copy()
-            self._inv_len2 = 1.0 / np.maximum(self._ex * self._ex + self._ey * self._ey, 1e-12)
-        else:
-            return
+        a, ab = np.concatenate(a_parts), np.concatenate(ab_parts)
+        self._owner = owner = np.concatenate(o_parts)
+        self._ax, self._ay = a[:, 0].copy(), a[:, 1].copy()
+        self._ex, self._ey = ab[:, 0].copy(), ab[:, 1].copy()
+        self._inv_len2 = 1.0 / np.maximum(self._ex * self._ex + self._ey * self._ey, 1e-12)
+        self._moving_start = len(self._static_a)
+        self._moving_counts = [len(a) for a in a_parts[1:]]
         starts = np.searchsorted(self._owner, np.arange(len(self.owners)))
         counts = np.diff(np.append(starts, len(owner)))
         # reduceat needs valid indices; owners without segments get an infinite clearance below.
         self._starts = np.minimum(starts, max(len(owner) - 1, 0))
         self._empty = counts == 0
+
+    def _write_moving(self, shapes: list[BaseGeometry | np.ndarray]) -> bool:
+        """Overwrite the traffic segments in place when every footprint is a vertex ring of the same
+        length as before (the usual case: a rigid hull moving along its route). False: rebuild."""
+        if not all(
+            isinstance(shape, np.ndarray) and len(shape) == count
+            for shape, count in zip(shapes, self._moving_counts, strict=True)
+        ):
+            return False
+        if not shapes:
+            return True
+        start = self._moving_start
+        ring = np.concatenate(shapes)
+        # The segment after each vertex ends at the next vertex of its own ring (np.roll per ring).
+        following = np.concatenate([_next_vertices(shape) for shape in shapes])
+        edge = following - ring
+        self._ax[start:], self._ay[start:] = ring[:, 0], ring[:, 1]
+        self._ex[start:], self._ey[start:] = edge[:, 0], edge[:, 1]
+        ex, ey = self._ex[start:], self._ey[start:]
+        self._inv_len2[start:] = 1.0 / np.maximum(ex * ex + ey * ey, 1e-12)
+        return True
 
     def probe(self, east: float, north: float, heading: float) -> Probe:
         """Beam ranges and per-owner clearances from the hull centre at ``(east, north)``, ``heading`` rad."""

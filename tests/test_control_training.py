@@ -173,3 +173,34 @@ def test_training_envs_skip_what_only_evaluation_reads() -> None:
         assert vec.envs[0].unwrapped.config.truth_in_info
     finally:
         vec.close()
+
+
+def test_training_vec_env_hands_out_each_steps_own_infos() -> None:
+    """Infos are not deep-copied: each step's must still be new dicts, and an episode's end keeps
+    its terminal observation and Monitor record while the env has already been reset."""
+    import numpy as np
+
+    from training.ppo.config import build_config
+    from training.ppo.train import make_vec_env
+
+    vec = make_vec_env(build_config("ci", method="no_target", env={"max_episode_steps": 6}))
+    try:
+        vec.seed(100_000_000)
+        observations = vec.reset()
+        previous: list[dict] = []
+        for step in range(1, 14):
+            observations, _, dones, infos = vec.step(np.zeros((vec.num_envs, 2), np.float32))
+            assert all(info is not old for info in infos for old in previous)
+            assert all("scribbled" not in info for info in infos)
+            infos[0]["scribbled"] = True  # a caller's change stays in its own step's dict
+            previous = list(infos)
+            if step % 6 == 0:
+                assert dones.all()
+                for k, info in enumerate(infos):
+                    assert info["outcome"] == "timeout" and info["episode"]["l"] == 6
+                    assert info["terminal_observation"].shape == observations[k].shape
+                    assert vec.envs[k].unwrapped.elapsed_steps == 0  # already reset
+            else:
+                assert not dones.any()
+    finally:
+        vec.close()

@@ -183,6 +183,38 @@ def test_moving_traffic_is_resampled(field: ObstacleField) -> None:
     assert after.ranges_m[N_BEAMS // 2] == pytest.approx(13.0)
 
 
+def test_traffic_moved_in_place_probes_as_a_field_built_at_that_time(field: ObstacleField) -> None:
+    """Later updates overwrite the traffic segments in place; the probe must equal a fresh field's."""
+    field.update(0.0)
+    for t in (1.5, 3.25, 7.0):
+        field.update(t)
+        fresh = ObstacleField(
+            [(Owner("wall", "structure"), box(20, -30, 22, 30)), (Owner("buoy", "object"), Point(0, 10).buffer(1.0))],
+            box(-50, -50, 50, 50),
+            [(Owner("tug", "object"), field._moving[0][1])],
+            field.config,
+        )
+        fresh.update(t)
+        for pose in ((0.0, 0.0, math.pi), (-12.0, 5.0, -1.0), (5.0, -3.0, 0.3)):
+            moved, built = field.probe(*pose), fresh.probe(*pose)
+            np.testing.assert_array_equal(moved.ranges_m, built.ranges_m)
+            np.testing.assert_array_equal(moved.clearance_m, built.clearance_m)
+
+
+def test_traffic_whose_outline_changes_shape_is_rebuilt() -> None:
+    """A footprint given as a geometry, or with a new vertex count, takes the full rebuild."""
+
+    def growing(t: float) -> Polygon | np.ndarray:
+        if t < 1.0:
+            return np.array([[-10.0, -2.0], [-8.0, -2.0], [-8.0, 2.0], [-10.0, 2.0]])
+        return Point(-9.0 - t, 0.0).buffer(2.0)
+
+    field = ObstacleField([], box(-50, -50, 50, 50), [(Owner("tug", "object"), growing)], SensorConfig())
+    assert field.probe(0.0, 0.0, math.pi).clearance_m[field.index("tug")] == pytest.approx(8.0)
+    field.update(3.0)
+    assert field.probe(0.0, 0.0, math.pi).clearance_m[field.index("tug")] == pytest.approx(10.0, abs=0.05)
+
+
 def test_o_env_layout_and_bounds() -> None:
     ranges = np.linspace(0.0, 50.0, N_BEAMS)
     o = build_o_env(1.25, -3.0, 0.1, (0.5, -0.25), ranges, 2.5, math.radians(20), 40.0)

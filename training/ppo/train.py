@@ -47,8 +47,7 @@ def ppo_kwargs(config: TrainConfig) -> dict[str, Any]:
 
 
 #: Env settings of training envs (a run's ``env`` settings override them): nothing reads the refresh
-#: truth in ``info`` or the episode's shortest path while training, and the vectorised env
-#: deep-copies every step's ``info``.
+#: truth in ``info`` or the episode's shortest path while training.
 TRAINING_ENV_DEFAULTS: dict[str, Any] = {"truth_in_info": False, "compute_shortest_path": False}
 
 
@@ -65,7 +64,9 @@ def make_vec_env(config: TrainConfig, grounder: Any = None) -> Any:
     """The seeded vectorised training env. With ``dummy`` all envs share one grounder (models load
     once); ``subproc`` workers build their own."""
     import torch
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from training.ppo.vec_env import FreshInfoVecEnv
 
     torch.set_num_threads(1)
     if config.vec_env == "subproc":
@@ -83,7 +84,7 @@ def make_vec_env(config: TrainConfig, grounder: Any = None) -> Any:
             functools.partial(_make_one, config.method, config.seed + i, config.env, grounder)
             for i in range(config.n_envs)
         ]
-        vec = DummyVecEnv(factories)
+        vec = FreshInfoVecEnv(factories)
     return vec
 
 
