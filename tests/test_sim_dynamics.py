@@ -189,7 +189,10 @@ def test_traffic_moved_in_place_probes_as_a_field_built_at_that_time(field: Obst
     for t in (1.5, 3.25, 7.0):
         field.update(t)
         fresh = ObstacleField(
-            [(Owner("wall", "structure"), box(20, -30, 22, 30)), (Owner("buoy", "object"), Point(0, 10).buffer(1.0))],
+            [
+                (Owner("wall", "structure"), box(20, -30, 22, 30)),
+                (Owner("buoy", "object"), Point(0, 10).buffer(1.0)),
+            ],
             box(-50, -50, 50, 50),
             [(Owner("tug", "object"), field._moving[0][1])],
             field.config,
