@@ -48,7 +48,7 @@ from rich.table import Table
 
 from services.files import atomic_write_text
 from services.geometry import iou
-from sim_service.seeds import EVALUATION as EVALUATION_SEEDS
+from sim_service import seeds as seed_ranges
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -57,8 +57,9 @@ REALWORLD = SHARED / "realworld" / "floating-buoys"
 SUITE = ROOT / "grounding_service" / "data" / "description_suite.yaml"
 
 #: Scenes are drawn from the evaluation seed range (``sim_service.seeds.EVALUATION``), which nothing
-#: trained ever sees; the suite's scenes start SUITE_SEED_OFFSET further on.
-SEED_BASE = EVALUATION_SEEDS.start
+#: trained or tuned ever sees; ``--split validation`` draws them from the validation range instead,
+#: for looking into failures while developing. The suite's scenes start SUITE_SEED_OFFSET further on.
+SPLITS = {"evaluation": seed_ranges.EVALUATION.start, "validation": seed_ranges.VALIDATION.start}
 SUITE_SEED_OFFSET = 5_000
 INSTRUCTION_TYPES = ("seen", "synonym", "attribute", "context", "long")
 PROTOCOLS = ("paper", "randomised")
@@ -161,7 +162,7 @@ def start_view(renderer, scene, object_id: str):
 
 
 def views(
-    seeds: int, layout: str, distractors: str, protocols: tuple[str, ...]
+    seeds: int, layout: str, distractors: str, protocols: tuple[str, ...], seed_base: int
 ) -> tuple[list[View], Counter]:
     """Start and approach views per protocol, task and seed that see the target; returns (views, skipped)."""
     from sim_service.world import build_scene
@@ -172,7 +173,7 @@ def views(
     jobs = [(p, task, seed) for p in protocols for task in (1, 2, 3) for seed in range(seeds)]
     for protocol, task, seed in track(jobs, description="rendering views", console=console):
         scene = build_scene(
-            task, layout=layout, distractors=distractors, seed=SEED_BASE + seed, protocol=protocol
+            task, layout=layout, distractors=distractors, seed=seed_base + seed, protocol=protocol
         )
         rng = np.random.default_rng([seed, task, 3])
         for kind, got in (
@@ -253,7 +254,7 @@ def suite_objects(entry: dict, scene: Any) -> list[str]:
     return [o.id for o in hits]
 
 
-def bench_suite(grounder: Any, seeds: int, layout: str) -> dict:
+def bench_suite(grounder: Any, seeds: int, layout: str, seed_base: int) -> dict:
     """The description suite end to end on seeded randomised Exp-3 scenes; tallies per kind."""
     import yaml
 
@@ -275,7 +276,7 @@ def bench_suite(grounder: Any, seeds: int, layout: str) -> dict:
                 task,
                 layout=layout,
                 distractors="all",
-                seed=SEED_BASE + SUITE_SEED_OFFSET + j,
+                seed=seed_base + SUITE_SEED_OFFSET + j,
                 protocol="randomised",
             )
         scene = scenes[key]
@@ -523,6 +524,9 @@ def main(
     core: Annotated[int | None, typer.Option(help="Pin the benchmark to this CPU core (speed figures).")] = 0,
     out: Annotated[Path | None, typer.Option(help="Also write the figures as JSON here.")] = None,
     show_misses: Annotated[bool, typer.Option(help="List what was picked instead, per cell.")] = False,
+    split: Annotated[
+        str, typer.Option(help="Scene seeds: evaluation (reported figures) or validation (development).")
+    ] = "evaluation",
 ) -> None:
     """Run the grounding benchmark and print its tables, then one summary table."""
     import cv2
@@ -536,6 +540,9 @@ def main(
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
     load_start = os.getloadavg()[0]
+    if split not in SPLITS:
+        raise typer.BadParameter(f"--split {split!r}: use one of {', '.join(SPLITS)}")
+    seed_base = SPLITS[split]
     sections = set(section or ("accuracy", "rejection", "suite", "realworld", "speed"))
     protocols = tuple(protocol or PROTOCOLS)
     cfg = build_config(config, backend)
@@ -545,7 +552,8 @@ def main(
     report: dict[str, Any] = {
         "backend": backend,
         "seeds": seeds,
-        "seed_base": SEED_BASE,
+        "split": split,
+        "seed_base": seed_base,
         "layout": layout,
         "distractors": distractors,
         "protocols": list(protocols),
@@ -555,7 +563,7 @@ def main(
     tallies = None
     shots: list[View] = []
     if sections & {"accuracy", "rejection", "speed"}:
-        shots, skipped = views(seeds, layout, distractors, protocols)
+        shots, skipped = views(seeds, layout, distractors, protocols, seed_base)
         report["views"], report["skipped_views"] = (
             len(shots),
             {f"{p}/{v}": n for (p, v), n in skipped.items()},
@@ -577,7 +585,7 @@ def main(
         if show_misses and rej.picks:
             console.print("rejection misses: " + ", ".join(f"{n} x{c}" for n, c in rej.picks.most_common()))
     if "suite" in sections:
-        suite = bench_suite(grounder, suite_seeds, layout)
+        suite = bench_suite(grounder, suite_seeds, layout, seed_base)
         table = Table(
             "kind", "correct", "rate", title=f"description suite, {suite_seeds} randomised Exp-3 scenes each"
         )

@@ -24,6 +24,10 @@ TAPE = range(7_000_000, 7_100_000)
 TRAINING = range(100_000_000, 2**31 - 1)
 #: Training run ``seed``'s first episodes start at ``TRAINING.start + TRAINING_RUN_STRIDE * seed``.
 TRAINING_RUN_STRIDE = 1_000_000
+#: Evaluation episodes per policy seed: seed ``s`` owns ``EVALUATION.start + EVALUATION_STRIDE * s`` on.
+EVALUATION_STRIDE = 10_000
+#: The largest policy seed whose evaluation episodes stay inside :data:`EVALUATION`.
+MAX_EVALUATION_POLICY_SEED = len(EVALUATION) // EVALUATION_STRIDE - 1
 
 RANGES: dict[str, range] = {
     "evaluation": EVALUATION,

@@ -97,7 +97,8 @@ def test_select_and_parse_seeds():
     with pytest.raises(ConfigError, match="'9'"):
         select("9")
     assert parse_seeds("0,1,2") == (0, 1, 2)
-    for bad in ("a", "", "1,1", "-1"):
+    assert parse_seeds("99") == (99,)
+    for bad in ("a", "", "1,1", "-1", "100"):
         with pytest.raises(ConfigError, match="--seeds"):
             parse_seeds(bad)
 
@@ -166,6 +167,9 @@ def test_cli_rejects_bad_arguments_with_one_line(tmp_path):
     assert result.exit_code != 0 and "use 1, 2, 3, 4, 5, runtime or all" in str(result.exception)
     result = runner.invoke(build_app(), ["eval", "--backend", "gpu", "--out", str(tmp_path)])
     assert result.exit_code != 0 and "backend" in str(result.exception)
+    # a policy seed whose episodes would leave the evaluation range: refused before anything is written
+    result = runner.invoke(build_app(), ["eval", "--seeds", "0,100", "--out", str(tmp_path / "run")])
+    assert result.exit_code != 0 and "policy seeds 0..99" in str(result.exception)
     assert not any(tmp_path.iterdir())
 
 

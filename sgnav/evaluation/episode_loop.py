@@ -41,9 +41,9 @@ from sim_service.world_data import ROUND_CATEGORIES
 #: ``i`` of policy seed ``s`` is seeded ``EVAL_SEED_BASE + EVAL_SEED_STRIDE * s + i`` for every method
 #: and task, so all methods meet the same scenes.
 EVAL_SEED_BASE = seeds.EVALUATION.start
-EVAL_SEED_STRIDE = 10_000
-#: Policy seeds whose episodes stay inside the evaluation range.
-MAX_POLICY_SEED = len(seeds.EVALUATION) // EVAL_SEED_STRIDE - 1
+EVAL_SEED_STRIDE = seeds.EVALUATION_STRIDE
+#: Policy seeds whose episodes stay inside the evaluation range (``parse_seeds`` refuses others).
+MAX_POLICY_SEED = seeds.MAX_EVALUATION_POLICY_SEED
 #: Default policy loader, ``module:function(method, seed, checkpoint_dir)``.
 DEFAULT_POLICY_FACTORY = "control_client.policies:load_policy"
 #: Camera size (width, height) of a recorded episode (``sgnav eval --record-gallery``), as the demo's video.

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from services.errors import ConfigError
+from sim_service.seeds import MAX_EVALUATION_POLICY_SEED
 
 #: Experiment ids as in paper_results.csv.
 EXPERIMENT_IDS: tuple[str, ...] = ("exp1", "exp2", "exp3", "exp4", "exp5")
@@ -233,4 +234,10 @@ def parse_seeds(text: str) -> tuple[int, ...]:
         raise ConfigError(f"--seeds {text!r}: give at least one non-negative integer seed")
     if len(set(seeds)) != len(seeds):
         raise ConfigError(f"--seeds {text!r} repeats a seed")
+    if max(seeds) > MAX_EVALUATION_POLICY_SEED:
+        # Checked here, before anything is written: larger seeds would leave the evaluation range.
+        raise ConfigError(
+            f"--seeds {text!r}: policy seeds 0..{MAX_EVALUATION_POLICY_SEED} (seed {max(seeds)} would "
+            "draw episodes outside the evaluation seed range)"
+        )
     return seeds
