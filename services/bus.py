@@ -239,28 +239,56 @@ def access_control(
     ``sgnav/v/sim/reset``; hold its own liveliness tokens and see the grounding service's. A grounding user
     reads every vehicle's camera and description and publishes every vehicle's results.
 
+    The ROS 2 keys of ``zenoh-bridge-ros2dds`` (``v/camera/image_raw``, ``v/odom``, ..., see
+    :mod:`services.ros2`) follow the same split: a vehicle publishes its own sensor, episode, command and
+    description topics and subscribes to ``v/**``; a grounding user reads every vehicle's camera (raw and
+    compressed) and description and publishes every vehicle's detections and z_t.
+
     Raises:
-        ConfigError: a vehicle id the contract refuses, or a vehicle named like a grounding user.
+        ConfigError: a vehicle id the contract refuses, the id ``sgnav`` (the key root), or a vehicle
+            named like a grounding user.
     """
     import re
 
-    from services.contract import VEHICLE_ID_PATTERN
+    from services import ros2
+    from services.contract import ROOT, VEHICLE_ID_PATTERN
 
     vehicles, grounding_users = list(dict.fromkeys(vehicles)), list(dict.fromkeys(grounding_users))
     for name in [*vehicles, *grounding_users]:
         if not re.fullmatch(VEHICLE_ID_PATTERN, name):
             raise ConfigError(f"bus user {name!r} is not a valid id: use 1-64 letters, digits, '_' or '-'")
+    if ROOT in vehicles:
+        # its ROS 2 namespace "sgnav/**" would be every vehicle's project keys
+        raise ConfigError(f"vehicle id {ROOT!r} is the project's key root: choose another id")
     clash = set(vehicles) & set(grounding_users)
     if clash:
         raise ConfigError(f"{sorted(clash)[0]!r} cannot be both a vehicle and a grounding user")
+    # The ROS 2 topics a vehicle's own computers publish through the bridge.
+    vehicle_topics = (
+        ros2.CAMERA,
+        ros2.CAMERA_COMPRESSED,
+        ros2.ODOM,
+        ros2.EPISODE,
+        ros2.CMD_VEL,
+        ros2.DESCRIPTION,
+    )
     rules = [
         _rule(
             "grounding-in",
             ["declare_subscriber", "put"],
             ["ingress", "egress"],
-            ["sgnav/*/camera/image_raw", "sgnav/*/grounding/description"],
+            [
+                "sgnav/*/camera/image_raw",
+                "sgnav/*/grounding/description",
+                *(ros2.ros2_wildcard(t) for t in (ros2.CAMERA, ros2.CAMERA_COMPRESSED, ros2.DESCRIPTION)),
+            ],
         ),
-        _rule("grounding-out", ["put"], ["ingress"], ["sgnav/*/grounding/target"]),
+        _rule(
+            "grounding-out",
+            ["put"],
+            ["ingress"],
+            ["sgnav/*/grounding/target", *(ros2.ros2_wildcard(t) for t in (ros2.DETECTIONS, ros2.Z_T))],
+        ),
         _rule("grounding-alive", ["liveliness_token"], ["ingress"], ["sgnav/alive/grounding/*"]),
     ]
     subjects = [{"id": "grounding", "usernames": grounding_users}]
@@ -284,9 +312,15 @@ def access_control(
                     f"{own}/episode",
                     f"{own}/cmd_vel",
                     f"{own}/grounding/description",
+                    *(ros2.ros2_key(v, t) for t in vehicle_topics),
                 ],
             ),
-            _rule(f"{v}-subscribe", ["declare_subscriber", "put"], ["ingress", "egress"], [f"{own}/**"]),
+            _rule(
+                f"{v}-subscribe",
+                ["declare_subscriber", "put"],
+                ["ingress", "egress"],
+                [f"{own}/**", f"{v}/**"],
+            ),
             _rule(
                 f"{v}-reset",
                 ["declare_queryable", "query", "reply"],

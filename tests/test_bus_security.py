@@ -280,14 +280,28 @@ def test_the_access_control_block_is_deny_by_default_and_per_vehicle():
     block = access_control(["asv0", "asv7"])
     assert block["enabled"] and block["default_permission"] == "deny"
     rules = {rule["id"]: rule for rule in block["rules"]}
-    assert rules["asv7-publish"]["key_exprs"] == [
+    assert rules["asv7-publish"]["key_exprs"][:5] == [
         "sgnav/asv7/camera/image_raw",
         "sgnav/asv7/state",
         "sgnav/asv7/episode",
         "sgnav/asv7/cmd_vel",
         "sgnav/asv7/grounding/description",
     ]
-    assert rules["asv7-subscribe"]["key_exprs"] == ["sgnav/asv7/**"]
+    assert rules["asv7-publish"]["key_exprs"][5:] == [  # the ROS 2 bridge keys of its own topics
+        "asv7/camera/image_raw",
+        "asv7/camera/image_raw/compressed",
+        "asv7/odom",
+        "asv7/episode",
+        "asv7/cmd_vel",
+        "asv7/grounding/description",
+    ]
+    assert rules["asv7-subscribe"]["key_exprs"] == ["sgnav/asv7/**", "asv7/**"]
+    assert "*/camera/image_raw/compressed" in rules["grounding-in"]["key_exprs"]
+    assert rules["grounding-out"]["key_exprs"] == [
+        "sgnav/*/grounding/target",
+        "*/grounding/detections",
+        "*/grounding/z_t",
+    ]
     assert all(rule["permission"] == "allow" for rule in block["rules"])
     assert not [
         key
@@ -300,6 +314,8 @@ def test_the_access_control_block_is_deny_by_default_and_per_vehicle():
         access_control(["grounding"])
     with pytest.raises(ConfigError, match="valid id"):
         access_control(["a b"])
+    with pytest.raises(ConfigError, match="key root"):
+        access_control(["sgnav"])
 
 
 def test_bus_config_refuses_half_locked_settings(tmp_path):
@@ -363,3 +379,43 @@ def test_a_locked_bus_is_configured_from_the_server_config_file(tmp_path):
     bus = build_stream_config(path).stream.bus
     assert bus.locked and bus.mode == "client" and bus.secret() == "g-secret"
     assert bus.zenoh_settings()["connect/endpoints"] == ["tls/router:7447"]
+
+
+def test_ros2_bridge_keys_follow_the_same_split(locked_bus):
+    """The zenoh-bridge-ros2dds keys: a vehicle's own topics reach the grounding user; another vehicle
+    neither sees them nor speaks for it (raw payloads: the router decides on keys alone)."""
+    from services import ros2
+
+    with (
+        open_session(member(locked_bus, "grounding")) as grounding,
+        open_session(member(locked_bus, "asv0")) as vehicle,
+        open_session(member(locked_bus, "asv1")) as other,
+    ):
+        at_grounding: queue.Queue[str] = queue.Queue()
+        at_vehicle: queue.Queue[bytes] = queue.Queue()
+        at_other: list[bytes] = []  # payloads: its own spoofed puts echo inside its session
+        grounding.declare_subscriber(
+            ros2.ros2_wildcard(ros2.CAMERA), lambda s: at_grounding.put(str(s.key_expr))
+        )
+        vehicle.declare_subscriber(
+            ros2.ros2_key("asv0", ros2.CMD_VEL), lambda s: at_vehicle.put(s.payload.to_bytes())
+        )
+        other.declare_subscriber("asv0/**", lambda s: at_other.append(s.payload.to_bytes()))
+        other.declare_subscriber(
+            ros2.ros2_wildcard(ros2.ODOM), lambda s: at_other.append(s.payload.to_bytes())
+        )
+        time.sleep(0.3)
+        for _ in range(20):
+            vehicle.put(ros2.ros2_key("asv0", ros2.CAMERA), b"image")
+            vehicle.put(ros2.ros2_key("asv0", ros2.ODOM), b"odom")
+            other.put(ros2.ros2_key("asv0", ros2.CMD_VEL), b"spoofed")
+            grounding.put(ros2.ros2_key("asv0", ros2.Z_T), b"z")
+            time.sleep(0.03)
+            if not at_grounding.empty():
+                break
+        vehicle.put(ros2.ros2_key("asv0", ros2.CMD_VEL), b"own")
+        assert at_grounding.get(timeout=WAIT_S) == "asv0/camera/image_raw"
+        assert at_vehicle.get(timeout=WAIT_S) == b"own"  # the spoofed commands never arrived
+        time.sleep(0.3)
+        assert at_vehicle.empty()
+        assert set(at_other) <= {b"spoofed"}, set(at_other)
