@@ -83,6 +83,72 @@ def test_resume_continues_from_the_latest_checkpoint(tmp_path: Path) -> None:
     assert second["timesteps"] == 512  # 256 more, not 512 from scratch
 
 
+def _policy_weights(path: Path) -> dict:
+    """The policy tensors of an SB3 zip (the optimizer left out: shipped zips have none)."""
+    import io
+
+    import torch
+
+    with zipfile.ZipFile(path) as archive:
+        return torch.load(io.BytesIO(archive.read("policy.pth")), weights_only=True)
+
+
+@pytest.mark.parametrize("method", ["no_target", "oracle", pytest.param("sgnav", marks=pytest.mark.slow)])
+def test_resume_continues_an_interrupted_run_exactly(tmp_path: Path, method: str) -> None:
+    """Three rollouts straight through; the same run stopped after one (and, separately, after two,
+    its later checkpoints lost) and resumed: the same final policy, tensor for tensor."""
+    import shutil
+
+    import torch
+
+    from training.ppo.callbacks import latest_checkpoint
+    from training.ppo.train import run_training
+
+    ppo = {**TINY_PPO, "n_epochs": 2}  # two epochs: minibatch order draws on numpy's RNG
+    # Episodes of at most 150 steps: some end inside a rollout (fresh unseeded resets), some
+    # are unfinished at every checkpoint (replayed on resume).
+    common = {"checkpoint_every": 256, "ppo": ppo, "env": {"max_episode_steps": 150}}
+    straight = run_training(_config(tmp_path / "straight", method, timesteps=768, **common))
+    run = f"{method}_seed0"
+    reference = _policy_weights(tmp_path / "straight" / "out" / f"{run}.zip")
+
+    run_training(_config(tmp_path / "split", method, timesteps=256, **common))
+    resumed = run_training(_config(tmp_path / "split", method, timesteps=768, **common), resume=True)
+
+    # A run killed after its second checkpoint: only checkpoints up to 512 steps survive.
+    killed = tmp_path / "killed"
+    shutil.copytree(tmp_path / "straight" / "runs", killed / "runs")
+    checkpoints = killed / "runs" / run / "checkpoints"
+    for late in checkpoints.glob("step_000000768.*"):
+        late.unlink()
+    assert latest_checkpoint(checkpoints)[1]["timesteps"] == 512
+    from_kill = run_training(_config(killed, method, timesteps=768, **common), resume=True)
+
+    for record, folder in ((resumed, "split"), (from_kill, "killed")):
+        assert record["timesteps"] == straight["timesteps"] == 768
+        assert record["episodes"] == straight["episodes"]
+        assert record["train_outcomes"] == straight["train_outcomes"]
+        weights = _policy_weights(tmp_path / folder / "out" / f"{run}.zip")
+        assert weights.keys() == reference.keys()
+        assert all(torch.equal(weights[k], reference[k]) for k in reference), folder
+
+
+def test_resume_refuses_a_checkpoint_the_code_no_longer_replays(tmp_path: Path) -> None:
+    from training.ppo.callbacks import latest_checkpoint
+    from training.ppo.train import run_training
+
+    common = {"checkpoint_every": 256, "ppo": TINY_PPO}
+    run_training(_config(tmp_path, "no_target", timesteps=256, **common))
+    path, state = latest_checkpoint(tmp_path / "runs" / "no_target_seed0" / "checkpoints")
+    journal = state["resume"]["journals"][0]
+    journal["actions"][0] = [-journal["actions"][0][0] or 0.5, journal["actions"][0][1]]  # another past
+    path.with_suffix(".json").write_text(json.dumps(state))
+    with pytest.raises(ConfigError, match="environment 0: replaying episode seed"):
+        run_training(_config(tmp_path, "no_target", timesteps=512, **common), resume=True)
+    with pytest.raises(ConfigError, match="same --n-envs"):
+        run_training(_config(tmp_path, "no_target", timesteps=512, n_envs=3, **common), resume=True)
+
+
 def test_episode_budget_stops_training(tmp_path: Path) -> None:
     from training.ppo.train import run_training
 

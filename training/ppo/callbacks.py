@@ -99,9 +99,11 @@ class RichProgressCallback(BaseCallback):
 
 
 class PeriodicCheckpointCallback(BaseCallback):
-    """Saves the full model (optimizer included) every ``every`` timesteps, with a resume sidecar.
+    """Saves the full model (optimizer included) about every ``every`` timesteps, with a resume sidecar.
 
-    Files: ``{directory}/step_{timesteps:09d}.zip`` and ``.json`` (timesteps and episodes so far),
+    Checkpoints are taken between rollouts (after an update, before the next collection), where the
+    sidecar's :mod:`training.ppo.resume` state makes ``--resume`` continue the run exactly.
+    Files: ``{directory}/step_{timesteps:09d}.zip`` and ``.json`` (timesteps, episodes, resume state),
     each written to a temporary name first and renamed, so an interrupted save leaves no broken file.
     """
 
@@ -111,25 +113,41 @@ class PeriodicCheckpointCallback(BaseCallback):
         self.every = max(1, int(every))
         self.outcomes = outcomes
         self._last = 0
+        self._collecting = False
 
     def _on_training_start(self) -> None:
         self._last = self.num_timesteps
 
-    def _on_step(self) -> bool:
+    def _on_rollout_start(self) -> None:
         if self.num_timesteps - self._last >= self.every:
             self.save()
+        self._collecting = True
+
+    def _on_rollout_end(self) -> None:
+        self._collecting = False
+
+    def _on_step(self) -> bool:
         return True
 
     def save(self) -> Path:
-        """Write a checkpoint now; returns its path."""
+        """Write a checkpoint now; returns its path. Between rollouts it resumes exactly (the sidecar's
+        ``between_rollouts``); after a stop inside a rollout, the partial rollout is not kept."""
+        from training.ppo import resume
+
         self.directory.mkdir(parents=True, exist_ok=True)
         self._last = self.num_timesteps
         stem = self.directory / f"step_{self.num_timesteps:09d}"
         with atomic_path(stem.with_suffix(".zip")) as tmp:
             self.model.save(tmp)
+        between = not self._collecting
         write_json_atomic(
             stem.with_suffix(".json"),
-            {"timesteps": int(self.num_timesteps), "episodes": int(self.outcomes.episodes)},
+            {
+                "timesteps": int(self.num_timesteps),
+                "episodes": int(self.outcomes.episodes),
+                "between_rollouts": bool(between),
+                "resume": resume.capture(self.model, self.training_env, self.outcomes),
+            },
         )
         return stem.with_suffix(".zip")
 

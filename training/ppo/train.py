@@ -12,11 +12,13 @@ from __future__ import annotations
 
 import datetime as dt
 import functools
+import logging
 import subprocess
 import time
 from pathlib import Path
 from typing import Any
 
+from services.errors import ConfigError
 from sim_service import seeds
 from training.ppo.callbacks import write_json_atomic
 from training.ppo.config import (  # noqa: F401 - re-exported: the training API lives here too
@@ -27,6 +29,7 @@ from training.ppo.config import (  # noqa: F401 - re-exported: the training API 
     build_config,
 )
 
+log = logging.getLogger("sgnav.train")
 #: Total timesteps the run is given when its budget is counted in episodes (the callback stops it).
 _EPISODE_BUDGET_CEILING = 10**9
 
@@ -52,12 +55,14 @@ TRAINING_ENV_DEFAULTS: dict[str, Any] = {"truth_in_info": False, "compute_shorte
 
 
 def _make_one(method: str, rank_seed: int, env: dict[str, Any], grounder: Any = None) -> Any:
-    """One monitored env (module level, so SubprocVecEnv can pickle it)."""
+    """One monitored, journalled env (module level, so SubprocVecEnv can pickle it)."""
     from stable_baselines3.common.monitor import Monitor
 
     from training.ppo.envs import make_env
+    from training.ppo.resume import EpisodeJournal
 
-    return Monitor(make_env(method, rank_seed, grounder=grounder, **{**TRAINING_ENV_DEFAULTS, **env}))
+    env = make_env(method, rank_seed, grounder=grounder, **{**TRAINING_ENV_DEFAULTS, **env})
+    return EpisodeJournal(Monitor(env))
 
 
 def make_vec_env(config: TrainConfig, grounder: Any = None) -> Any:
@@ -118,6 +123,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
     from stable_baselines3.common.utils import set_random_seed
 
     from control_client.policies import safe_load, strip_optimizer
+    from training.ppo import resume as resume_state
     from training.ppo.callbacks import (
         EpisodeOutcomeCallback,
         PeriodicCheckpointCallback,
@@ -136,22 +142,35 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
     vec = make_vec_env(config, grounder)
     found = latest_checkpoint(ckpt_dir) if resume else None
     done_steps, done_episodes = 0, 0
+    outcomes = EpisodeOutcomeCallback(config.episodes if config.timesteps is None else None)
     if found is not None:
         path, state = found
         done_steps, done_episodes = int(state["timesteps"]), int(state["episodes"])
         model = safe_load(
             path, config.method, learning_rate=config.ppo.learning_rate, clip_range=config.ppo.clip_range
         )
+        if model.n_envs != vec.num_envs:
+            raise ConfigError(
+                f"{path} was trained with {model.n_envs} environments, this run has {vec.num_envs}: "
+                "resume with the same --n-envs"
+            )
         model.set_env(vec)
+        saved = state.get("resume")
+        if saved is not None and saved.get("format") == resume_state.RESUME_FORMAT:
+            # The interrupted run's environments, RNGs and counters: it goes on exactly.
+            resume_state.restore(model, vec, outcomes, saved)
+        else:  # a checkpoint without that state: fresh episodes from where it stopped
+            log.warning("%s: no exact resume state; continuing with fresh episodes", path)
+            outcomes.episodes = done_episodes
+            vec.seed(seeds.training_run_start(config.seed) + done_episodes)
     else:
         tb = str(run_dir / "tensorboard") if config.tensorboard else None
         from control_client.methods import spec_for
 
         model = PPO(spec_for(config.method).policy, vec, tensorboard_log=tb, **ppo_kwargs(config))
-    # PPO seeds env i with seed + i, which would replay seed s+1's episodes in seed s's env 1: spread
-    # the runs apart inside the training seed range (later resets draw from that range too).
-    vec.seed(seeds.training_run_start(config.seed) + done_episodes)
-    outcomes = EpisodeOutcomeCallback(config.episodes if config.timesteps is None else None, done_episodes)
+        # PPO seeds env i with seed + i, which would replay seed s+1's episodes in seed s's env 1: spread
+        # the runs apart inside the training seed range (later resets draw from that range too).
+        vec.seed(seeds.training_run_start(config.seed))
     checkpoints = PeriodicCheckpointCallback(ckpt_dir, config.checkpoint_every, outcomes)
     callbacks = [outcomes, checkpoints]
     if config.timesteps is not None:
