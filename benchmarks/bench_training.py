@@ -10,6 +10,7 @@ load does not change them; the wall time is printed beside it. Goals (the polici
 >= 1,000 steps/s, Oracle and No-Target >= 3,000, Vision-Only >= 800.
 
     .venv/bin/python benchmarks/bench_training.py [--rollouts 2] [--methods sgnav,oracle] [--protocol paper]
+        [--n-envs 16 --n-steps 128 --n-epochs 4]     # candidate settings instead of the preset's
 """
 
 from __future__ import annotations
@@ -24,8 +25,13 @@ import typer
 GOALS = {"sgnav": 1000, "oracle": 3000, "no_target": 3000, "vision_only": 800}
 
 
-def measure(method: str, rollouts: int, protocol: str, seed: int) -> dict[str, float]:
-    """Train ``method`` for ``rollouts`` rollouts; CPU and wall seconds of collection and updates."""
+def measure(
+    method: str, rollouts: int, protocol: str, seed: int, overrides: dict | None = None
+) -> dict[str, float]:
+    """Train ``method`` for ``rollouts`` rollouts; CPU and wall seconds of collection and updates.
+
+    ``overrides``: ``TrainConfig`` fields replacing the preset's (``n_envs``, ``ppo``), to time
+    candidate settings."""
     import cv2
     import torch
     from stable_baselines3 import PPO
@@ -37,7 +43,9 @@ def measure(method: str, rollouts: int, protocol: str, seed: int) -> dict[str, f
 
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
-    config = build_config("paper", method=method, seed=seed, protocol=protocol, tensorboard=False)
+    config = build_config(
+        "paper", method=method, seed=seed, protocol=protocol, tensorboard=False, **(overrides or {})
+    )
     vec = make_vec_env(config)
     model = PPO(spec_for(method).policy, vec, **ppo_kwargs(config))
     phases = {"collect_cpu": 0.0, "update_cpu": 0.0, "collect_wall": 0.0, "update_wall": 0.0}
@@ -85,6 +93,15 @@ def main(
     ] = "sgnav,oracle,no_target,vision_only",
     protocol: Annotated[str, typer.Option(help="Scene protocol: paper or randomised.")] = "randomised",
     seed: Annotated[int, typer.Option(help="Training seed.")] = 0,
+    n_envs: Annotated[
+        int | None, typer.Option(min=1, help="Vectorised envs (default: the preset's).")
+    ] = None,
+    n_steps: Annotated[
+        int | None, typer.Option(min=8, help="Rollout steps per env (default: preset's).")
+    ] = None,
+    n_epochs: Annotated[
+        int | None, typer.Option(min=1, help="PPO epochs a rollout (default: preset's).")
+    ] = None,
 ) -> None:
     """Time PPO training of each method and print steps/s against the goals."""
     from rich.console import Console
@@ -93,18 +110,25 @@ def main(
     from control_client.methods import check_method
 
     names = [m.strip() for m in methods.split(",") if m.strip()]
+    ppo = {k: v for k, v in (("n_steps", n_steps), ("n_epochs", n_epochs)) if v is not None}
+    overrides: dict = {"n_envs": n_envs} if n_envs is not None else {}
+    if ppo:
+        overrides["ppo"] = ppo
     for name in names:
         check_method(name)
     console = Console()
+    settings = ", ".join(
+        f"{k} {v}" for k, v in {**overrides, **overrides.get("ppo", {})}.items() if k != "ppo"
+    )
     table = Table(
         title=f"PPO training throughput ({protocol} protocol, {rollouts} rollouts a method, CPU time, "
-        f"load {os.getloadavg()[0]:.1f} at start)"
+        f"load {os.getloadavg()[0]:.1f} at start{'; ' + settings if settings else ''})"
     )
     for column in ("method", "steps", "steps/s", "collect steps/s", "update share", "wall steps/s", "goal"):
         table.add_column(column, justify="left" if column == "method" else "right")
     for name in names:
         with console.status(f"training {name}"):
-            result = measure(name, rollouts, protocol, seed)
+            result = measure(name, rollouts, protocol, seed, overrides)
         cpu = result["collect_cpu"] + result["update_cpu"]
         wall = result["collect_wall"] + result["update_wall"]
         rate = result["steps"] / cpu
