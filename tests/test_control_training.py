@@ -78,9 +78,15 @@ def test_resume_continues_from_the_latest_checkpoint(tmp_path: Path) -> None:
     found = latest_checkpoint(tmp_path / "runs" / "no_target_seed0" / "checkpoints")
     assert found is not None and found[1]["timesteps"] == 256
     second = run_training(
-        _config(tmp_path, "no_target", timesteps=512, checkpoint_every=128, ppo=TINY_PPO), resume=True
+        _config(
+            tmp_path, "no_target", timesteps=1024, checkpoint_every=128, ppo=TINY_PPO, keep_checkpoints=2
+        ),
+        resume=True,
     )
-    assert second["timesteps"] == 512  # 256 more, not 512 from scratch
+    assert second["timesteps"] == 1024  # 768 more, not 1024 from scratch
+    # only the newest two checkpoints stay, each with its sidecar
+    kept = sorted(p.name for p in (tmp_path / "runs" / "no_target_seed0" / "checkpoints").iterdir())
+    assert kept == [f"step_{n:09d}.{ext}" for n in (768, 1024) for ext in ("json", "zip")]
 
 
 def _policy_weights(path: Path) -> dict:

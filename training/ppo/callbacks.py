@@ -105,12 +105,14 @@ class PeriodicCheckpointCallback(BaseCallback):
     sidecar's :mod:`training.ppo.resume` state makes ``--resume`` continue the run exactly.
     Files: ``{directory}/step_{timesteps:09d}.zip`` and ``.json`` (timesteps, episodes, resume state),
     each written to a temporary name first and renamed, so an interrupted save leaves no broken file.
+    Only the newest ``keep`` checkpoints stay (a paper-budget run would otherwise leave ~100 of them).
     """
 
-    def __init__(self, directory: Path, every: int, outcomes: EpisodeOutcomeCallback) -> None:
+    def __init__(self, directory: Path, every: int, outcomes: EpisodeOutcomeCallback, keep: int = 3) -> None:
         super().__init__()
         self.directory = Path(directory)
         self.every = max(1, int(every))
+        self.keep = max(1, int(keep))
         self.outcomes = outcomes
         self._last = 0
         self._collecting = False
@@ -149,6 +151,10 @@ class PeriodicCheckpointCallback(BaseCallback):
                 "resume": resume.capture(self.model, self.training_env, self.outcomes),
             },
         )
+        # The sidecar is written last: a checkpoint counts once both files exist, then older ones go.
+        for old in sorted(self.directory.glob("step_*.zip"))[: -self.keep]:
+            old.with_suffix(".json").unlink(missing_ok=True)
+            old.unlink(missing_ok=True)
         return stem.with_suffix(".zip")
 
 

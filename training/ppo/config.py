@@ -61,6 +61,9 @@ class TrainConfig(BaseModel):
     out: Path = Path("runs/train")
     runs_dir: Path = Field(Path("runs/train"), description="TensorBoard logs and periodic checkpoints")
     checkpoint_every: int = Field(20_000, ge=1, description="Timesteps between periodic checkpoints")
+    keep_checkpoints: int = Field(
+        3, ge=1, description="Newest periodic checkpoints kept (older ones are deleted after each save)"
+    )
     eval_episodes_per_task: int = Field(20, ge=0, description="Quick deterministic evaluation after training")
     progress_bar: bool = True
     tensorboard: bool = True

@@ -171,7 +171,9 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
         # PPO seeds env i with seed + i, which would replay seed s+1's episodes in seed s's env 1: spread
         # the runs apart inside the training seed range (later resets draw from that range too).
         vec.seed(seeds.training_run_start(config.seed))
-    checkpoints = PeriodicCheckpointCallback(ckpt_dir, config.checkpoint_every, outcomes)
+    checkpoints = PeriodicCheckpointCallback(
+        ckpt_dir, config.checkpoint_every, outcomes, config.keep_checkpoints
+    )
     callbacks = [outcomes, checkpoints]
     if config.timesteps is not None:
         total, unit = config.timesteps, "steps"
