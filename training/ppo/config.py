@@ -29,15 +29,17 @@ PROTOCOLS: tuple[str, ...] = ("paper", "randomised")
 
 
 class PPOSettings(BaseModel):
-    """The PPO hyper-parameters (stable-baselines3 names). Defaults: paper / authors' release, with a
-    higher learning rate and more epochs per rollout, which learn this task in far fewer samples."""
+    """The PPO hyper-parameters (stable-baselines3 names). Defaults: the authors' release's 4 epochs and
+    128-step rollouts (16 envs, so a rollout is still 2,048 steps), with a higher learning rate (3e-4
+    instead of 1e-4). Against 10 epochs over 4 x 512-step rollouts, the Oracle learned as well in
+    1,000 episodes (three seeds each) at 1.4-1.7x the training steps per second (README)."""
 
     model_config = ConfigDict(extra="forbid")
 
     learning_rate: float = Field(3e-4, gt=0, le=1)
-    n_steps: int = Field(512, ge=8, description="Rollout length per environment")
+    n_steps: int = Field(128, ge=8, description="Rollout length per environment")
     batch_size: int = Field(256, ge=2)
-    n_epochs: int = Field(10, ge=1)
+    n_epochs: int = Field(4, ge=1)
     gamma: float = Field(0.99, gt=0, le=1)
     gae_lambda: float = Field(0.95, ge=0, le=1)
     clip_range: float = Field(0.2, gt=0, le=1)
@@ -56,7 +58,7 @@ class TrainConfig(BaseModel):
     preset: str = "paper"
     timesteps: int | None = Field(None, ge=1)
     episodes: int | None = Field(9000, ge=1, description="Paper protocol: 9,000 episodes a method")
-    n_envs: int = Field(4, ge=1, le=64)
+    n_envs: int = Field(16, ge=1, le=64, description="Vectorised envs (16 x 128 steps a rollout)")
     vec_env: Literal["dummy", "subproc"] = "dummy"
     out: Path = Path("runs/train")
     runs_dir: Path = Field(Path("runs/train"), description="TensorBoard logs and periodic checkpoints")
