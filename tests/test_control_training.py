@@ -139,6 +139,20 @@ def test_resume_continues_an_interrupted_run_exactly(tmp_path: Path, method: str
         assert all(torch.equal(weights[k], reference[k]) for k in reference), folder
 
 
+def test_resuming_a_finished_run_trains_nothing_and_keeps_its_policy(tmp_path: Path) -> None:
+    import torch
+
+    from training.ppo.train import run_training
+
+    common = {"timesteps": 256, "checkpoint_every": 256, "ppo": TINY_PPO}
+    first = run_training(_config(tmp_path, "no_target", **common))
+    before = _policy_weights(tmp_path / "out" / "no_target_seed0.zip")
+    again = run_training(_config(tmp_path, "no_target", **common), resume=True)
+    assert again["timesteps"] == first["timesteps"] == 256 and again["episodes"] == first["episodes"]
+    after = _policy_weights(tmp_path / "out" / "no_target_seed0.zip")
+    assert all(torch.equal(before[k], after[k]) for k in before)
+
+
 def test_resume_refuses_a_checkpoint_the_code_no_longer_replays(tmp_path: Path) -> None:
     from training.ppo.callbacks import latest_checkpoint
     from training.ppo.train import run_training

@@ -192,7 +192,8 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
             tb_log_name="ppo",
             reset_num_timesteps=found is None,
         )
-    checkpoints.save()
+        checkpoints.save()
+    # else: the budget was already spent (a finished run resumed): its newest checkpoint stands
     wall_s = time.perf_counter() - started
     vec.close()
     config.out.mkdir(parents=True, exist_ok=True)
