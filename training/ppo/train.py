@@ -132,6 +132,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
     )
 
     torch.set_num_threads(1)
+    commit = git_commit()  # the code that trains, read before a long run lets the checkout move on
     set_random_seed(config.seed)
     run_dir = config.runs_dir / config.run_name
     ckpt_dir = run_dir / "checkpoints"
@@ -211,7 +212,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
         "train_outcomes": dict(outcomes.totals),
         "train_success_rate_last100": round(outcomes.success_rate(), 4),
         "wall_s": round(wall_s, 1),
-        "commit": git_commit(),
+        "commit": commit,
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "n_envs": config.n_envs,
         "ppo": config.ppo.model_dump(),
