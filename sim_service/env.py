@@ -370,7 +370,9 @@ class HarbourEnv(gym.Env):
                 frame = self._renderer(*source.frame_size).frame(self.scene, pose, t)
             elif wants_truth:
                 camera = self.config.camera
-                truth = self._renderer(camera.width, camera.height).truth_only(self.scene, pose, t)
+                # A privileged source reads the target alone; the full truth only when info carries it.
+                only = None if self.config.truth_in_info else self.scene.target_id
+                truth = self._renderer(camera.width, camera.height).truth_only(self.scene, pose, t, only)
             self._z = self._checked_z(source.refresh(frame, truth if source.privileged else None))
             self._refresh_truth = truth if self.config.truth_in_info else None
         if self.config.observation == "image":

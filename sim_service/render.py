@@ -84,10 +84,16 @@ class Renderer:
         assert frame is not None
         return frame
 
-    def truth_only(self, scene: Scene, pose: Pose, t: float = 0.0) -> FrameTruth:
-        """Ground truth at ``pose`` and ``t`` without shading pixels (id mask only)."""
-        _, mask, drawn = self._draw(scene, pose, t, colour=False)
-        return self._truth(scene, pose, t, mask, drawn)
+    def truth_only(self, scene: Scene, pose: Pose, t: float = 0.0, only: str | None = None) -> FrameTruth:
+        """Ground truth at ``pose`` and ``t`` without shading pixels (id mask only).
+
+        ``only``: an object id; the truth then lists that object alone, with the same box, visible
+        fraction and distance as the full truth gives it (the others are still drawn, as occluders),
+        for a reader that needs one object (the Oracle's source during training).
+        """
+        index = None if only is None else scene.index_of(only)
+        _, mask, drawn = self._draw(scene, pose, t, colour=False, counted=index)
+        return self._truth(scene, pose, t, mask, drawn, index)
 
     def id_mask(self, scene: Scene, pose: Pose, t: float = 0.0) -> np.ndarray:
         """The id mask (H, W) uint8: object ``i`` of ``scene.objects`` as ``i + 1``,
@@ -217,11 +223,18 @@ class Renderer:
 
     # ------------------------------------------------------------------ frame
     def _draw(
-        self, scene: Scene, pose: Pose, t: float, colour: bool, with_truth: bool = True
+        self,
+        scene: Scene,
+        pose: Pose,
+        t: float,
+        colour: bool,
+        with_truth: bool = True,
+        counted: int | None = None,
     ) -> tuple[np.ndarray | None, np.ndarray, list[DrawnObject]]:
         """Draw a frame. With ``colour``, into RGBA whose alpha channel is the id mask (one fill
         paints colour and id together); without, into the id mask alone, with the same fills.
-        ``with_truth`` False skips counting each object's unoccluded pixels (truth only)."""
+        ``with_truth`` False skips counting each object's unoccluded pixels (truth only);
+        ``counted`` counts them for that object index alone."""
         cache = self._prepare(scene)
         rot, origin = self.camera.rotation(pose[2]), self.camera.origin(pose)
         drawn = cache.objects.project(pose, t, colour)
@@ -250,7 +263,7 @@ class Renderer:
             for part in d.parts:
                 for rgb, polys in part.fills:
                     cv2.fillPoly(canvas, polys, (*rgb, value) if colour else value)
-            if with_truth:
+            if with_truth and (counted is None or d.index == counted):
                 d.unoccluded_px = self._unoccluded(mask, d)
         if colour:
             return cv2.cvtColor(canvas, cv2.COLOR_RGBA2RGB), cv2.extractChannel(canvas, 3), drawn
@@ -269,11 +282,19 @@ class Renderer:
 
     # ------------------------------------------------------------------ truth
     def _truth(
-        self, scene: Scene, pose: Pose, t: float, mask: np.ndarray, drawn: list[DrawnObject]
+        self,
+        scene: Scene,
+        pose: Pose,
+        t: float,
+        mask: np.ndarray,
+        drawn: list[DrawnObject],
+        only: int | None = None,
     ) -> FrameTruth:
         h, w = mask.shape
         found: dict[int, tuple[tuple[int, int, int, int], float]] = {}
         for d in drawn:
+            if only is not None and d.index != only:
+                continue
             x0, y0, x1, y1 = _roi(d.bbox, w, h)
             if x1 <= x0 or y1 <= y0:
                 continue
@@ -288,6 +309,8 @@ class Renderer:
         distances = _footprint_distances(cache, scene, pose, t)
         objects = []
         for i, obj in enumerate(scene.objects):
+            if only is not None and i != only:
+                continue
             box, fraction = found.get(i, (None, 0.0))
             objects.append(
                 ObjectTruth(

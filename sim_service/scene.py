@@ -229,6 +229,13 @@ class Scene(BaseModel):
                 return obj
         raise KeyError(object_id)
 
+    def index_of(self, object_id: str) -> int:
+        """Position of ``object_id`` in :attr:`objects` (KeyError: no such object)."""
+        for i, obj in enumerate(self.objects):
+            if obj.id == object_id:
+                return i
+        raise KeyError(object_id)
+
     def target(self) -> SceneObject:
         """The instructed target."""
         return self.get(self.target_id)

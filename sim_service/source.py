@@ -3,8 +3,9 @@
 The environment never builds z_t itself. Each control step it asks its source for z_t:
 on refresh steps (every ``refresh_interval`` steps, step 0 included) it calls ``refresh`` with
 the rendered frame, otherwise ``tick`` so the source can age its cache. Only a source with
-``privileged = True`` (the Oracle baseline) ever receives the frame's ground truth; every other
-source gets ``truth=None``.
+``privileged = True`` (the Oracle baseline) ever receives the frame's ground truth, and of it the
+instructed target's entry alone unless the env also puts the truth in ``info`` (``truth_in_info``);
+every other source gets ``truth=None``.
 """
 
 from __future__ import annotations

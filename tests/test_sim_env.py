@@ -242,7 +242,15 @@ def test_refresh_cadence_and_truth_only_when_privileged(privileged: bool) -> Non
             assert (truth is not None) == privileged
             if privileged:
                 assert isinstance(truth, FrameTruth) and truth.target_id == env.scene.target_id
+                # without the truth in info, the source is handed the target's entry alone
+                assert [o.id for o in truth.objects] == [env.scene.target_id]
     assert "refresh_truth" not in info
+    if privileged:  # with it, the full truth (evaluation reads every object)
+        source = RecordingSource(privileged=True)
+        env = HarbourEnv(EnvConfig(refresh_interval=5, truth_in_info=True), target_source=source)
+        env.reset(seed=9, options={"task": 2})
+        truth = source.calls[1][1][1]
+        assert len(truth.objects) == len(env.scene.objects)
 
 
 def test_source_frame_size_and_refresh_truth_in_info() -> None:

@@ -265,6 +265,10 @@ def test_truth_holds_from_any_pose_in_the_water(layout: str) -> None:
         _, truth = renderer.render(scene, pose, 0.7 * k)
         mask = renderer.id_mask(scene, pose, 0.7 * k)
         assert truth == renderer.truth_only(scene, pose, 0.7 * k)
+        # one object's truth alone is that object's entry of the full truth, for every object
+        for obj in scene.objects[:: max(1, len(scene.objects) // 4)]:
+            single = renderer.truth_only(scene, pose, 0.7 * k, only=obj.id)
+            assert single.objects == [truth.get(obj.id)] and single.target_id == truth.target_id
         for i, entry in enumerate(truth.objects):
             ys, xs = np.nonzero(mask == i + 1)
             if entry.box is None:
