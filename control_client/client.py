@@ -99,6 +99,7 @@ class ControlClient:
             "safe_stops": 0,
             "resumed": 0,
             "busy_refreshes": 0,
+            "episode_restarts": 0,
             "periods_s": [],
             "grounding_s": [],
             "act_s": [],
@@ -351,6 +352,7 @@ class ControlClient:
                         stalled,
                     )
                     self._session.get(c.reset_key(self.config.vehicle), payload=b"{}")
+                    self.stats["episode_restarts"] += 1
                     progress, resent = time.monotonic(), False
                 self._stop.wait(LOCKSTEP_POLL_S)
                 continue

@@ -126,7 +126,9 @@ def test_lockstep_answers_each_state_once_and_is_deterministic(policy: Any, grou
         assert [cmd.seq for cmd in answered] == list(range(first, first + 25))
         # The final zero-speed command either answers the next state (one more step) or repeats the last seq.
         assert sim.service.stats.steps + sim.service.stats.out_of_sequence_commands == 26
-        assert client.stats["grounded"] == 5  # steps 0, 5, 10, 15, 20
+        # steps 0, 5, 10, 15, 20; a restart asked for after a mid-episode stall (a loaded machine) runs
+        # the episode from step 0 again, which adds at most one refresh
+        assert 5 <= client.stats["grounded"] <= 5 + client.stats["episode_restarts"]
         last = commands.items[-1][1]
         assert (last.source, last.v_cmd, last.delta) == ("shutdown", 0.0, 0.0)
         runs.append([(cmd.delta, cmd.v_cmd) for cmd in answered])

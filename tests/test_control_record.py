@@ -143,7 +143,11 @@ def test_lockstep_run_records_what_the_client_received_and_sent(policy: Any, tmp
     assert image.shape == (480, 640, 3)
 
     # The grounding results with their boxes (target, then candidates), drawn on the camera image.
-    assert client.stats["grounded"] == len(link.results) == len(range(0, STEPS, REFRESH_EVERY))
+    # Every 5th step of the episode; a restart the client asks for after a stall (a loaded machine)
+    # runs the episode from step 0 again, which adds at most one refresh.
+    refreshes = len(range(0, STEPS, REFRESH_EVERY))
+    assert client.stats["grounded"] == len(link.results)
+    assert refreshes <= len(link.results) <= refreshes + client.stats["episode_restarts"]
     detections = [m for _, m in decoded[topic(VEHICLE, "detections")]]
     assert len(detections) == len(link.results)
     for message, result in zip(detections, link.results, strict=True):
