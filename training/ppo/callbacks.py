@@ -22,13 +22,12 @@ class EpisodeOutcomeCallback(BaseCallback):
 
     Args:
         max_episodes: Stop training once this many episodes (all envs together) have finished; None: no limit.
-        start_episodes: Episodes already done before this run (when resuming).
     """
 
-    def __init__(self, max_episodes: int | None = None, start_episodes: int = 0) -> None:
+    def __init__(self, max_episodes: int | None = None) -> None:
         super().__init__()
         self.max_episodes = max_episodes
-        self.episodes = int(start_episodes)
+        self.episodes = 0  # a resumed run sets its counters (training.ppo.resume, or train.py's fallback)
         self.totals: Counter[str] = Counter()
         self.recent: deque[str] = deque(maxlen=OUTCOME_WINDOW)
         self.recent_by_task: dict[int, deque[str]] = {}
