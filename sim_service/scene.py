@@ -224,10 +224,7 @@ class Scene(BaseModel):
         Raises:
             KeyError: no such object.
         """
-        for obj in self.objects:
-            if obj.id == object_id:
-                return obj
-        raise KeyError(object_id)
+        return self.objects[self.index_of(object_id)]
 
     def index_of(self, object_id: str) -> int:
         """Position of ``object_id`` in :attr:`objects` (KeyError: no such object)."""
