@@ -56,6 +56,10 @@ def control_run(
     checkpoint_dir: Annotated[
         Path | None, typer.Option(help="Directory of {method}_seed{seed}.zip")
     ] = DEFAULTS["checkpoint_dir"],
+    policy_protocol: Annotated[
+        str,
+        typer.Option(help="Without --checkpoint-dir: the shipped set trained on paper or randomised scenes"),
+    ] = DEFAULTS["policy_protocol"],
     lockstep: Annotated[
         bool, typer.Option(help="One command per simulator state (deterministic episodes)")
     ] = DEFAULTS["lockstep"],
@@ -105,6 +109,7 @@ def control_run(
             "method": method,
             "seed": seed,
             "checkpoint_dir": checkpoint_dir,
+            "policy_protocol": policy_protocol,
             "lockstep": lockstep,
             "grounding_timeout_s": grounding_timeout_s,
             "max_steps": max_steps,

@@ -64,7 +64,9 @@ class ControlClient:
         if model is None:
             from control_client.policies import load_policy
 
-            model = load_policy(config.method, config.seed, config.checkpoint_dir)
+            model = load_policy(
+                config.method, config.seed, config.checkpoint_dir, protocol=config.policy_protocol
+            )
         self.runner = PolicyRunner(model)
         self.uses_grounding = config.method == "sgnav"
         self.link = (

@@ -41,6 +41,9 @@ class ControlConfig(BaseModel):
     method: Literal["sgnav", "no_target", "vision_only"] = "sgnav"
     seed: int = Field(0, ge=0, description="Policy seed (which checkpoint)")
     checkpoint_dir: Path | None = None
+    policy_protocol: Literal["paper", "randomised"] = Field(
+        "paper", description="Without checkpoint_dir: the shipped set trained on this scene protocol"
+    )
     lockstep: bool = False
     frame_timeout_s: float = Field(2.0, gt=0, description="Lockstep: wait for a refresh step's frame (s)")
     state_timeout_s: float = Field(1.0, gt=0, description="Real time: state older than this is stale (s)")

@@ -24,8 +24,11 @@ if TYPE_CHECKING:
 
     from sim_service.env import EnvConfig
 
-#: Shipped checkpoints: ``{method}_seed{seed}.zip`` and ``manifest.json``.
+#: Shipped checkpoints, one set per training protocol: ``{protocol}/{method}_seed{seed}.zip`` and
+#: ``{protocol}/manifest.json``.
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+#: The training protocol whose shipped policies run when none is named.
+DEFAULT_POLICY_PROTOCOL = "paper"
 #: Hidden layers of the policy and value networks (paper/authors: 256-256 tanh).
 NET_ARCH: tuple[int, ...] = (256, 256)
 #: Width of the Vision-Only image embedding (after the small CNN).
@@ -84,22 +87,53 @@ def spaces_for(method: str) -> tuple[gymnasium.Space, gymnasium.Space]:
         env.close()
 
 
-def checkpoint_path(method: str, seed: int, checkpoint_dir: Path | None = None) -> Path:
-    """Where the checkpoint of ``method`` and ``seed`` lives (shipped directory by default)."""
-    return Path(checkpoint_dir or CHECKPOINT_DIR) / checkpoint_name(method, seed)
+def shipped_checkpoint_dir(protocol: str = DEFAULT_POLICY_PROTOCOL) -> Path:
+    """The shipped checkpoints trained on scene protocol ``protocol`` (``paper`` or ``randomised``).
+
+    Raises:
+        ConfigError: Unknown protocol.
+    """
+    from sim_service.world_data import PROTOCOLS
+
+    if protocol not in PROTOCOLS:
+        raise ConfigError(f"policy protocol {protocol!r} is unknown: use one of {', '.join(PROTOCOLS)}")
+    return CHECKPOINT_DIR / protocol
 
 
-def load_policy(method: str, seed: int, checkpoint_dir: Path | None = None, device: str = "cpu") -> PPO:
+def checkpoint_path(
+    method: str, seed: int, checkpoint_dir: Path | None = None, protocol: str = DEFAULT_POLICY_PROTOCOL
+) -> Path:
+    """Where the checkpoint of ``method`` and ``seed`` lives: in ``checkpoint_dir``, else in the
+    shipped set trained on ``protocol``."""
+    folder = Path(checkpoint_dir) if checkpoint_dir is not None else shipped_checkpoint_dir(protocol)
+    return folder / checkpoint_name(method, seed)
+
+
+def load_policy(
+    method: str,
+    seed: int,
+    checkpoint_dir: Path | None = None,
+    device: str = "cpu",
+    protocol: str = DEFAULT_POLICY_PROTOCOL,
+) -> PPO:
     """Load the trained PPO policy of ``method`` and ``seed`` (safely, see :func:`safe_load`).
+
+    Args:
+        method: One of ``METHODS``.
+        seed: The training seed.
+        checkpoint_dir: A directory of ``{method}_seed{seed}.zip``; None: the shipped set of ``protocol``.
+        device: Torch device.
+        protocol: Which shipped set (the scene protocol it was trained on) when ``checkpoint_dir`` is None.
 
     Raises:
         ModelNotFoundError: No such checkpoint; the message says how to train one.
     """
-    path = checkpoint_path(method, seed, checkpoint_dir)
+    path = checkpoint_path(method, seed, checkpoint_dir, protocol)
     if not path.is_file():
         raise ModelNotFoundError(
             f"no checkpoint for method {method!r} seed {seed} at {path}: train one with "
-            f"`sgnav train --method {method} --seed {seed} --out DIR` and pass that DIR as the checkpoint dir"
+            f"`sgnav train --method {method} --seed {seed} --protocol {protocol} --out DIR` and pass that "
+            "DIR as the checkpoint dir"
         )
     return safe_load(path, method, device=device)
 

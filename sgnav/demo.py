@@ -56,7 +56,7 @@ def run_demo(config: DemoConfig) -> dict:
     torch.set_num_threads(1)
     console = Console()
     description = config.description or TASK_DESCRIPTIONS[config.task]
-    model = load_policy("sgnav", config.policy_seed)
+    model = load_policy("sgnav", config.policy_seed, protocol=config.protocol)  # trained on these scenes
     env = make_env(
         "sgnav", config.seed, layout=config.layout, distractors=config.distractors, protocol=config.protocol
     )

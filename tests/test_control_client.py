@@ -251,7 +251,7 @@ def test_reconnects_when_the_simulator_peer_restarts(policy: Any) -> None:
 
 
 def test_sigterm_sends_a_final_zero_command_and_exits_cleanly(tmp_path: Path) -> None:
-    from control_client.policies import CHECKPOINT_DIR
+    from control_client.policies import shipped_checkpoint_dir
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     sim = Sim(endpoint, "lockstep")
@@ -273,7 +273,7 @@ def test_sigterm_sends_a_final_zero_command_and_exits_cleanly(tmp_path: Path) ->
             "--connect",
             endpoint,
             "--checkpoint-dir",
-            str(CHECKPOINT_DIR),
+            str(shipped_checkpoint_dir("paper")),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

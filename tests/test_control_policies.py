@@ -181,14 +181,23 @@ def test_load_errors_are_clear(ci_models: Path, tmp_path: Path) -> None:
         load_policy("oracle", 1, tmp_path)
 
 
-def test_shipped_checkpoints_are_complete_small_and_load() -> None:
-    from control_client.policies import CHECKPOINT_DIR, load_policy
+@pytest.mark.parametrize("protocol", ["paper"])
+def test_shipped_checkpoints_are_complete_small_and_load(protocol: str) -> None:
+    from control_client.policies import load_policy, shipped_checkpoint_dir
 
-    manifest = json.loads((CHECKPOINT_DIR / "manifest.json").read_text())
+    folder = shipped_checkpoint_dir(protocol)
+    manifest = json.loads((folder / "manifest.json").read_text())
     entries = {(e["method"], e["seed"]): e for e in manifest["checkpoints"]}
     assert set(entries) == {(m, s) for m in METHODS for s in (0, 1, 2)}
-    total = sum((CHECKPOINT_DIR / e["file"]).stat().st_size for e in entries.values())
+    total = sum((folder / e["file"]).stat().st_size for e in entries.values())
     assert total < 30 * 2**20
     for (method, seed), entry in entries.items():
         assert entry["timesteps"] > 0 and entry["commit"] and entry["eval"]["task1"]["success_rate"] >= 0
-        load_policy(method, seed)
+        load_policy(method, seed, protocol=protocol)
+
+
+def test_an_unknown_policy_protocol_is_refused() -> None:
+    from control_client.policies import load_policy
+
+    with pytest.raises(ConfigError, match="policy protocol 'harbour' is unknown"):
+        load_policy("sgnav", 0, protocol="harbour")

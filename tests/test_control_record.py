@@ -175,7 +175,7 @@ def test_lockstep_run_records_what_the_client_received_and_sent(policy: Any, tmp
 
 def test_control_run_cli_record_option(tmp_path: Path) -> None:
     """``sgnav control run --record`` as a process: the file appears once it stops, commands as sent."""
-    from control_client.policies import CHECKPOINT_DIR
+    from control_client.policies import shipped_checkpoint_dir
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     path = tmp_path / "cli.mcap"
@@ -201,7 +201,7 @@ def test_control_run_cli_record_option(tmp_path: Path) -> None:
                 "--connect",
                 endpoint,
                 "--checkpoint-dir",
-                str(CHECKPOINT_DIR),
+                str(shipped_checkpoint_dir("paper")),
                 "--record",
                 str(path),
             ],

@@ -178,6 +178,8 @@ def test_episode_budget_stops_training(tmp_path: Path) -> None:
     )
     assert 6 <= record["episodes"] <= 7
     assert record["timesteps"] < 2 * 128 * 2
+    # The record states what the run was given beside what it used.
+    assert record["budget"] == {"episodes": 6, "timesteps": None} and record["protocol"] == "paper"
 
 
 def test_config_errors_name_the_field(tmp_path: Path) -> None:
@@ -232,6 +234,7 @@ def test_train_all_two_at_a_time_writes_the_manifest(tmp_path: Path) -> None:
     assert set(entries) == {("oracle", 0), ("no_target", 0)}
     for entry in entries.values():
         assert entry["timesteps"] == 256 and entry["commit"] and entry["date"] and entry["bytes"] > 0
+        assert entry["budget"] == {"episodes": None, "timesteps": 256} and entry["protocol"] == "paper"
         assert set(entry["eval"]) >= {"task1", "task2", "task3"}
     assert json.loads((tmp_path / "out" / MANIFEST).read_text()) == manifest
     table = manifest_table(manifest)

@@ -115,6 +115,33 @@ def test_training_protocol_and_equal_budgets():
     assert "final" in SELECTION_RULE
 
 
+def test_results_state_equal_budgets_only_when_every_entry_records_the_same_one():
+    from sgnav.evaluation.report import _checkpoint_lines
+
+    def entry(method, budget, selection="final checkpoint of the run"):
+        return {
+            "method": method,
+            "seed": 0,
+            "preset": "quick",
+            "protocol": "randomised",
+            "budget": budget,
+            "timesteps": 300_000,
+            "episodes": 1_003,
+            "commit": "abc",
+            "selection": selection,
+        }
+
+    equal = [entry(m, {"episodes": 1000, "timesteps": None}) for m in ("sgnav", "oracle")]
+    text = " ".join(_checkpoint_lines(equal))
+    assert "same budget, 1,000 episodes (preset `quick`)" in text and "**not** equal" not in text
+    assert "`control_client/checkpoints/randomised/manifest.json`" in text and "Selection: none" in text
+    for other in ({"episodes": 500, "timesteps": None}, None):
+        mixed = [*equal, entry("no_target", other)]
+        assert "**not** equal" in " ".join(_checkpoint_lines(mixed))
+    chosen = [*equal[:1], entry("oracle", equal[1]["budget"], selection="run stopped at 150k steps")]
+    assert "except where its selection entry says otherwise" in " ".join(_checkpoint_lines(chosen))
+
+
 def test_train_cli_passes_the_protocol(monkeypatch, tmp_path):
     from typer.testing import CliRunner
 

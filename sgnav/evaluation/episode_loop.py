@@ -219,7 +219,7 @@ class EpisodeRunner:
     Args:
         backend: Grounding backend (``lite`` or ``hf``).
         grounding_config: Optional ``GroundingConfig`` YAML; each variant overrides its switches.
-        checkpoint_dir: Where the policies live (shipped checkpoints if None).
+        checkpoint_dir: Where the policies live (None: the shipped set trained on ``protocol``).
         policy_factory: ``module:function(method, seed, checkpoint_dir)`` returning a policy with
             ``predict(obs, deterministic=True) -> (action, state)`` (the blind baselines ``tape`` and
             ``random`` always come from :mod:`sgnav.evaluation.scripted`).
@@ -248,7 +248,12 @@ class EpisodeRunner:
         if max_episode_steps is not None:
             self.env_overrides["max_episode_steps"] = int(max_episode_steps)
         self.grounding_config = grounding_config
-        self.checkpoint_dir = checkpoint_dir
+        from control_client.policies import shipped_checkpoint_dir
+
+        #: Policies trained on the protocol under evaluation, unless a directory is given.
+        self.checkpoint_dir = (
+            Path(checkpoint_dir) if checkpoint_dir is not None else shipped_checkpoint_dir(protocol)
+        )
         self.policy_factory = policy_factory
         self._grounders: dict[str, RecordingGrounder] = {}
         self._policies: dict[tuple[str, int], Any] = {}

@@ -47,7 +47,7 @@ GALLERY_DIR = "gallery"
 #: The shipped checkpoints' budgets and selection as the run used them (from their manifest).
 CHECKPOINTS_FILE = "checkpoints.json"
 #: What ``checkpoints.json`` keeps of each manifest entry.
-MANIFEST_FIELDS = ("preset", "timesteps", "episodes", "selection", "commit", "date")
+MANIFEST_FIELDS = ("protocol", "preset", "budget", "timesteps", "episodes", "selection", "commit", "date")
 #: Episodes drawn per method in each trajectory panel.
 TRAJECTORIES_PER_METHOD = 1
 #: The results page (in the docs folder) and its image folder, per protocol.
@@ -111,25 +111,42 @@ trains on Layout A alone (`paper` and `randomised` scenes); Layouts B-D are held
 
 
 def _checkpoint_lines(checkpoints: list[dict[str, Any]]) -> list[str]:
-    """The shipped checkpoints' budgets and selection, as recorded in their manifest."""
-    if not checkpoints:
+    """The evaluated checkpoints' budgets and selection, as recorded in their manifest, and whether
+    every method had the same budget (read from the entries, not assumed)."""
+    shipped = [entry for entry in checkpoints if entry.get("timesteps") is not None]
+    if not shipped:
         return []
+    protocols = sorted({str(entry.get("protocol") or "paper") for entry in shipped})
+    manifests = ", ".join(f"`control_client/checkpoints/{protocol}/manifest.json`" for protocol in protocols)
+    budgets = {json.dumps(entry.get("budget"), sort_keys=True) for entry in shipped}
+    if len(budgets) == 1 and shipped[0].get("budget"):
+        given = {k: v for k, v in shipped[0]["budget"].items() if v is not None}
+        budget_text = (
+            "Every method and seed had the same budget, "
+            + " and ".join(f"{value:,} {unit}" for unit, value in given.items())
+            + f" (preset `{shipped[0].get('preset')}`), and the same PPO settings; a run stops at the end "
+            "of the rollout that spends it, so the figures below are a little larger."
+        )
+    else:
+        budget_text = (
+            "Their budgets are **not** equal across methods (some entries record none: they were trained "
+            "before the equal-episode presets of `training/ppo/config.py`)."
+        )
+    selections = {str(entry.get("selection")) for entry in shipped}
+    selection_text = (
+        "Selection: none, each checkpoint is the final one of its run (`SELECTION_RULE`)."
+        if all(text.startswith("final checkpoint") for text in selections)
+        else "Selection: each checkpoint is the final one of its run except where its selection entry "
+        "says otherwise."
+    )
     lines = [
-        "Checkpoints, as shipped (`control_client/checkpoints/manifest.json`; the blind baselines have",
-        "none). Their budgets are **not** equal across methods: they were trained before the",
-        "equal-episode `quick` preset of `training/ppo/config.py` (1,000 episodes for every method, the",
-        "same hyper-parameters), and their retraining is a later issue. Selection: each checkpoint is the",
-        "final one of its run except where its selection entry says otherwise; the one selection made",
-        "(SGNav seed 0) used the quick-evaluation seeds, disjoint from the evaluation seeds but, under",
-        "`paper`, of nearly the same scenes. The rule from now on, for every method alike",
-        "(`SELECTION_RULE`): the final checkpoint of the equal budget, no selection.",
+        f"Checkpoints evaluated ({manifests}; the blind baselines have none), trained on "
+        f"{' and '.join(f'`{p}`' for p in protocols)} scenes of Layout A. {budget_text} {selection_text}",
         "",
         "| method | seed | preset | steps | episodes | trained at | selection |",
         "|---|---|---|---|---|---|---|",
     ]
-    for entry in checkpoints:
-        if entry.get("timesteps") is None:
-            continue  # not a shipped checkpoint (another policy factory)
+    for entry in shipped:
         lines.append(
             f"| {entry.get('method')} | {entry.get('seed')} | {entry.get('preset')} | "
             f"{int(entry.get('timesteps') or 0):,} | {int(entry.get('episodes') or 0):,} | "

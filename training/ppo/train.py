@@ -207,6 +207,9 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
         "method": config.method,
         "seed": config.seed,
         "preset": config.preset,
+        "protocol": config.protocol,
+        # What the run was given (the figures below are what it used: a run ends after its rollout).
+        "budget": {"episodes": config.episodes, "timesteps": config.timesteps},
         "timesteps": int(model.num_timesteps),
         "episodes": int(outcomes.episodes),
         "train_outcomes": dict(outcomes.totals),

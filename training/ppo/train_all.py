@@ -108,6 +108,8 @@ def write_manifest(directory: Path) -> dict[str, Any]:
                 "file": zip_path.name,
                 "bytes": zip_path.stat().st_size,
                 **{k: record.get(k) for k in ("method", "seed", "preset", "timesteps", "episodes", "wall_s")},
+                "protocol": record.get("protocol") or (record.get("env") or {}).get("protocol", "paper"),
+                "budget": record.get("budget"),
                 "commit": record.get("commit") or git_commit(),
                 "date": record.get("date")
                 or dt.datetime.fromtimestamp(zip_path.stat().st_mtime, dt.UTC).isoformat(timespec="seconds"),
