@@ -26,6 +26,7 @@ from services.geometry import Box, area, clip_box_min_size, iou_matrix, paired_i
 
 if TYPE_CHECKING:
     from grounding_service.config import GroundingConfig
+    from grounding_service.lite.detector import LoadedDetector
     from grounding_service.lite.model import LoadedModel
 #: When assigning a box to one phrase, a phrase that leaves the category at parent level ("boat")
 #: or names no colour is multiplied by this per missing attribute, so the most specific true
@@ -126,6 +127,7 @@ class LiteBackend:
     def __init__(self, config: GroundingConfig | None = None, lite: LiteConfig | None = None):
         self.settings: LiteConfig = lite or (config.lite if config is not None else LiteConfig())
         self._model: LoadedModel | None = None
+        self._detector: LoadedDetector | None = None
         self._lock = threading.Lock()
         self._recent: dict[tuple, _FrameMemo] = {}
 
@@ -143,6 +145,22 @@ class LiteBackend:
                     torch.set_num_threads(self.settings.num_threads)
                     self._model = load_model(self.settings.weights)
         return self._model
+
+    @property
+    def detector(self) -> LoadedDetector | None:
+        """The instance detector when ``lite.detector.enabled`` (loaded on first use), else None."""
+        if not self.settings.detector.enabled:
+            return None
+        if self._detector is None:
+            with self._lock:
+                if self._detector is None:
+                    import torch
+
+                    from grounding_service.lite.detector import load_detector
+
+                    torch.set_num_threads(self.settings.num_threads)
+                    self._detector = load_detector(self.settings.detector.weights)
+        return self._detector
 
     def warmup(self) -> None:
         """Load the weights and run one pass over a synthetic frame."""
@@ -188,6 +206,24 @@ class LiteBackend:
         result = propose(image, self.settings.proposals)
         boxes = [p.box for p in result.proposals]
         sources = [p.source for p in result.proposals]
+        detector = self.detector
+        if detector is not None:
+            found = [
+                box
+                for box, _ in detector.boxes(
+                    image, self.settings.detector.min_score, self.settings.detector.max_boxes
+                )
+            ]
+            if found and boxes:
+                # Colour regions and detector boxes around the same object: keep the first.
+                overlap = iou_matrix(np.asarray(found, np.float64), np.asarray(boxes, np.float64)).max(axis=1)
+                found = [
+                    box
+                    for box, best in zip(found, overlap, strict=True)
+                    if best < self.settings.detector.dedupe_iou
+                ]
+            boxes += found
+            sources += ["detector"] * len(found)
         if not boxes:
             return (
                 [],

@@ -12,6 +12,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 #: The shipped crop-model weights (trained by ``sgnav models train-lite``).
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "lite_crops.pt"
+#: The instance detector's weights (trained by ``sgnav models train-detector``).
+DEFAULT_DETECTOR_WEIGHTS = Path(__file__).resolve().parents[1] / "data" / "lite_detector.pt"
 
 
 class ProposalConfig(BaseModel):
@@ -69,6 +71,20 @@ class ProposalConfig(BaseModel):
     )
 
 
+class DetectorConfig(BaseModel):
+    """The learned instance detector (``lite.detector``): its boxes join the colour proposals."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = Field(False, description="Add the detector's boxes to the proposals (needs its weights)")
+    weights: Path = Field(DEFAULT_DETECTOR_WEIGHTS, description="Detector weights file (.pt)")
+    min_score: float = Field(0.3, ge=0.0, le=1.0, description="Heatmap peaks below this are no object")
+    max_boxes: int = Field(16, ge=1, le=256, description="At most this many detector boxes per frame")
+    dedupe_iou: float = Field(
+        0.7, gt=0.0, le=1.0, description="A detector box this close to a colour proposal is not added again"
+    )
+
+
 class LiteConfig(BaseModel):
     """The lite backend: proposals, crop model and phrase scoring."""
 
@@ -76,6 +92,7 @@ class LiteConfig(BaseModel):
 
     weights: Path = Field(DEFAULT_WEIGHTS, description="Crop-model weights file (.pt, tensors + metadata)")
     proposals: ProposalConfig = Field(default_factory=ProposalConfig)
+    detector: DetectorConfig = Field(default_factory=DetectorConfig)
     crop_context: float = Field(
         1.6,
         ge=1.0,

@@ -171,30 +171,29 @@ def training_scene(config: TrainLiteConfig, scene_index: int, rng: np.random.Gen
     )
 
 
-def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=None):
-    """Render ``n_frames`` views of seeded scenes and cut them into labelled crops.
+def render_views(n_frames: int, split: str, config, camera=None):
+    """Render ``n_frames`` views of seeded training scenes, one at a time.
 
     Args:
         n_frames: frames to render.
         split: "train" or "val": the two draw scene seeds from independent streams.
-        config: training settings.
-        progress: optional ``(rich.progress.Progress, task_id)`` advanced once per frame.
+        config: any settings with ``seed``, ``layouts``, ``protocols`` and ``views_per_scene``.
+        camera: ``sim_service.camera.CameraConfig`` of the renders (default: the onboard camera's).
 
-    Returns:
-        A :class:`~.dataset.CropSet`.
+    Yields:
+        ``(image, labels, rng)``: the RGB render, its :class:`~.dataset.ObjectLabel` list (objects
+        with a visible box) and the scene's generator, which the consumer may draw from before the
+        next view.
     """
     import zlib
 
     from sim_service.camera import CameraConfig
     from sim_service.render import Renderer
     from sim_service.world import build_scene
-    from training.lite.dataset import CropSet, ObjectLabel, frame_crops
+    from training.lite.dataset import ObjectLabel
 
-    categories, colours = model_classes()
-    renderer = Renderer(CameraConfig())
-    settings = LiteConfig()
+    renderer = Renderer(camera or CameraConfig())
     stream = zlib.crc32(split.encode())
-    parts = []
     frame = 0
     scene_index = 0
     while frame < n_frames:
@@ -209,11 +208,32 @@ def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=No
                 for o in frame_truth.objects
                 if o.box is not None
             ]
-            parts.append(frame_crops(image, labels, categories, colours, rng, settings))
+            yield image, labels, rng
             frame += 1
-            if progress is not None:
-                progress[0].advance(progress[1])
         scene_index += 1
+
+
+def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=None):
+    """Render ``n_frames`` views of seeded scenes (:func:`render_views`) and cut them into labelled crops.
+
+    Args:
+        n_frames: frames to render.
+        split: "train" or "val": the two draw scene seeds from independent streams.
+        config: training settings.
+        progress: optional ``(rich.progress.Progress, task_id)`` advanced once per frame.
+
+    Returns:
+        A :class:`~.dataset.CropSet`.
+    """
+    from training.lite.dataset import CropSet, frame_crops
+
+    categories, colours = model_classes()
+    settings = LiteConfig()
+    parts = []
+    for image, labels, rng in render_views(n_frames, split, config):
+        parts.append(frame_crops(image, labels, categories, colours, rng, settings))
+        if progress is not None:
+            progress[0].advance(progress[1])
     return CropSet.concatenate(parts)
 
 

@@ -1,0 +1,205 @@
+"""The lite backend's instance detector: a small CenterNet-style network over the whole frame.
+
+Colour regions merge touching objects of one colour into one proposal; this network, trained on
+renders with per-object truth (``sgnav models train-detector``), gives each object its own box.
+One pass over the frame resized to :data:`DETECTOR_SIZE` gives, per cell of a stride-4 grid:
+  * an objectness heatmap: the likelihood that an object's box centre lies in the cell;
+  * the box size there (log width and log height, detector pixels);
+  * the centre's offset inside the cell (fractions of a cell).
+Boxes are the heatmap's local maxima (3x3) above a score, strongest first. The detector is
+class-agnostic: the crop model names each box's category and colour afterwards.
+
+Weights are a plain dict of tensors plus metadata, loadable with ``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from services.errors import ModelNotFoundError
+from services.files import atomic_path
+from services.geometry import Box
+
+#: (width, height) every frame is resized to before detection: the grounding resolution of training.
+DETECTOR_SIZE: tuple[int, int] = (320, 240)
+#: Output cells are this many detector pixels on a side.
+STRIDE = 4
+#: Conv widths at strides 2, 4, 8 and 16.
+CHANNELS: tuple[int, int, int, int] = (8, 16, 32, 64)
+#: Width of the prediction head.
+HEAD = 16
+#: Output maps: heatmap logit, log width, log height, x offset, y offset.
+OUTPUTS = 5
+#: Format version written into the weights file; bump when the layout changes.
+FORMAT_VERSION = 1
+
+
+def _conv(inputs: int, outputs: int, stride: int) -> list[nn.Module]:
+    return [nn.Conv2d(inputs, outputs, 3, stride=stride, padding=1), nn.BatchNorm2d(outputs), nn.ReLU()]
+
+
+class DetectorNet(nn.Module):
+    """A four-stage encoder (strides 2-16) and one top-down merge back to stride 4.
+
+    The stride-16 stage sees whole vessels at close range; the merge brings that context to the
+    stride-4 grid, where a distant buoy of a few pixels still has a cell of its own.
+    """
+
+    def __init__(self, channels: tuple[int, int, int, int] = CHANNELS, head: int = HEAD) -> None:
+        super().__init__()
+        c2, c4, c8, c16 = channels
+        self.stride2 = nn.Sequential(*_conv(3, c2, 2))
+        self.stride4 = nn.Sequential(*_conv(c2, c4, 2), *_conv(c4, c4, 1))
+        self.stride8 = nn.Sequential(*_conv(c4, c8, 2), *_conv(c8, c8, 1))
+        self.stride16 = nn.Sequential(*_conv(c8, c16, 2), *_conv(c16, c16, 1))
+        self.lateral16 = nn.Conv2d(c16, c8, 1)
+        self.merge8 = nn.Sequential(*_conv(c8, c4, 1))
+        self.head = nn.Sequential(*_conv(c4, head, 1), nn.Conv2d(head, OUTPUTS, 1))
+        # Start the heatmap near the object prior (most cells are empty): stable focal-loss training.
+        nn.init.constant_(self.head[-1].bias[:1], -4.0)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Args: x (N, 3, H, W) float in [-1, 1], H and W multiples of 16.
+
+        Returns:
+            (N, OUTPUTS, H / STRIDE, W / STRIDE): heatmap logit, log w, log h, offset x, offset y.
+        """
+        s4 = self.stride4(self.stride2(x))
+        s8 = self.stride8(s4)
+        s16 = self.stride16(s8)
+        m8 = self.merge8(s8 + F.interpolate(self.lateral16(s16), size=s8.shape[-2:], mode="nearest"))
+        return self.head(s4 + F.interpolate(m8, size=s4.shape[-2:], mode="nearest"))
+
+
+def to_input(images: np.ndarray) -> torch.Tensor:
+    """(N, H, W, 3) uint8 frames at DETECTOR_SIZE -> (N, 3, H, W) float32 in [-1, 1]."""
+    tensor = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float()
+    return tensor.mul_(2.0 / 255.0).sub_(1.0)
+
+
+def resize_for_detector(image: np.ndarray) -> np.ndarray:
+    """An RGB frame of any size at DETECTOR_SIZE (area averaging when shrinking)."""
+    height, width = image.shape[:2]
+    if (width, height) == DETECTOR_SIZE:
+        return image
+    shrink = width > DETECTOR_SIZE[0] or height > DETECTOR_SIZE[1]
+    return cv2.resize(image, DETECTOR_SIZE, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+def decode(
+    outputs: torch.Tensor, min_score: float, max_boxes: int, frame_size: tuple[int, int]
+) -> list[tuple[Box, float]]:
+    """Boxes of one frame from the network's raw output.
+
+    Args:
+        outputs: (OUTPUTS, h, w) raw maps of one frame.
+        min_score: heatmap peaks below this are no object.
+        max_boxes: at most this many boxes, strongest first.
+        frame_size: (width, height) of the frame the boxes are returned in (pixels).
+
+    Returns:
+        ``[(box, score)]``, boxes in frame pixels, clipped to the frame.
+    """
+    heat = torch.sigmoid(outputs[0])
+    peaks = heat == F.max_pool2d(heat[None, None], 3, stride=1, padding=1)[0, 0]
+    scores = torch.where(peaks & (heat >= min_score), heat, torch.zeros_like(heat)).flatten()
+    count = min(int(max_boxes), int(torch.count_nonzero(scores)))
+    if count == 0:
+        return []
+    top = torch.topk(scores, count).indices
+    columns = outputs.shape[-1]
+    rows_, cols_ = top // columns, top % columns
+    maps = outputs[1:, rows_, cols_].numpy().astype(np.float64)
+    sx, sy = frame_size[0] / DETECTOR_SIZE[0], frame_size[1] / DETECTOR_SIZE[1]
+    cx = (cols_.numpy() + maps[2]) * STRIDE * sx
+    cy = (rows_.numpy() + maps[3]) * STRIDE * sy
+    w, h = np.exp(maps[0]) * sx, np.exp(maps[1]) * sy
+    boxes = []
+    for i in range(count):
+        x1, y1 = max(0.0, cx[i] - w[i] / 2), max(0.0, cy[i] - h[i] / 2)
+        x2, y2 = min(float(frame_size[0]), cx[i] + w[i] / 2), min(float(frame_size[1]), cy[i] + h[i] / 2)
+        if x2 > x1 and y2 > y1:
+            boxes.append(((x1, y1, x2, y2), float(scores[top[i]])))
+    return boxes
+
+
+@dataclass
+class LoadedDetector:
+    """A detector ready for inference."""
+
+    net: DetectorNet
+    metadata: dict
+
+    @torch.inference_mode()
+    def boxes(self, image: np.ndarray, min_score: float, max_boxes: int) -> list[tuple[Box, float]]:
+        """Object boxes of an HxWx3 uint8 RGB frame, in its pixels, strongest first."""
+        height, width = image.shape[:2]
+        outputs = self.net(to_input(resize_for_detector(image)[None]))[0]
+        return decode(outputs, min_score, max_boxes, (width, height))
+
+
+def save_detector(net: DetectorNet, path: Path, metadata: dict) -> None:
+    """Write weights and metadata atomically (temp file in the same folder, then ``os.replace``)."""
+    payload = {
+        "format_version": FORMAT_VERSION,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in net.state_dict().items()},
+        "channels": list(CHANNELS),
+        "head": HEAD,
+        "input_size": list(DETECTOR_SIZE),
+        "stride": STRIDE,
+        "metadata": metadata,
+    }
+    with atomic_path(path) as temp:
+        torch.save(payload, temp)
+
+
+def _fold_batchnorm(sequence: nn.Sequential) -> nn.Sequential:
+    """The same layers with each eval-mode BatchNorm folded into the conv before it."""
+    layers = list(sequence)
+    for i, layer in enumerate(layers):
+        if isinstance(layer, nn.BatchNorm2d):
+            conv = layers[i - 1]
+            assert isinstance(conv, nn.Conv2d)
+            scale = layer.weight / torch.sqrt(layer.running_var + layer.eps)
+            conv.weight.data *= scale[:, None, None, None]
+            bias = conv.bias if conv.bias is not None else torch.zeros_like(layer.running_mean)
+            conv.bias = nn.Parameter((bias - layer.running_mean) * scale + layer.bias)
+            layers[i] = nn.Identity()
+    return nn.Sequential(*layers)
+
+
+def load_detector(path: Path) -> LoadedDetector:
+    """Load trained detector weights for inference (BatchNorm folded, eval mode).
+
+    Raises:
+        ModelNotFoundError: the file is missing or is not a detector file of this version.
+    """
+    if not Path(path).is_file():
+        raise ModelNotFoundError(
+            f"lite detector weights not found at {path}: train them with "
+            f"'sgnav models train-detector --out {path}', or set lite.detector.enabled to false"
+        )
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        if payload.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"format_version {payload.get('format_version')!r} != {FORMAT_VERSION}")
+        if tuple(payload.get("input_size", ())) != DETECTOR_SIZE or payload.get("stride") != STRIDE:
+            raise ValueError(f"input size / stride {payload.get('input_size')} / {payload.get('stride')}")
+        net = DetectorNet(tuple(payload["channels"]), int(payload["head"]))
+        net.load_state_dict(payload["state_dict"])
+    except Exception as error:  # any unreadable or foreign file: one clear message
+        raise ModelNotFoundError(
+            f"{path} is not a lite detector file ({error}); "
+            f"retrain with 'sgnav models train-detector --out {path}'"
+        ) from None
+    net.eval()
+    for name in ("stride2", "stride4", "stride8", "stride16", "merge8", "head"):
+        setattr(net, name, _fold_batchnorm(getattr(net, name)))
+    return LoadedDetector(net=net, metadata=dict(payload.get("metadata", {})))
