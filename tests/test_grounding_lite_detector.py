@@ -113,7 +113,7 @@ def test_missing_or_foreign_detector_weights_are_a_clear_error(tmp_path) -> None
     torch.save({"format_version": 99}, foreign)
     with pytest.raises(ModelNotFoundError, match="not a lite detector file"):
         load_detector(foreign)
-    assert LiteBackend().detector is None  # off unless enabled
+    assert LiteBackend(lite=LiteConfig(detector=DetectorConfig(enabled=False))).detector is None
 
 
 def test_detector_boxes_join_the_proposals(tmp_path) -> None:
@@ -124,7 +124,8 @@ def test_detector_boxes_join_the_proposals(tmp_path) -> None:
     frame[:100] = (150, 190, 230)
     frame[100:] = (30, 70, 100)
     frame[110:140, 60:72] = (20, 160, 50)
-    plain, plain_sources, *_ = LiteBackend().candidates(frame)
+    off = LiteConfig(detector=DetectorConfig(enabled=False))
+    plain, plain_sources, *_ = LiteBackend(lite=off).candidates(frame)
     on = DetectorConfig(enabled=True, weights=tmp_path / "d.pt", min_score=0.0, max_boxes=6, dedupe_iou=1.0)
     boxes, sources, outputs, _ = LiteBackend(lite=LiteConfig(detector=on)).candidates(frame)
     proposals = [s for s in plain_sources if not s.endswith("+refined")]
@@ -134,3 +135,22 @@ def test_detector_boxes_join_the_proposals(tmp_path) -> None:
         and boxes[: len(proposals)] == plain[: len(proposals)]
     )
     assert sources[len(proposals) : len(proposals) + 6] == ["detector"] * 6 and len(outputs.iou) == len(boxes)
+
+
+def test_shipped_detector_is_small_trained_on_layout_a_training_seeds_and_on_by_default() -> None:
+    from grounding_service.lite.config import DEFAULT_DETECTOR_WEIGHTS
+
+    assert LiteConfig().detector.enabled and LiteConfig().detector.weights == DEFAULT_DETECTOR_WEIGHTS
+    assert DEFAULT_DETECTOR_WEIGHTS.stat().st_size < 1024 * 1024
+    detector = load_detector(DEFAULT_DETECTOR_WEIGHTS)
+    assert detector.metadata["layouts"] == ["A"] and detector.metadata["scene_seeds"].startswith(
+        "sim_service.seeds.TRAINING"
+    )
+    # The defaults of the training command are what made the shipped file.
+    defaults = TrainDetectorConfig()
+    assert (detector.metadata["frames"], detector.metadata["epochs"], detector.metadata["seed"]) == (
+        defaults.frames,
+        defaults.epochs,
+        defaults.seed,
+    )
+    assert detector.metadata["recall_detector"] > detector.metadata["recall_proposals"]

@@ -76,7 +76,7 @@ class DetectorConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    enabled: bool = Field(False, description="Add the detector's boxes to the proposals (needs its weights)")
+    enabled: bool = Field(True, description="Add the detector's boxes to the proposals (needs its weights)")
     weights: Path = Field(DEFAULT_DETECTOR_WEIGHTS, description="Detector weights file (.pt)")
     min_score: float = Field(0.3, ge=0.0, le=1.0, description="Heatmap peaks below this are no object")
     max_boxes: int = Field(16, ge=1, le=256, description="At most this many detector boxes per frame")

@@ -78,7 +78,7 @@ class TrainDetectorConfig(BaseModel):
     views_per_scene: int = Field(5, ge=1, le=100)
     layouts: tuple[str, ...] = TRAINING_LAYOUTS
     protocols: tuple[Literal["paper", "randomised"], ...] = Field(TRAINING_PROTOCOLS, min_length=1)
-    epochs: int = Field(24, ge=1, le=500)
+    epochs: int = Field(16, ge=1, le=500)
     batch_size: int = Field(16, ge=1, le=512)
     learning_rate: float = Field(4e-3, gt=0.0, le=1.0)
     weight_decay: float = Field(1e-4, ge=0.0, le=1.0)

@@ -38,7 +38,7 @@ def register(app: typer.Typer) -> None:
         out: Annotated[
             Path, typer.Option(help="Weights file to write (atomically).")
         ] = DEFAULT_DETECTOR_WEIGHTS,
-        epochs: Annotated[int, typer.Option(help="Passes over the training frames.")] = 24,
+        epochs: Annotated[int, typer.Option(help="Passes over the training frames.")] = 16,
     ) -> None:
         """Render harbour scenes, train the instance detector, print validation recall, save weights."""
         from services.config import validate
