@@ -154,3 +154,26 @@ def test_shipped_detector_is_small_trained_on_layout_a_training_seeds_and_on_by_
         defaults.seed,
     )
     assert detector.metadata["recall_detector"] > detector.metadata["recall_proposals"]
+
+
+def test_the_crop_model_trains_on_the_detector_boxes_inference_will_see(tmp_path) -> None:
+    from training.lite.dataset import frame_crops
+    from training.lite.train import model_classes
+
+    run(TrainDetectorConfig(frames=4, epochs=1, batch_size=4, out=tmp_path / "d.pt"))
+    detector = load_detector(tmp_path / "d.pt")
+    frame = np.zeros((240, 320, 3), np.uint8)
+    frame[:100] = (150, 190, 230)
+    frame[100:] = (30, 70, 100)
+    labels = [ObjectLabel((60, 110, 72, 140), "buoy", "green", 1.0)]
+    frame[110:140, 60:72] = (20, 160, 50)
+    categories, colours = model_classes()
+    settings = LiteConfig(detector=DetectorConfig(min_score=0.0, max_boxes=5, dedupe_iou=1.0))
+    plain = frame_crops(frame, labels, categories, colours, np.random.default_rng(0), settings)
+    with_detector = frame_crops(
+        frame, labels, categories, colours, np.random.default_rng(0), settings, detector
+    )
+    expected = [box for box, _ in detector.boxes(frame, 0.0, 5)]
+    assert len(with_detector) == len(plain) + 5
+    gaps = np.abs(with_detector.boxes[None, :, :] - np.asarray(expected, np.float32)[:, None, :]).max(axis=2)
+    assert (gaps.min(axis=1) < 1e-3).all()  # every detector box is among the training crops

@@ -104,6 +104,33 @@ def _nms(
     return [order[rank] for rank in kept]
 
 
+def first_boxes(
+    image: np.ndarray, settings: LiteConfig, detector: LoadedDetector | None
+) -> tuple[list[Box], list[str], float]:
+    """A frame's boxes before the crop model: colour and contrast proposals, then the detector's
+    boxes that no proposal already frames (IoU below ``detector.dedupe_iou``).
+
+    Returns:
+        ``(boxes, sources, horizon_y)``: pixels, where each box came from, the horizon row.
+    """
+    result = propose(image, settings.proposals)
+    boxes = [p.box for p in result.proposals]
+    sources = [p.source for p in result.proposals]
+    if detector is not None:
+        found = [
+            box for box, _ in detector.boxes(image, settings.detector.min_score, settings.detector.max_boxes)
+        ]
+        if found and boxes:
+            # Colour regions and detector boxes around the same object: keep the first.
+            overlap = iou_matrix(np.asarray(found, np.float64), np.asarray(boxes, np.float64)).max(axis=1)
+            found = [
+                box for box, best in zip(found, overlap, strict=True) if best < settings.detector.dedupe_iou
+            ]
+        boxes += found
+        sources += ["detector"] * len(found)
+    return boxes, sources, result.horizon_y
+
+
 class LiteBackend:
     """Embedded detector, verifier and text encoder; CPU only, no download.
 
@@ -203,33 +230,13 @@ class LiteBackend:
         """
 
         image = _check_image(image)
-        result = propose(image, self.settings.proposals)
-        boxes = [p.box for p in result.proposals]
-        sources = [p.source for p in result.proposals]
-        detector = self.detector
-        if detector is not None:
-            found = [
-                box
-                for box, _ in detector.boxes(
-                    image, self.settings.detector.min_score, self.settings.detector.max_boxes
-                )
-            ]
-            if found and boxes:
-                # Colour regions and detector boxes around the same object: keep the first.
-                overlap = iou_matrix(np.asarray(found, np.float64), np.asarray(boxes, np.float64)).max(axis=1)
-                found = [
-                    box
-                    for box, best in zip(found, overlap, strict=True)
-                    if best < self.settings.detector.dedupe_iou
-                ]
-            boxes += found
-            sources += ["detector"] * len(found)
+        boxes, sources, horizon_y = first_boxes(image, self.settings, self.detector)
         if not boxes:
             return (
                 [],
                 [],
                 CropOutputs.empty(len(self.model.categories), len(self.model.colours)),
-                result.horizon_y,
+                horizon_y,
             )
         height, width = image.shape[:2]
         all_boxes, all_sources = list(boxes), list(sources)
@@ -266,7 +273,7 @@ class LiteBackend:
             all_boxes += refined
             all_sources += [f"{all_sources[k]}+refined" for k in refined_from]
             rounds.append(self.classify(image, refined))
-        return all_boxes, all_sources, CropOutputs.stack(rounds), result.horizon_y
+        return all_boxes, all_sources, CropOutputs.stack(rounds), horizon_y
 
     # ------------------------------------------------------------------ protocol
     def detect(

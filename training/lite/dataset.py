@@ -3,7 +3,8 @@
 Training data is the one place the lite backend meets the simulator: frames are rendered with
 their per-object labels (category, colour, pixel box) and cut into crops the way inference cuts
 them. Crops come from three sources per frame:
-  * the proposal stage itself (:func:`.proposals.propose`), so the model learns exactly the boxes
+  * the first boxes of inference itself (colour proposals and, when given, the instance detector's
+    boxes: :func:`grounding_service.lite.backend.first_boxes`), so the model learns exactly the boxes
     it will see, including partial and merged ones;
   * jittered labelled boxes (more positives, robustness to loose boxes);
   * random boxes anywhere (water, sky, shoreline, structures: background).
@@ -26,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from grounding_service.lite.backend import first_boxes
 from grounding_service.lite.config import LiteConfig
 from grounding_service.lite.crops import crop_window, extract_crops, regression_targets
-from grounding_service.lite.proposals import propose
 from services import geometry
 from services.geometry import Box
 
@@ -124,6 +125,7 @@ def frame_crops(
     colours: tuple[str, ...],
     rng: np.random.Generator,
     settings: LiteConfig | None = None,
+    detector=None,
 ) -> CropSet:
     """Labelled training crops of one frame.
 
@@ -134,13 +136,14 @@ def frame_crops(
         colours: model colour names.
         rng: seeded generator (jitter and random boxes).
         settings: lite settings (proposal stage, crop context); defaults if None.
+        detector: a ``LoadedDetector`` whose boxes join the proposals, as at inference; None: none.
 
     Returns:
         The frame's crops and targets.
     """
     settings = settings or LiteConfig()
     height, width = image.shape[:2]
-    boxes = [p.box for p in propose(image, settings.proposals).proposals]
+    boxes = first_boxes(image, settings, detector)[0]
     for i, label in enumerate(labels):
         if i in _learnable(labels):
             boxes += [_jittered(label.box, rng) for _ in range(JITTER_PER_OBJECT)]

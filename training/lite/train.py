@@ -213,6 +213,16 @@ def render_views(n_frames: int, split: str, config, camera=None):
         scene_index += 1
 
 
+def training_detector(settings: LiteConfig):
+    """The instance detector whose boxes the crop model trains on (the shipped one, as inference
+    uses it), or None when the settings turn the detector off."""
+    if not settings.detector.enabled:
+        return None
+    from grounding_service.lite.detector import load_detector
+
+    return load_detector(settings.detector.weights)
+
+
 def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=None):
     """Render ``n_frames`` views of seeded scenes (:func:`render_views`) and cut them into labelled crops.
 
@@ -229,9 +239,10 @@ def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=No
 
     categories, colours = model_classes()
     settings = LiteConfig()
+    detector = training_detector(settings)
     parts = []
     for image, labels, rng in render_views(n_frames, split, config):
-        parts.append(frame_crops(image, labels, categories, colours, rng, settings))
+        parts.append(frame_crops(image, labels, categories, colours, rng, settings, detector))
         if progress is not None:
             progress[0].advance(progress[1])
     return CropSet.concatenate(parts)
@@ -467,6 +478,7 @@ def run(config: TrainLiteConfig) -> dict:
         "protocols": list(config.protocols),
         "scene_seeds": f"sim_service.seeds.TRAINING [{seeds.TRAINING.start}, {seeds.TRAINING.stop})",
         "wall_time_s": round(time.perf_counter() - started, 1),
+        "detector": _file_digest(LiteConfig().detector.weights) if LiteConfig().detector.enabled else None,
         "train_crops": len(train_set),
         "val_crops": len(val_set),
         "category_accuracy": metrics["category_accuracy"],
@@ -478,3 +490,10 @@ def run(config: TrainLiteConfig) -> dict:
         f"in {time.perf_counter() - started:.0f} s"
     )
     return metrics
+
+
+def _file_digest(path: Path) -> str:
+    """``sha256:`` and the first 16 hex digits of a file's digest (which detector the crops came from)."""
+    import hashlib
+
+    return "sha256:" + hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
