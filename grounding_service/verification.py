@@ -48,9 +48,15 @@ def apparent_size(box: tuple[float, float, float, float], horizon: float | None,
 
 
 def _size_key(box: tuple[float, float, float, float], horizon: float | None, image_height: int) -> tuple:
-    """Size order: the distance-normalised height (to 2 %), then the box area (whole over part)."""
+    """Size order: the distance-normalised height (to 2 %), then the distance-normalised width.
+
+    The width breaks ties the way the height cue does, by physical size (a whole box over a part of
+    it at the same depth), not by pixel area, which would favour whichever object is nearer.
+    """
     cue = apparent_size(box, horizon, image_height)
-    return (round(math.log(max(cue, 1e-9)) / _SIZE_TIE), _area(box))
+    width = max(0.0, box[2] - box[0])
+    depth = 1.0 if horizon is None else max(box[3] - horizon, _MIN_DEPTH_FRACTION * image_height)
+    return (round(math.log(max(cue, 1e-9)) / _SIZE_TIE), width / depth)
 
 
 def _area(box: tuple[float, float, float, float]) -> float:
