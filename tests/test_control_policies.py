@@ -181,7 +181,7 @@ def test_load_errors_are_clear(ci_models: Path, tmp_path: Path) -> None:
         load_policy("oracle", 1, tmp_path)
 
 
-@pytest.mark.parametrize("protocol", ["paper"])
+@pytest.mark.parametrize("protocol", ["paper", "randomised"])
 def test_shipped_checkpoints_are_complete_small_and_load(protocol: str) -> None:
     from control_client.policies import load_policy, shipped_checkpoint_dir
 
@@ -194,6 +194,13 @@ def test_shipped_checkpoints_are_complete_small_and_load(protocol: str) -> None:
     for (method, seed), entry in entries.items():
         assert entry["timesteps"] > 0 and entry["commit"] and entry["eval"]["task1"]["success_rate"] >= 0
         load_policy(method, seed, protocol=protocol)
+    if protocol == "randomised":  # the set trained under the equal-budget rule: one budget, no selection
+        assert {json.dumps(e["budget"], sort_keys=True) for e in entries.values()} == {
+            json.dumps({"episodes": 600, "timesteps": None}, sort_keys=True)
+        }
+        assert all(
+            e["protocol"] == "randomised" and e["selection"].startswith("final") for e in entries.values()
+        )
 
 
 def test_an_unknown_policy_protocol_is_refused() -> None:
