@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from grounding_service.lite.model import fold_batchnorm
 from services.errors import ModelNotFoundError
 from services.files import atomic_path
 from services.geometry import Box
@@ -161,21 +162,6 @@ def save_detector(net: DetectorNet, path: Path, metadata: dict) -> None:
         torch.save(payload, temp)
 
 
-def _fold_batchnorm(sequence: nn.Sequential) -> nn.Sequential:
-    """The same layers with each eval-mode BatchNorm folded into the conv before it."""
-    layers = list(sequence)
-    for i, layer in enumerate(layers):
-        if isinstance(layer, nn.BatchNorm2d):
-            conv = layers[i - 1]
-            assert isinstance(conv, nn.Conv2d)
-            scale = layer.weight / torch.sqrt(layer.running_var + layer.eps)
-            conv.weight.data *= scale[:, None, None, None]
-            bias = conv.bias if conv.bias is not None else torch.zeros_like(layer.running_mean)
-            conv.bias = nn.Parameter((bias - layer.running_mean) * scale + layer.bias)
-            layers[i] = nn.Identity()
-    return nn.Sequential(*layers)
-
-
 def load_detector(path: Path) -> LoadedDetector:
     """Load trained detector weights for inference (BatchNorm folded, eval mode).
 
@@ -202,7 +188,7 @@ def load_detector(path: Path) -> LoadedDetector:
         ) from None
     net.eval()
     for name in ("stride2", "stride4", "stride8", "stride16", "merge8", "head"):
-        setattr(net, name, _fold_batchnorm(getattr(net, name)))
+        setattr(net, name, fold_batchnorm(getattr(net, name)))
     # Channels-last convolutions of these narrow layers run about 30 % faster on one CPU core.
     net = net.to(memory_format=torch.channels_last)
     return LoadedDetector(net=net, metadata=dict(payload.get("metadata", {})))

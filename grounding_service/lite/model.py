@@ -117,9 +117,10 @@ def save_model(
         torch.save(payload, temp)
 
 
-def _fold_batchnorm(net: CropNet) -> None:
-    """Fold each eval-mode BatchNorm into the conv before it (same outputs, fewer ops per call)."""
-    layers = list(net.features)
+def fold_batchnorm(sequence: nn.Sequential) -> nn.Sequential:
+    """The same layers with each eval-mode BatchNorm folded into the conv before it (same outputs,
+    fewer ops per call)."""
+    layers = list(sequence)
     for i, layer in enumerate(layers):
         if isinstance(layer, nn.BatchNorm2d):
             conv = layers[i - 1]
@@ -129,7 +130,7 @@ def _fold_batchnorm(net: CropNet) -> None:
             bias = conv.bias if conv.bias is not None else torch.zeros_like(layer.running_mean)
             conv.bias = nn.Parameter((bias - layer.running_mean) * scale + layer.bias)
             layers[i] = nn.Identity()
-    net.features = nn.Sequential(*layers)
+    return nn.Sequential(*layers)
 
 
 def load_model(path: Path) -> LoadedModel:
@@ -158,7 +159,7 @@ def load_model(path: Path) -> LoadedModel:
             f"retrain with 'sgnav models train-lite --out {path}'"
         ) from None
     net.eval()
-    _fold_batchnorm(net)
+    net.features = fold_batchnorm(net.features)
     return LoadedModel(
         net=net, categories=categories, colours=colours, metadata=dict(payload.get("metadata", {}))
     )

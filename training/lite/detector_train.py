@@ -20,17 +20,16 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
-from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field
 
 from grounding_service.lite.config import DEFAULT_DETECTOR_WEIGHTS, LiteConfig
 from grounding_service.lite.detector import DETECTOR_SIZE, STRIDE, resize_for_detector
 from services import geometry
 from sim_service import seeds
-from training.lite.train import TRAINING_LAYOUTS, TRAINING_PROTOCOLS, render_views
+from training.lite.train import TrainingScenes, render_views
 
 #: Objects less visible than this (occlusion, image edge) are neither targets nor penalised.
 MIN_VISIBLE_FRACTION = 0.35
@@ -52,16 +51,13 @@ JPEG_SHARE = 0.3
 JPEG_QUALITY = (25, 90)
 
 
-class TrainDetectorConfig(BaseModel):
-    """Settings of one detector training run (same config -> same weights).
+class TrainDetectorConfig(TrainingScenes):
+    """Settings of one detector training run (and the scenes of ``TrainingScenes``); same config ->
+    same weights.
 
     Attributes:
         frames: Rendered training frames (validation adds ``val_fraction`` of this on other scenes).
-        seed: Seeds scene choice, camera poses, augmentation, initialisation and batching.
         out: Weights file written (atomically) at the end.
-        views_per_scene: Camera poses rendered per scene.
-        layouts: Harbour layouts drawn from (only Layout A: the others are held out).
-        protocols: Scene protocols drawn from, in turn.
         epochs: Passes over the training frames.
         batch_size: Frames per optimiser step.
         learning_rate: AdamW peak learning rate (one-cycle schedule).
@@ -70,31 +66,14 @@ class TrainDetectorConfig(BaseModel):
         threads: torch intra-op threads.
     """
 
-    model_config = ConfigDict(extra="forbid")
-
     frames: int = Field(2400, ge=2)
-    seed: int = Field(0, ge=0)
     out: Path = DEFAULT_DETECTOR_WEIGHTS
-    views_per_scene: int = Field(5, ge=1, le=100)
-    layouts: tuple[str, ...] = TRAINING_LAYOUTS
-    protocols: tuple[Literal["paper", "randomised"], ...] = Field(TRAINING_PROTOCOLS, min_length=1)
     epochs: int = Field(16, ge=1, le=500)
     batch_size: int = Field(16, ge=1, le=512)
     learning_rate: float = Field(4e-3, gt=0.0, le=1.0)
     weight_decay: float = Field(1e-4, ge=0.0, le=1.0)
     val_fraction: float = Field(0.15, gt=0.0, le=1.0)
     threads: int = Field(1, ge=1, le=64)
-
-    @field_validator("layouts")
-    @classmethod
-    def _training_layouts_only(cls, layouts: tuple[str, ...]) -> tuple[str, ...]:
-        held_out = sorted(set(layouts) - set(TRAINING_LAYOUTS))
-        if held_out or not layouts:
-            raise ValueError(
-                f"layouts {held_out or '()'}: the detector trains on {list(TRAINING_LAYOUTS)} only "
-                "(the other layouts are Experiment 4's held-out evaluation layouts)"
-            )
-        return layouts
 
 
 def scaled_labels(labels, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:

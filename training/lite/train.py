@@ -53,16 +53,41 @@ TRAINING_PROTOCOLS: tuple[str, ...] = ("paper", "randomised")
 REGRESSION_WEIGHT = 5.0
 
 
-class TrainLiteConfig(BaseModel):
-    """Settings of one training run.
+class TrainingScenes(BaseModel):
+    """Which renders a lite network trains on (shared by the crop model and the detector).
 
     Attributes:
-        frames: Rendered training frames (validation adds ``val_fraction`` of this on other scenes).
-        seed: Seeds scene choice, camera poses, crop sampling, initialisation and batching.
-        out: Weights file written (atomically) at the end.
+        seed: Seeds scene choice, camera poses, sampling, initialisation and batching.
         views_per_scene: Camera poses rendered per scene.
         layouts: Harbour layouts drawn from (only :data:`TRAINING_LAYOUTS`: the others are held out).
         protocols: Scene protocols drawn from, in turn.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    seed: int = Field(0, ge=0)
+    views_per_scene: int = Field(5, ge=1, le=100)
+    layouts: tuple[str, ...] = TRAINING_LAYOUTS
+    protocols: tuple[Literal["paper", "randomised"], ...] = Field(TRAINING_PROTOCOLS, min_length=1)
+
+    @field_validator("layouts")
+    @classmethod
+    def _training_layouts_only(cls, layouts: tuple[str, ...]) -> tuple[str, ...]:
+        held_out = sorted(set(layouts) - set(TRAINING_LAYOUTS))
+        if held_out or not layouts:
+            raise ValueError(
+                f"layouts {held_out or '()'}: the lite networks train on {list(TRAINING_LAYOUTS)} only "
+                "(the other layouts are Experiment 4's held-out evaluation layouts)"
+            )
+        return layouts
+
+
+class TrainLiteConfig(TrainingScenes):
+    """Settings of one crop-model training run (and the scenes of :class:`TrainingScenes`).
+
+    Attributes:
+        frames: Rendered training frames (validation adds ``val_fraction`` of this on other scenes).
+        out: Weights file written (atomically) at the end.
         epochs: Passes over the training crops.
         batch_size: Crops per optimiser step.
         learning_rate: AdamW peak learning rate (cosine decay to zero).
@@ -71,31 +96,14 @@ class TrainLiteConfig(BaseModel):
         threads: torch intra-op threads (the machine is shared: keep it small).
     """
 
-    model_config = ConfigDict(extra="forbid")
-
     frames: int = Field(1800, ge=3)
-    seed: int = Field(0, ge=0)
     out: Path = DEFAULT_WEIGHTS
-    views_per_scene: int = Field(5, ge=1, le=100)
-    layouts: tuple[str, ...] = TRAINING_LAYOUTS
-    protocols: tuple[Literal["paper", "randomised"], ...] = Field(TRAINING_PROTOCOLS, min_length=1)
     epochs: int = Field(18, ge=1, le=500)
     batch_size: int = Field(256, ge=8, le=8192)
     learning_rate: float = Field(3e-3, gt=0.0, le=1.0)
     weight_decay: float = Field(1e-4, ge=0.0, le=1.0)
     val_fraction: float = Field(0.2, gt=0.0, le=1.0)
     threads: int = Field(1, ge=1, le=64)
-
-    @field_validator("layouts")
-    @classmethod
-    def _training_layouts_only(cls, layouts: tuple[str, ...]) -> tuple[str, ...]:
-        held_out = sorted(set(layouts) - set(TRAINING_LAYOUTS))
-        if held_out or not layouts:
-            raise ValueError(
-                f"layouts {held_out or '()'}: the lite model trains on {list(TRAINING_LAYOUTS)} only "
-                "(the other layouts are Experiment 4's held-out evaluation layouts)"
-            )
-        return layouts
 
 
 def model_classes() -> tuple[tuple[str, ...], tuple[str, ...]]:
