@@ -40,11 +40,15 @@ def apparent_size(box: tuple[float, float, float, float], horizon: float | None,
     Height, not width: a vessel's width depends on its heading, and a box around two neighbours
     is wider but hardly taller. Without a horizon estimate, the plain box height in pixels.
     """
-    height = max(0.0, box[3] - box[1])
+    return max(0.0, box[3] - box[1]) / _depth(box, horizon, image_height)
+
+
+def _depth(box: tuple[float, float, float, float], horizon: float | None, image_height: int) -> float:
+    """How far the box bottom lies below the horizon (pixels, floored), the distance cue; 1 without a
+    horizon estimate, so sizes stay plain pixels."""
     if horizon is None:
-        return height
-    depth = max(box[3] - horizon, _MIN_DEPTH_FRACTION * image_height)
-    return height / depth
+        return 1.0
+    return max(box[3] - horizon, _MIN_DEPTH_FRACTION * image_height)
 
 
 def _size_key(box: tuple[float, float, float, float], horizon: float | None, image_height: int) -> tuple:
@@ -54,9 +58,8 @@ def _size_key(box: tuple[float, float, float, float], horizon: float | None, ima
     it at the same depth), not by pixel area, which would favour whichever object is nearer.
     """
     cue = apparent_size(box, horizon, image_height)
-    width = max(0.0, box[2] - box[0])
-    depth = 1.0 if horizon is None else max(box[3] - horizon, _MIN_DEPTH_FRACTION * image_height)
-    return (round(math.log(max(cue, 1e-9)) / _SIZE_TIE), width / depth)
+    width = max(0.0, box[2] - box[0]) / _depth(box, horizon, image_height)
+    return (round(math.log(max(cue, 1e-9)) / _SIZE_TIE), width)
 
 
 def _area(box: tuple[float, float, float, float]) -> float:

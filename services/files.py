@@ -54,3 +54,10 @@ def atomic_write_all(files: dict[Path, bytes]) -> None:
         temps = {path: stack.enter_context(atomic_path(path)) for path in files}
         for path, data in files.items():
             temps[path].write_bytes(data)
+
+
+def file_digest(path: str | Path) -> str:
+    """``sha256:`` and the first 16 hex digits of a file's digest: which weights or scene file was used."""
+    import hashlib
+
+    return "sha256:" + hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from services.errors import ConfigError
+from services.files import file_digest
 from services.geometry import iou
 from sgnav.evaluation.episodes import (
     BoxPx,
@@ -149,7 +150,7 @@ def _file_label(path: Path) -> str:
     """``sha256:<16 hex>`` of a file's bytes, or ``missing:<name>``."""
     if not path.is_file():
         return f"missing:{path.name}"
-    return "sha256:" + hashlib.sha256(path.read_bytes()).hexdigest()[:16]
+    return file_digest(path)
 
 
 #: Decimals of the pixel boxes, IoUs and fractions kept in the records.

@@ -28,8 +28,7 @@ from pydantic import Field
 from grounding_service.lite.config import DEFAULT_DETECTOR_WEIGHTS, LiteConfig
 from grounding_service.lite.detector import DETECTOR_SIZE, STRIDE, resize_for_detector
 from services import geometry
-from sim_service import seeds
-from training.lite.train import TrainingScenes, render_views
+from training.lite.train import TrainingScenes, render_views, run_metadata
 
 #: Objects less visible than this (occlusion, image edge) are neither targets nor penalised.
 MIN_VISIBLE_FRACTION = 0.35
@@ -328,7 +327,7 @@ def run(config: TrainDetectorConfig) -> dict:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from grounding_service.lite.detector import DetectorNet, save_detector
+    from grounding_service.lite.detector import save_detector
 
     torch.set_num_threads(config.threads)
     console = Console(stderr=True)
@@ -345,14 +344,8 @@ def run(config: TrainDetectorConfig) -> dict:
     metrics = evaluate(net, val_images, val_truth)
     console.print(report_table(metrics))
     metadata = {
-        "frames": config.frames,
-        "seed": config.seed,
-        "epochs": config.epochs,
-        "layouts": list(config.layouts),
-        "protocols": list(config.protocols),
-        "scene_seeds": f"sim_service.seeds.TRAINING [{seeds.TRAINING.start}, {seeds.TRAINING.stop})",
-        "wall_time_s": round(time.perf_counter() - started, 1),
-        "parameters": sum(p.numel() for p in DetectorNet().parameters()),
+        **run_metadata(config, started),
+        "parameters": sum(p.numel() for p in net.parameters()),
         **metrics,
     }
     save_detector(net, Path(config.out), metadata)

@@ -23,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from grounding_service.lite.config import DEFAULT_WEIGHTS, LiteConfig
 from grounding_service.vocabulary import CATEGORIES, COLOUR_CLASSES
+from services.files import file_digest
 from sim_service import seeds
 
 #: Camera placement around a chosen object: range (metres) drawn log-uniform, heading offset
@@ -104,6 +105,20 @@ class TrainLiteConfig(TrainingScenes):
     weight_decay: float = Field(1e-4, ge=0.0, le=1.0)
     val_fraction: float = Field(0.2, gt=0.0, le=1.0)
     threads: int = Field(1, ge=1, le=64)
+
+
+def run_metadata(config, started: float) -> dict:
+    """What a lite network's weights file records of its training run: budget, seed, the scenes
+    it was drawn from and the wall time since ``started`` (``time.perf_counter``)."""
+    return {
+        "frames": config.frames,
+        "seed": config.seed,
+        "epochs": config.epochs,
+        "layouts": list(config.layouts),
+        "protocols": list(config.protocols),
+        "scene_seeds": f"sim_service.seeds.TRAINING [{seeds.TRAINING.start}, {seeds.TRAINING.stop})",
+        "wall_time_s": round(time.perf_counter() - started, 1),
+    }
 
 
 def model_classes() -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -478,15 +493,10 @@ def run(config: TrainLiteConfig) -> dict:
     metrics = evaluate(net, val_set)
     console.print(report_table(metrics))
     categories, colours = model_classes()
+    detector = LiteConfig().detector
     metadata = {
-        "frames": config.frames,
-        "seed": config.seed,
-        "epochs": config.epochs,
-        "layouts": list(config.layouts),
-        "protocols": list(config.protocols),
-        "scene_seeds": f"sim_service.seeds.TRAINING [{seeds.TRAINING.start}, {seeds.TRAINING.stop})",
-        "wall_time_s": round(time.perf_counter() - started, 1),
-        "detector": _file_digest(LiteConfig().detector.weights) if LiteConfig().detector.enabled else None,
+        **run_metadata(config, started),
+        "detector": file_digest(detector.weights) if detector.enabled else None,
         "train_crops": len(train_set),
         "val_crops": len(val_set),
         "category_accuracy": metrics["category_accuracy"],
@@ -498,10 +508,3 @@ def run(config: TrainLiteConfig) -> dict:
         f"in {time.perf_counter() - started:.0f} s"
     )
     return metrics
-
-
-def _file_digest(path: Path) -> str:
-    """``sha256:`` and the first 16 hex digits of a file's digest (which detector the crops came from)."""
-    import hashlib
-
-    return "sha256:" + hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
