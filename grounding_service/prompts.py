@@ -88,7 +88,13 @@ def positive_prompts(spec: TargetSpec) -> tuple[str, ...]:
     if spec.noun is None:
         for template in TEMPLATES[spec.category or "unknown"]:
             phrase = _clean(template.format(c=colour))
-            if colour or spec.category is None or parse_phrase(phrase).category == spec.category:
+            parsed = parse_phrase(phrase)
+            # A template must keep the colour the description names: a colourless one ("safe water
+            # mark") or one with a colour of its own ("red and white striped buoy") would let an
+            # object of any colour match "the grey safe water buoy".
+            if spec.colour is not None and parsed.colour != spec.colour:
+                continue
+            if colour or spec.category is None or parsed.category == spec.category:
                 out.append(phrase)
     return tuple(dict.fromkeys(p for p in (_clean(p) for p in out) if p))
 
@@ -104,7 +110,9 @@ def equivalent_prompts(spec: TargetSpec, positive: tuple[str, ...]) -> tuple[str
     for i, phrase in enumerate(positive):
         p = parse_phrase(phrase)
         same_category = p.category == spec.category or (i == 0 and p.category is None)
-        if same_category and p.colour in (None, spec.colour):
+        # A named colour binds every equivalent; without one, a prompt naming no colour is equivalent.
+        same_colour = p.colour == spec.colour or (i == 0 and p.colour is None)
+        if same_category and same_colour:
             out.append(phrase)
     return tuple(out)
 

@@ -46,3 +46,11 @@ def test_large_green_buoy_is_grounded_among_small_ones(grounder: Grounder, frame
 def test_absent_object_is_not_grounded(grounder: Grounder, frame) -> None:
     result = grounder.ground(frame[0], "the blue tanker")
     assert result.target is None and tuple(result.z_t) == NULL_TARGET_STATE
+
+
+def test_named_colour_binds_a_striped_mark(grounder: Grounder, frame) -> None:
+    image, truth = frame
+    mark = next(o for o in truth.objects if o.category == "safe_water_mark" and o.box is not None)
+    found = grounder.ground(image, "the safe water buoy")
+    assert found.target is not None and iou(tuple(found.target.box), mark.box) >= 0.5
+    assert grounder.ground(image, "the grey safe water buoy").target is None  # the mark is red and white

@@ -135,3 +135,20 @@ def test_verification_prompts_are_the_target_equivalent_part_of_p_plus() -> None
     )
     parent = _builder().build(parse_description("the yellow vessel"))
     assert parent.verification == parent.positive  # a parent-level target keeps every prompt
+
+
+def test_every_prompt_keeps_the_named_colour() -> None:
+    # Templates without a colour slot ("safe water mark") or with a colour of their own ("red and
+    # white striped buoy") must not stand in for a described colour, in any category.
+    from grounding_service import vocabulary as V
+
+    for category in V.CATEGORIES:
+        noun = V.CATEGORY_NOUNS[category]
+        for colour in V.COLOUR_CLASSES:
+            spec = parse_description(f"the {colour} {noun}")
+            ps = _builder().build(spec)
+            assert ps.positive, (colour, noun)
+            for phrase in (*ps.positive, *ps.verification):
+                assert parse_phrase(phrase).colour == colour, (colour, noun, phrase)
+    # without a colour named, the object's own templates stay (detection recall)
+    assert "red and white striped buoy" in positive_prompts(parse_description("the safe water buoy"))
