@@ -38,6 +38,10 @@ _HORIZON_MIN_STEP = 8.0
 #: The horizon search samples about this many rows and columns of the image.
 _HORIZON_ROWS = 160
 _HORIZON_COLUMNS = 48
+#: The water's far edge is the lowest row whose step reaches this share of the strongest step...
+_WATER_EDGE_SHARE = 0.3
+#: ...above this fraction of the image height (the own bow and near wakes lie below it).
+_WATER_EDGE_LOWEST = 0.9
 #: Colour tests look at no more than about this many pixels (large crops are subsampled).
 _MAX_COLOUR_PIXELS = 6000
 
@@ -74,12 +78,9 @@ class Candidate:
         return self.rejected_by is None
 
 
-def estimate_horizon(image: np.ndarray) -> float | None:
-    """Row of the sky/water boundary, in pixels, or None when no clear boundary is visible.
-
-    Rows are summarised by their median RGB colour over a strided sample of columns; the horizon
-    is the highest row with a strong colour step between the bands above and below it.
-    """
+def _row_steps(image: np.ndarray) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """Rows (strided sample) and the colour step between the bands above and below each, or None
+    when the image is too small to tell; also the sampling stride in rows."""
     height, width = image.shape[:2]
     if height < 16 or width < 4:
         return None
@@ -97,7 +98,19 @@ def estimate_horizon(image: np.ndarray) -> float | None:
     r = np.arange(lo, hi)
     above = (csum[r] - csum[r - band]) / band
     below = (csum[r + band] - csum[r]) / band
-    step = np.linalg.norm(above - below, axis=1)
+    return r, np.linalg.norm(above - below, axis=1), step_y
+
+
+def estimate_horizon(image: np.ndarray) -> float | None:
+    """Row of the sky/water boundary, in pixels, or None when no clear boundary is visible.
+
+    Rows are summarised by their median RGB colour over a strided sample of columns; the horizon
+    is the highest row with a strong colour step between the bands above and below it.
+    """
+    profile = _row_steps(image)
+    if profile is None:
+        return None
+    r, step, step_y = profile
     best = float(step.max())
     if best < _HORIZON_MIN_STEP:
         return None
@@ -107,6 +120,43 @@ def estimate_horizon(image: np.ndarray) -> float | None:
     while run_end + 1 < len(step) and step[run_end + 1] >= step[run_end]:
         run_end += 1
     return float(r[run_end]) * step_y
+
+
+def estimate_water_edge(image: np.ndarray) -> float | None:
+    """Row of the water's far edge (a quay, a shore, the sea horizon), in pixels, or None.
+
+    The lowest strong row-colour step above the bottom rows: row medians ignore objects narrower
+    than half the frame, so below this row the rows are water.
+    """
+    profile = _row_steps(image)
+    if profile is None:
+        return None
+    r, step, step_y = profile
+    best = float(step.max())
+    if best < _HORIZON_MIN_STEP:
+        return None
+    lowest = _WATER_EDGE_LOWEST * image.shape[0] / step_y
+    strong = np.flatnonzero((step >= _WATER_EDGE_SHARE * best) & (r <= lowest))
+    if not len(strong):
+        return None
+    peak = int(strong[-1])  # back up to the local maximum of that step
+    while peak > 0 and step[peak - 1] >= step[peak]:
+        peak -= 1
+    return float(r[peak]) * step_y
+
+
+def distance_horizon(image: np.ndarray, skyline: float | None) -> float | None:
+    """Estimate of the geometric horizon (the water plane's vanishing line), for distances.
+
+    It lies between two visible rows: the skyline (``skyline``, the sky's lower edge: anything taller
+    than the camera rises above the horizon) and the water's far edge (every point of the water
+    lies below it). At sea the two coincide; in a harbour the middle has the smallest worst-case
+    error.
+    """
+    if skyline is None:
+        return None
+    edge = estimate_water_edge(image)
+    return skyline if edge is None or edge <= skyline else 0.5 * (skyline + edge)
 
 
 def colour_mask(hsv: np.ndarray, colour: ColourRange) -> np.ndarray:

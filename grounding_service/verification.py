@@ -28,8 +28,9 @@ from grounding_service.parse import TargetSpec
 from grounding_service.vocabulary import SPATIAL_ATTRIBUTES
 
 #: The horizon-depth denominator never drops below this fraction of the image height: below it, a
-#: few pixels of box-bottom error dominate the depth, so the cue falls back to plain apparent size.
-_MIN_DEPTH_FRACTION = 0.05
+#: few pixels of box-bottom or horizon error dominate the depth, so the cue falls back to plain
+#: apparent size.
+_MIN_DEPTH_FRACTION = 0.02
 #: Sizes within about this relative difference are equal and fall back to box area.
 _SIZE_TIE = 0.02
 

@@ -9,7 +9,9 @@ from grounding_service.backends.base import Detection
 from grounding_service.config import Thresholds
 from grounding_service.filtering import (
     colour_fraction,
+    distance_horizon,
     estimate_horizon,
+    estimate_water_edge,
     filter_candidates,
     geometry_ok,
 )
@@ -24,6 +26,25 @@ def test_horizon_found_on_sea_and_sky_and_absent_on_flat_image() -> None:
     assert estimate_horizon(img) == pytest.approx(96, abs=3)
     assert estimate_horizon(np.full((240, 320, 3), 90, np.uint8)) is None
     assert estimate_horizon(np.zeros((4, 4, 3), np.uint8)) is None
+
+
+def test_harbour_horizon_lies_between_skyline_and_water_edge() -> None:
+    # sky above row 80, a quay front (buildings, then a grey wall) down to row 120, water below
+    img = np.empty((240, 320, 3), np.uint8)
+    img[:80] = (150, 190, 230)
+    img[80:104] = (120, 110, 100)
+    img[104:120] = (170, 170, 170)
+    img[120:] = (40, 80, 110)
+    img[150:200, 20:120] = (240, 240, 60)  # a near vessel narrower than half the frame changes nothing
+    skyline = estimate_horizon(img)
+    assert skyline == pytest.approx(80, abs=4)
+    assert estimate_water_edge(img) == pytest.approx(120, abs=4)
+    assert distance_horizon(img, skyline) == pytest.approx(100, abs=4)
+    # at sea the two rows coincide: the horizon is the skyline itself
+    sea, _ = draw_scene([], size=(320, 240))
+    assert distance_horizon(sea, estimate_horizon(sea)) == pytest.approx(96, abs=3)
+    assert distance_horizon(img, None) is None
+    assert estimate_water_edge(np.full((240, 320, 3), 90, np.uint8)) is None
 
 
 @pytest.mark.parametrize(

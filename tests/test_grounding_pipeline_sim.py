@@ -54,3 +54,27 @@ def test_named_colour_binds_a_striped_mark(grounder: Grounder, frame) -> None:
     found = grounder.ground(image, "the safe water buoy")
     assert found.target is not None and iou(tuple(found.target.box), mark.box) >= 0.5
     assert grounder.ground(image, "the grey safe water buoy").target is None  # the mark is red and white
+
+
+@pytest.mark.parametrize("seed", [3, 5, 6, 8])
+def test_distant_large_buoy_beats_a_nearer_small_one(grounder: Grounder, seed: int) -> None:
+    # At the start pose the large buoy lies by the far quay and a small one nearby is taller in
+    # pixels: only the distance cue, measured from the harbour's horizon, tells them apart.
+    scene = build_scene(2, layout="A", distractors="all", seed=seed)
+    e0, n0, _ = scene.start_pose
+    te, tn = scene.target().position(0.0)
+    image, truth = Renderer(CameraConfig(width=640, height=480)).render(
+        scene, (e0, n0, math.atan2(tn - n0, te - e0)), 0.0
+    )
+    target = truth.target().box
+    taller = [
+        o
+        for o in truth.objects
+        if o.box is not None
+        and o.category == "buoy"
+        and o.id != truth.target().id
+        and o.box[3] - o.box[1] > target[3] - target[1]
+    ]
+    assert taller, "the scene no longer shows the case this test is about"
+    result = grounder.ground(image, "the large green buoy")
+    assert result.target is not None and iou(tuple(result.target.box), target) >= 0.5
