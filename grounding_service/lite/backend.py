@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import threading
 import zlib
+from collections.abc import Callable
 from functools import lru_cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -162,32 +163,29 @@ class LiteBackend:
     @property
     def model(self) -> LoadedModel:
         """The crop model, loaded on first use."""
-        if self._model is None:
-            with self._lock:
-                if self._model is None:
-                    import torch
+        from grounding_service.lite.model import load_model
 
-                    from grounding_service.lite.model import load_model
-
-                    torch.set_num_threads(self.settings.num_threads)
-                    self._model = load_model(self.settings.weights)
-        return self._model
+        return self._load_once("_model", lambda: load_model(self.settings.weights))
 
     @property
     def detector(self) -> LoadedDetector | None:
         """The instance detector when ``lite.detector.enabled`` (loaded on first use), else None."""
         if not self.settings.detector.enabled:
             return None
-        if self._detector is None:
+        from grounding_service.lite.detector import load_detector
+
+        return self._load_once("_detector", lambda: load_detector(self.settings.detector.weights))
+
+    def _load_once(self, attribute: str, load: Callable[[], Any]) -> Any:
+        """``load()``'s result, kept in ``attribute``: loaded once even when threads race to it."""
+        if getattr(self, attribute) is None:
             with self._lock:
-                if self._detector is None:
+                if getattr(self, attribute) is None:
                     import torch
 
-                    from grounding_service.lite.detector import load_detector
-
                     torch.set_num_threads(self.settings.num_threads)
-                    self._detector = load_detector(self.settings.detector.weights)
-        return self._detector
+                    setattr(self, attribute, load())
+        return getattr(self, attribute)
 
     def warmup(self) -> None:
         """Load the weights and run one pass over a synthetic frame."""
