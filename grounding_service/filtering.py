@@ -79,8 +79,8 @@ class Candidate:
 
 
 def _row_steps(image: np.ndarray) -> tuple[np.ndarray, np.ndarray, int] | None:
-    """Rows (strided sample) and the colour step between the bands above and below each, or None
-    when the image is too small to tell; also the sampling stride in rows."""
+    """Rows (strided sample) and the colour step between the bands above and below each, with the
+    sampling stride in rows; None when the image is too small or no step is strong enough."""
     height, width = image.shape[:2]
     if height < 16 or width < 4:
         return None
@@ -98,7 +98,8 @@ def _row_steps(image: np.ndarray) -> tuple[np.ndarray, np.ndarray, int] | None:
     r = np.arange(lo, hi)
     above = (csum[r] - csum[r - band]) / band
     below = (csum[r + band] - csum[r]) / band
-    return r, np.linalg.norm(above - below, axis=1), step_y
+    step = np.linalg.norm(above - below, axis=1)
+    return None if float(step.max()) < _HORIZON_MIN_STEP else (r, step, step_y)
 
 
 def estimate_horizon(image: np.ndarray) -> float | None:
@@ -112,8 +113,6 @@ def estimate_horizon(image: np.ndarray) -> float | None:
         return None
     r, step, step_y = profile
     best = float(step.max())
-    if best < _HORIZON_MIN_STEP:
-        return None
     first = int(np.flatnonzero(step >= _HORIZON_SHARE * best)[0])
     # refine to the local maximum of that step
     run_end = first
@@ -133,8 +132,6 @@ def estimate_water_edge(image: np.ndarray) -> float | None:
         return None
     r, step, step_y = profile
     best = float(step.max())
-    if best < _HORIZON_MIN_STEP:
-        return None
     lowest = _WATER_EDGE_LOWEST * image.shape[0] / step_y
     strong = np.flatnonzero((step >= _WATER_EDGE_SHARE * best) & (r <= lowest))
     if not len(strong):
