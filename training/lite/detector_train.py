@@ -18,7 +18,6 @@ Runtime modules never import this one.
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import cv2
@@ -28,7 +27,7 @@ from pydantic import Field
 from grounding_service.lite.config import DEFAULT_DETECTOR_WEIGHTS, LiteConfig
 from grounding_service.lite.detector import DETECTOR_SIZE, STRIDE, resize_for_detector
 from services import geometry
-from training.lite.train import TrainingScenes, render_views, run_metadata
+from training.lite.train import TrainingScenes, render_views, train_and_save
 
 #: Objects less visible than this (occlusion, image edge) are neither targets nor penalised.
 MIN_VISIBLE_FRACTION = 0.35
@@ -323,34 +322,18 @@ def run(config: TrainDetectorConfig) -> dict:
     Returns:
         The validation metrics (also stored in the weights file's metadata).
     """
-    import torch
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     from grounding_service.lite.detector import save_detector
 
-    torch.set_num_threads(config.threads)
-    console = Console(stderr=True)
-    n_val = max(1, round(config.frames * config.val_fraction))
-    started = time.perf_counter()
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=console) as progress:
-        task = progress.add_task("render train frames", total=config.frames)
-        images, maps, _ = render_frames(config.frames, "train", config, (progress, task))
-        task = progress.add_task("render val frames", total=n_val)
-        val_images, _, val_truth = render_frames(n_val, "val", config, (progress, task))
-        task = progress.add_task(f"train ({len(images)} frames)", total=config.epochs)
-        net = fit(images, maps, config, (progress, task))
-    metrics = evaluate(net, val_images, val_truth)
-    console.print(report_table(metrics))
-    metadata = {
-        **run_metadata(config, started),
-        "parameters": sum(p.numel() for p in net.parameters()),
-        **metrics,
-    }
-    save_detector(net, Path(config.out), metadata)
-    console.print(
-        f"saved {config.out} ({Path(config.out).stat().st_size / 1024:.0f} KiB) "
-        f"in {time.perf_counter() - started:.0f} s"
+    def save(net, _train, _val, metrics: dict, metadata: dict) -> None:
+        metadata = {**metadata, "parameters": sum(p.numel() for p in net.parameters()), **metrics}
+        save_detector(net, Path(config.out), metadata)
+
+    return train_and_save(
+        config,
+        render=lambda n, split, bar: render_frames(n, split, config, bar),
+        fit=lambda frames, bar: fit(frames[0], frames[1], config, bar),
+        evaluate=lambda net, frames: evaluate(net, frames[0], frames[2]),
+        table=report_table,
+        save=save,
+        counted=lambda frames: f"{len(frames[0])} frames",
     )
-    return metrics

@@ -14,9 +14,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -466,17 +467,33 @@ def report_table(metrics: dict):
     return table
 
 
-def run(config: TrainLiteConfig) -> dict:
-    """Render, train, validate and save: the whole ``sgnav models train-lite`` command.
+def train_and_save(
+    config: Any,
+    render: Callable[[int, str, tuple], Any],
+    fit: Callable[[Any, tuple], Any],
+    evaluate: Callable[[Any, Any], dict],
+    table: Callable[[dict], Any],
+    save: Callable[[Any, Any, Any, dict, dict], None],
+    counted: Callable[[Any], str],
+) -> dict:
+    """Render the training and validation sets, train, validate and save, with progress bars and
+    the wall time: the run both lite trainings share.
+
+    Args:
+        config: The training settings (``frames``, ``val_fraction``, ``threads``, ``out``, ...).
+        render: ``(n_frames, split, (progress, task)) -> data`` for "train" and "val".
+        fit: ``(train data, (progress, task)) -> net``.
+        evaluate: ``(net, val data) -> metrics``.
+        table: ``metrics -> rich table``.
+        save: ``(net, train data, val data, metrics, metadata)``: writes ``config.out``.
+        counted: ``train data -> "N units"`` for the training bar.
 
     Returns:
-        The validation metrics (also stored in the weights file's metadata).
+        The validation metrics.
     """
     import torch
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    from grounding_service.lite.model import save_model
 
     torch.set_num_threads(config.threads)
     console = Console(stderr=True)
@@ -485,26 +502,48 @@ def run(config: TrainLiteConfig) -> dict:
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console) as progress:
         task = progress.add_task("render train frames", total=config.frames)
-        train_set = render_crops(config.frames, "train", config, (progress, task))
+        train_data = render(config.frames, "train", (progress, task))
         task = progress.add_task("render val frames", total=n_val)
-        val_set = render_crops(n_val, "val", config, (progress, task))
-        task = progress.add_task(f"train ({len(train_set)} crops)", total=config.epochs)
-        net = fit(train_set, config, (progress, task))
-    metrics = evaluate(net, val_set)
-    console.print(report_table(metrics))
-    categories, colours = model_classes()
-    detector = LiteConfig().detector
-    metadata = {
-        **run_metadata(config, started),
-        "detector": file_digest(detector.weights) if detector.enabled else None,
-        "train_crops": len(train_set),
-        "val_crops": len(val_set),
-        "category_accuracy": metrics["category_accuracy"],
-        "colour_accuracy": metrics["colour_accuracy"],
-    }
-    save_model(net, categories, colours, Path(config.out), metadata)
+        val_data = render(n_val, "val", (progress, task))
+        task = progress.add_task(f"train ({counted(train_data)})", total=config.epochs)
+        net = fit(train_data, (progress, task))
+    metrics = evaluate(net, val_data)
+    console.print(table(metrics))
+    save(net, train_data, val_data, metrics, run_metadata(config, started))
     console.print(
         f"saved {config.out} ({Path(config.out).stat().st_size / 1024:.0f} KiB) "
         f"in {time.perf_counter() - started:.0f} s"
     )
     return metrics
+
+
+def run(config: TrainLiteConfig) -> dict:
+    """Render, train, validate and save: the whole ``sgnav models train-lite`` command.
+
+    Returns:
+        The validation metrics (also stored in the weights file's metadata).
+    """
+    from grounding_service.lite.model import save_model
+
+    def save(net, train_set, val_set, metrics: dict, metadata: dict) -> None:
+        categories, colours = model_classes()
+        detector = LiteConfig().detector
+        metadata = {
+            **metadata,
+            "detector": file_digest(detector.weights) if detector.enabled else None,
+            "train_crops": len(train_set),
+            "val_crops": len(val_set),
+            "category_accuracy": metrics["category_accuracy"],
+            "colour_accuracy": metrics["colour_accuracy"],
+        }
+        save_model(net, categories, colours, Path(config.out), metadata)
+
+    return train_and_save(
+        config,
+        render=lambda n, split, bar: render_crops(n, split, config, bar),
+        fit=lambda train_set, bar: fit(train_set, config, bar),
+        evaluate=evaluate,
+        table=report_table,
+        save=save,
+        counted=lambda train_set: f"{len(train_set)} crops",
+    )
