@@ -23,8 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from grounding_service.lite.model import fold_batchnorm
-from services.errors import ModelNotFoundError
+from grounding_service.lite.model import fold_batchnorm, load_network
 from services.files import atomic_path
 from services.geometry import Box
 
@@ -168,25 +167,20 @@ def load_detector(path: Path) -> LoadedDetector:
     Raises:
         ModelNotFoundError: the file is missing or is not a detector file of this version.
     """
-    if not Path(path).is_file():
-        raise ModelNotFoundError(
-            f"lite detector weights not found at {path}: train them with "
-            f"'sgnav models train-detector --out {path}', or set lite.detector.enabled to false"
-        )
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        if payload.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"format_version {payload.get('format_version')!r} != {FORMAT_VERSION}")
+
+    def build(payload: dict) -> DetectorNet:
         if tuple(payload.get("input_size", ())) != DETECTOR_SIZE or payload.get("stride") != STRIDE:
             raise ValueError(f"input size / stride {payload.get('input_size')} / {payload.get('stride')}")
-        net = DetectorNet(tuple(payload["channels"]), int(payload["head"]))
-        net.load_state_dict(payload["state_dict"])
-    except Exception as error:  # any unreadable or foreign file: one clear message
-        raise ModelNotFoundError(
-            f"{path} is not a lite detector file ({error}); "
-            f"retrain with 'sgnav models train-detector --out {path}'"
-        ) from None
-    net.eval()
+        return DetectorNet(tuple(payload["channels"]), int(payload["head"]))
+
+    net, payload = load_network(
+        path,
+        "detector",
+        "sgnav models train-detector",
+        FORMAT_VERSION,
+        build,
+        hint=", or set lite.detector.enabled to false",
+    )
     for name in ("stride2", "stride4", "stride8", "stride16", "merge8", "head"):
         setattr(net, name, fold_batchnorm(getattr(net, name)))
     # Channels-last convolutions of these narrow layers run about 30 % faster on one CPU core.

@@ -16,6 +16,7 @@ with ``torch.load(weights_only=True)``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -133,33 +134,55 @@ def fold_batchnorm(sequence: nn.Sequential) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def load_network(
+    path: Path,
+    what: str,
+    command: str,
+    format_version: int,
+    build: Callable[[dict], nn.Module],
+    hint: str = "",
+) -> tuple[nn.Module, dict]:
+    """Read a lite network file: check its format, ``build(payload)`` its net (raising ValueError
+    on a foreign layout) and load its weights; the net comes back in eval mode with the payload.
+
+    Raises:
+        ModelNotFoundError: the file is missing or is not a ``what`` file of ``format_version``,
+            naming the ``command`` that makes one (``hint`` adds another way out).
+    """
+    if not Path(path).is_file():
+        raise ModelNotFoundError(
+            f"lite {what} weights not found at {path}: train them with '{command} --out {path}'{hint}"
+        )
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        if payload.get("format_version") != format_version:
+            raise ValueError(f"format_version {payload.get('format_version')!r} != {format_version}")
+        net = build(payload)
+        net.load_state_dict(payload["state_dict"])
+    except Exception as error:  # any unreadable or foreign file: one clear message
+        raise ModelNotFoundError(
+            f"{path} is not a lite {what} file ({error}); retrain with '{command} --out {path}'"
+        ) from None
+    return net.eval(), payload
+
+
 def load_model(path: Path) -> LoadedModel:
     """Load shipped or trained weights for inference (BatchNorm folded, eval mode).
 
     Raises:
         ModelNotFoundError: the file is missing or is not a crop-model file of this version.
     """
-    if not Path(path).is_file():
-        raise ModelNotFoundError(
-            f"lite crop-model weights not found at {path}: "
-            f"train them with 'sgnav models train-lite --out {path}'"
-        )
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        if payload.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"format_version {payload.get('format_version')!r} != {FORMAT_VERSION}")
+
+    def build(payload: dict) -> CropNet:
         if payload.get("crop_size") != CROP_SIZE:
             raise ValueError(f"crop_size {payload.get('crop_size')!r} != {CROP_SIZE}")
-        categories, colours = tuple(payload["categories"]), tuple(payload["colours"])
-        net = CropNet(len(categories), len(colours), tuple(payload["channels"]))
-        net.load_state_dict(payload["state_dict"])
-    except Exception as error:  # any unreadable or foreign file: one clear message
-        raise ModelNotFoundError(
-            f"{path} is not a lite crop-model file ({error}); "
-            f"retrain with 'sgnav models train-lite --out {path}'"
-        ) from None
-    net.eval()
+        return CropNet(len(payload["categories"]), len(payload["colours"]), tuple(payload["channels"]))
+
+    net, payload = load_network(path, "crop-model", "sgnav models train-lite", FORMAT_VERSION, build)
     net.features = fold_batchnorm(net.features)
     return LoadedModel(
-        net=net, categories=categories, colours=colours, metadata=dict(payload.get("metadata", {}))
+        net=net,
+        categories=tuple(payload["categories"]),
+        colours=tuple(payload["colours"]),
+        metadata=dict(payload.get("metadata", {})),
     )
