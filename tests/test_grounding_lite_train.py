@@ -100,6 +100,32 @@ def test_train_lite_command_validates_its_options(tmp_path) -> None:
     assert not (tmp_path / "x.pt").exists()
 
 
+@pytest.mark.parametrize(
+    ("command", "config"),
+    [
+        ("train-lite", "training.lite.train:TrainLiteConfig"),
+        ("train-detector", "training.lite.detector_train:TrainDetectorConfig"),
+    ],
+)
+def test_training_commands_state_their_configs_defaults(command, config) -> None:
+    import importlib
+    import re
+
+    from typer.testing import CliRunner
+
+    from sgnav.cli import build_app
+
+    module, name = config.split(":")
+    fields = getattr(importlib.import_module(module), name).model_fields
+    result = CliRunner().invoke(
+        build_app(), ["models", command, "--help"], env={"COLUMNS": "300", "NO_COLOR": "1"}
+    )
+    assert result.exit_code == 0
+    for option in ("frames", "seed", "epochs"):
+        stated = re.search(rf"--{option}\b.*?\(default (\d+)", result.output)
+        assert stated and int(stated.group(1)) == fields[option].default, (command, option)
+
+
 def test_training_scenes_are_layout_a_training_seeds_of_both_protocols() -> None:
     from sim_service import seeds
     from training.lite.train import TRAINING_LAYOUTS, training_scene

@@ -1,52 +1,65 @@
-"""``sgnav models train-lite``: train the lite backend's crop model on simulator renders."""
+"""``sgnav models train-lite`` and ``train-detector``: train the lite backend's networks on simulator renders.
+
+Options left out take the training config's defaults (``TrainLiteConfig``, ``TrainDetectorConfig``),
+their one home; the help names them.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from grounding_service.lite.config import DEFAULT_DETECTOR_WEIGHTS, DEFAULT_WEIGHTS
 
 
+def _train(module: str, config_name: str, given: dict[str, Any], command: str) -> None:
+    """Validate the options given (the rest default in the config class) and run the training."""
+    import importlib
+
+    from services.config import validate
+
+    trainer = importlib.import_module(module)
+    options = {key: value for key, value in given.items() if value is not None}
+    trainer.run(validate(getattr(trainer, config_name), options, f"{command} options"))
+
+
 def register(app: typer.Typer) -> None:
-    """Add ``train-lite`` to the ``models`` group."""
+    """Add ``train-lite`` and ``train-detector`` to the ``models`` group."""
 
     @app.command("train-lite")
     def train_lite(
-        frames: Annotated[int, typer.Option(help="Rendered training frames (validation adds 20 %).")] = 1800,
-        seed: Annotated[int, typer.Option(help="Seed of scenes, poses, crops and training.")] = 0,
+        frames: Annotated[
+            int | None, typer.Option(help="Rendered training frames (default 1800; validation adds 20 %).")
+        ] = None,
+        seed: Annotated[
+            int | None, typer.Option(help="Seed of scenes, poses, crops and training (default 0).")
+        ] = None,
         out: Annotated[Path, typer.Option(help="Weights file to write (atomically).")] = DEFAULT_WEIGHTS,
-        epochs: Annotated[int, typer.Option(help="Passes over the training crops.")] = 18,
+        epochs: Annotated[
+            int | None, typer.Option(help="Passes over the training crops (default 18).")
+        ] = None,
     ) -> None:
         """Render harbour scenes, train the crop classifier, print validation accuracy, save weights."""
-        from services.config import validate
-        from training.lite.train import TrainLiteConfig, run
-
-        config = validate(
-            TrainLiteConfig,
-            {"frames": frames, "seed": seed, "out": out, "epochs": epochs},
-            "train-lite options",
-        )
-        run(config)
+        given = {"frames": frames, "seed": seed, "out": out, "epochs": epochs}
+        _train("training.lite.train", "TrainLiteConfig", given, "train-lite")
 
     @app.command("train-detector")
     def train_detector(
-        frames: Annotated[int, typer.Option(help="Rendered training frames (validation adds 15 %).")] = 2400,
-        seed: Annotated[int, typer.Option(help="Seed of scenes, poses, augmentation and training.")] = 0,
+        frames: Annotated[
+            int | None, typer.Option(help="Rendered training frames (default 2400; validation adds 15 %).")
+        ] = None,
+        seed: Annotated[
+            int | None, typer.Option(help="Seed of scenes, poses, augmentation and training (default 0).")
+        ] = None,
         out: Annotated[
             Path, typer.Option(help="Weights file to write (atomically).")
         ] = DEFAULT_DETECTOR_WEIGHTS,
-        epochs: Annotated[int, typer.Option(help="Passes over the training frames.")] = 16,
+        epochs: Annotated[
+            int | None, typer.Option(help="Passes over the training frames (default 16).")
+        ] = None,
     ) -> None:
         """Render harbour scenes, train the instance detector, print validation recall, save weights."""
-        from services.config import validate
-        from training.lite.detector_train import TrainDetectorConfig, run
-
-        config = validate(
-            TrainDetectorConfig,
-            {"frames": frames, "seed": seed, "out": out, "epochs": epochs},
-            "train-detector options",
-        )
-        run(config)
+        given = {"frames": frames, "seed": seed, "out": out, "epochs": epochs}
+        _train("training.lite.detector_train", "TrainDetectorConfig", given, "train-detector")
