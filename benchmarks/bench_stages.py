@@ -12,7 +12,7 @@ wording) it grounds each view with the full pipeline and with each stage switche
   the view). A choice is right when its IoU with the instructed target's true box is >= 0.5; the
   ground truth is read here for scoring only.
 
-    .venv/bin/python benchmarks/bench_stages.py [--seeds 20] [--protocol paper --protocol randomised]
+    .venv/bin/python benchmarks/bench_stages.py [--seeds 20] [--protocol paper] [--split validation]
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from typing import Annotated, Any
 
 import typer
-from bench_grounding import IOU_OK, console, views
+from bench_grounding import IOU_OK, SPLITS, console, views
 from rich.progress import track
 from rich.table import Table
 
@@ -112,13 +112,18 @@ def main(
     protocol: Annotated[
         list[str] | None, typer.Option(help="paper|randomised (repeatable; default both).")
     ] = None,
+    split: Annotated[
+        str, typer.Option(help="Scene seeds: evaluation (reported figures) or validation (development).")
+    ] = "evaluation",
 ) -> None:
     """Ground every view with the full pipeline and with each Exp-5 stage off; print the table."""
     from grounding_service.config import GroundingConfig
     from grounding_service.pipeline import Grounder
 
+    if split not in SPLITS:
+        raise typer.BadParameter(f"--split {split!r}: use one of {', '.join(SPLITS)}")
     protocols = tuple(protocol or ("paper", "randomised"))
-    shots, _ = views(seeds, "A", "all", protocols)
+    shots, _ = views(seeds, "A", "all", protocols, SPLITS[split])
     grounders = {"full": Grounder(GroundingConfig())}
     for stage, (switches, _) in ABLATIONS.items():
         grounders[stage] = Grounder(GroundingConfig(**switches))

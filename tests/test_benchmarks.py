@@ -1,0 +1,58 @@
+"""The grounding benchmarks run end to end on a tiny budget (their tables are what README quotes)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.slow
+
+
+def _bench(script: str, *args: str) -> str:
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / script), *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "COLUMNS": "200", "NO_COLOR": "1"},
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done.stdout
+
+
+def test_stage_evidence_benchmark_prints_its_table() -> None:
+    out = _bench("bench_stages.py", "--seeds", "1", "--protocol", "paper", "--split", "validation")
+    assert "semantic verification" in out and "filtering" in out
+
+
+def test_grounding_benchmark_prints_its_summary() -> None:
+    out = _bench(
+        "bench_grounding.py",
+        "--seeds",
+        "1",
+        "--protocol",
+        "paper",
+        "--section",
+        "rejection",
+        "--split",
+        "validation",
+    )
+    assert "absent-object rejection" in out
+
+
+def test_benchmarks_refuse_an_unknown_split() -> None:
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_stages.py"), "--split", "test"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 2 and "--split 'test'" in done.stdout + done.stderr
