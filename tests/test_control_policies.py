@@ -194,13 +194,11 @@ def test_shipped_checkpoints_are_complete_small_and_load(protocol: str) -> None:
     for (method, seed), entry in entries.items():
         assert entry["timesteps"] > 0 and entry["commit"] and entry["eval"]["task1"]["success_rate"] >= 0
         load_policy(method, seed, protocol=protocol)
-    if protocol == "randomised":  # the set trained under the equal-budget rule: one budget, no selection
-        assert {json.dumps(e["budget"], sort_keys=True) for e in entries.values()} == {
-            json.dumps({"episodes": 600, "timesteps": None}, sort_keys=True)
-        }
-        assert all(
-            e["protocol"] == "randomised" and e["selection"].startswith("final") for e in entries.values()
-        )
+    # both sets trained under the equal-budget rule: one budget for every run, no selection
+    assert {json.dumps(e["budget"], sort_keys=True) for e in entries.values()} == {
+        json.dumps({"episodes": 600, "timesteps": None}, sort_keys=True)
+    }
+    assert all(e["protocol"] == protocol and e["selection"].startswith("final") for e in entries.values())
 
 
 def test_an_unknown_policy_protocol_is_refused() -> None:
