@@ -414,8 +414,8 @@ def render_markdown(
     ]
     if meta.get("reduced"):
         lines.append(
-            f"- **reduced run**: {meta['reduced']}; the full protocol (100 episodes a cell, every "
-            "experiment and the runtime table) is run once the policies are retrained (a later issue)"
+            f"- **reduced run**: {meta['reduced']}; these figures are not the full protocol's (100 "
+            "episodes a cell, every experiment and the runtime table)"
         )
     timed, seconds = meta.get("episodes_timed", 0), meta.get("episode_seconds", 0.0)
     if timed and meta.get("full_protocol_episodes"):
