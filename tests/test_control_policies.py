@@ -201,6 +201,26 @@ def test_shipped_checkpoints_are_complete_small_and_load(protocol: str) -> None:
     assert all(e["protocol"] == protocol and e["selection"].startswith("final") for e in entries.values())
 
 
+@pytest.mark.parametrize("protocol", ["paper", "randomised"])
+def test_shipped_sets_were_trained_with_their_settings_file(protocol: str) -> None:
+    # training/ppo/data/<protocol>-set.yaml is the command's --config: it must give every run record's
+    # settings, so the README's command retrains the set as shipped.
+    import yaml
+
+    from control_client.policies import shipped_checkpoint_dir
+    from training.ppo.config import build_config
+
+    settings_file = Path(__file__).resolve().parents[1] / "training" / "ppo" / "data" / f"{protocol}-set.yaml"
+    settings = yaml.safe_load(settings_file.read_text(encoding="utf-8"))
+    for method in METHODS:
+        for seed in (0, 1, 2):
+            config = build_config("quick", settings, method=method, seed=seed).model_dump(mode="json")
+            record = json.loads((shipped_checkpoint_dir(protocol) / f"{method}_seed{seed}.json").read_text())
+            assert record["ppo"] == config["ppo"] and record["env"] == config["env"], (method, seed)
+            assert record["n_envs"] == config["n_envs"]
+            assert record["budget"] == {"episodes": config["episodes"], "timesteps": config["timesteps"]}
+
+
 def test_an_unknown_policy_protocol_is_refused() -> None:
     from control_client.policies import load_policy
 
