@@ -248,7 +248,9 @@ def test_a_vehicle_grounds_over_tls_with_auth_and_nobody_else_gets_anything(lock
             grounded = []
             while not results.empty():
                 grounded.append(results.get().frame_seq)
-            assert grounded and all(seq >= 1000 for seq in grounded), grounded
+            # No spoofed frame was grounded, the vehicle's own were (a late result for one of its
+            # first-phase frames may still arrive here under load).
+            assert any(seq >= 1000 for seq in grounded) and not set(range(200, 210)) & set(grounded), grounded
 
         # No credentials, a wrong password, plain TCP, an unknown CA: the router lets none of them in.
         stranger = locked_bus["folder"] / "stranger"

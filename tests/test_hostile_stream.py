@@ -247,6 +247,19 @@ def test_a_dead_worker_is_restarted_and_the_token_withdrawn_until_it_is(monkeypa
         assert stream.health_problem() is None
 
 
+def _send_until_detect_entered(vehicle, gated) -> bool:
+    """Send the vehicle's frames until a worker enters the gated model: on a loaded machine a single
+    frame sent right after the description need not reach a worker."""
+    deadline = time.monotonic() + WAIT_S
+    seq = 0
+    while time.monotonic() < deadline:
+        vehicle.send(seq)
+        seq += 1
+        if gated.detect_entered.acquire(timeout=0.5):
+            return True
+    return False
+
+
 def test_a_stuck_backend_withdraws_the_token_and_fails_readyz_for_as_long_as_no_worker_can_ground():
     gated = GatedBackend(synth_backend(), hold_detect=True)
     where = endpoint()
@@ -264,11 +277,9 @@ def test_a_stuck_backend_withdraws_the_token_and_fails_readyz_for_as_long_as_no_
             first, second = Vehicle(session, "asv4"), Vehicle(session, "asv5")
             for vehicle in (first, second):
                 vehicle.describe()
-            first.send(0)
-            assert gated.detect_entered.acquire(timeout=WAIT_S)  # worker 1 is stuck in the model
+            assert _send_until_detect_entered(first, gated)  # worker 1 is stuck in the model
             wait_until(lambda: running.service.stream.stats.worker_restarts == 1, WAIT_S, "worker 1 replaced")
-            second.send(0)
-            assert gated.detect_entered.acquire(timeout=WAIT_S)  # and its replacement too: none left
+            assert _send_until_detect_entered(second, gated)  # and its replacement too: none left
             wait_until(lambda: token.seen("put", "delete") and not token.alive, WAIT_S, "the token withdrawn")
             time.sleep(1.0)
             ready = http.get("/readyz")
