@@ -15,7 +15,7 @@ import numpy as np
 
 from grounding_service.backends.base import GroundingBackend
 from grounding_service.config import GroundingConfig, Thresholds
-from grounding_service.filtering import Candidate, distance_horizon, estimate_horizon, filter_candidates
+from grounding_service.filtering import Candidate, estimate_horizon, filter_candidates
 from grounding_service.parse import parse_description
 from grounding_service.prompts import PromptBuilder
 from grounding_service.verification import select_target
@@ -226,7 +226,7 @@ class Grounder:
             spec,
             self.thresholds,
             semantic=self.config.semantic_verification,
-            horizon=distance_horizon(pixels, horizon),
+            horizon=horizon,
         )
         t_verify = time.perf_counter()
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from grounding_service.backends.base import GroundingBackend
 from grounding_service.config import Thresholds
-from grounding_service.filtering import Candidate
+from grounding_service.filtering import Candidate, distance_horizon
 from grounding_service.parse import TargetSpec
 from grounding_service.vocabulary import SPATIAL_ATTRIBUTES
 
@@ -117,13 +117,19 @@ def _position_key(attribute: str, box: tuple[float, float, float, float], width:
 def _choose(
     peers: list[Candidate],
     spec: TargetSpec,
-    horizon: float | None,
-    image_size: tuple[int, int],
+    image: np.ndarray,
+    skyline: float | None,
     prominence: bool,
 ) -> Candidate:
-    """Pick one of ``peers`` by the description's size or position words (else prominence or first)."""
-    width, height = image_size
+    """Pick one of ``peers`` by the description's size or position words (else prominence or first).
+
+    Sizes are measured from :func:`distance_horizon`, estimated only when two or more peers need it.
+    """
+    if len(peers) == 1:
+        return peers[0]
+    height, width = image.shape[:2]
     if spec.size is not None:
+        horizon = distance_horizon(image, skyline)
         keys = {id(c): _size_key(c.box, horizon, height) for c in peers}
         pick = max if spec.size == "large" else min
         chosen = pick(peers, key=lambda c: keys[id(c)])
@@ -135,6 +141,7 @@ def _choose(
     if spatial:
         return min(peers, key=lambda c: _position_key(spatial[0], c.box, width))
     if prominence:
+        horizon = distance_horizon(image, skyline)
         return max(peers, key=lambda c: _size_key(c.box, horizon, height))
     return peers[0]
 
@@ -160,7 +167,8 @@ def select_target(
         spec: The parsed description (size and position words).
         thresholds: tau_s, tie_margin and peer_margin.
         semantic: False runs the Exp. 5 ablation (highest detector score).
-        horizon: Horizon row in pixels, for the distance-normalised size cue.
+        horizon: The skyline row in pixels (the backend's or ``estimate_horizon``); the size cue
+            measures distance from :func:`~grounding_service.filtering.distance_horizon` of it.
 
     Returns:
         The selected candidate, or None when no candidate is valid.
@@ -168,12 +176,11 @@ def select_target(
     kept = [c for c in candidates if c.kept]
     if not kept:
         return None
-    size = (image.shape[1], image.shape[0])
     if not semantic:
         kept.sort(key=lambda c: -c.det_score)
         if spec.size is None and not any(a in SPATIAL_ATTRIBUTES for a in spec.attributes):
             return kept[0]
-        return _choose(kept, spec, horizon, size, prominence=False)
+        return _choose(kept, spec, image, horizon, prominence=False)
     sims = np.asarray(backend.verify(image, [c.box for c in kept], list(prompts)), dtype=np.float64)
     if sims.shape != (len(kept), len(prompts)):
         raise RuntimeError(
@@ -195,4 +202,4 @@ def select_target(
     worded = spec.size is not None or any(a in SPATIAL_ATTRIBUTES for a in spec.attributes)
     margin = thresholds.peer_margin if worded else thresholds.tie_margin
     peers = [c for c in verified if (c.similarity or 0.0) >= best - margin]
-    return _choose(peers, spec, horizon, size, prominence=True)
+    return _choose(peers, spec, image, horizon, prominence=True)
