@@ -12,6 +12,7 @@ import threading
 import zlib
 from collections.abc import Callable
 from functools import lru_cache
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -132,6 +133,19 @@ def first_boxes(
     return boxes, sources, result.horizon_y
 
 
+def _load_crop_model(path: Path) -> LoadedModel:
+    # torch and the network code load with the first frame, not when the backend module is imported.
+    from grounding_service.lite.model import load_model
+
+    return load_model(path)
+
+
+def _load_detector(path: Path) -> LoadedDetector:
+    from grounding_service.lite.detector import load_detector
+
+    return load_detector(path)
+
+
 class LiteBackend:
     """Embedded detector, verifier and text encoder; CPU only, no download.
 
@@ -163,29 +177,29 @@ class LiteBackend:
     @property
     def model(self) -> LoadedModel:
         """The crop model, loaded on first use."""
-        from grounding_service.lite.model import load_model
-
-        return self._load_once("_model", lambda: load_model(self.settings.weights))
+        return self._load_once("_model", _load_crop_model, self.settings.weights)
 
     @property
     def detector(self) -> LoadedDetector | None:
         """The instance detector when ``lite.detector.enabled`` (loaded on first use), else None."""
         if not self.settings.detector.enabled:
             return None
-        from grounding_service.lite.detector import load_detector
+        return self._load_once("_detector", _load_detector, self.settings.detector.weights)
 
-        return self._load_once("_detector", lambda: load_detector(self.settings.detector.weights))
-
-    def _load_once(self, attribute: str, load: Callable[[], Any]) -> Any:
-        """``load()``'s result, kept in ``attribute``: loaded once even when threads race to it."""
-        if getattr(self, attribute) is None:
+    def _load_once(self, attribute: str, load: Callable[[Path], Any], path: Path) -> Any:
+        """``load(path)``'s result, kept in ``attribute``: loaded once even when threads race to it.
+        Every frame reads the networks through here, so the loaded case is one attribute read."""
+        value = getattr(self, attribute)
+        if value is None:
             with self._lock:
-                if getattr(self, attribute) is None:
+                value = getattr(self, attribute)
+                if value is None:
                     import torch
 
                     torch.set_num_threads(self.settings.num_threads)
-                    setattr(self, attribute, load())
-        return getattr(self, attribute)
+                    value = load(path)
+                    setattr(self, attribute, value)
+        return value
 
     def warmup(self) -> None:
         """Load the weights and run one pass over a synthetic frame."""
