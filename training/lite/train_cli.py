@@ -6,6 +6,7 @@ their one home; the help names them.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -14,15 +15,12 @@ import typer
 from grounding_service.lite.config import DEFAULT_DETECTOR_WEIGHTS, DEFAULT_WEIGHTS
 
 
-def _train(module: str, config_name: str, given: dict[str, Any], command: str) -> None:
-    """Validate the options given (the rest default in the config class) and run the training."""
-    import importlib
-
+def _train(config_class: type, run: Callable[[Any], Any], given: dict[str, Any], command: str) -> None:
+    """Validate the options given (the rest default in ``config_class``) and run the training."""
     from services.config import validate
 
-    trainer = importlib.import_module(module)
     options = {key: value for key, value in given.items() if value is not None}
-    trainer.run(validate(getattr(trainer, config_name), options, f"{command} options"))
+    run(validate(config_class, options, f"{command} options"))
 
 
 def register(app: typer.Typer) -> None:
@@ -42,8 +40,10 @@ def register(app: typer.Typer) -> None:
         ] = None,
     ) -> None:
         """Render harbour scenes, train the crop classifier, print validation accuracy, save weights."""
+        from training.lite.train import TrainLiteConfig, run
+
         given = {"frames": frames, "seed": seed, "out": out, "epochs": epochs}
-        _train("training.lite.train", "TrainLiteConfig", given, "train-lite")
+        _train(TrainLiteConfig, run, given, "train-lite")
 
     @app.command("train-detector")
     def train_detector(
@@ -61,5 +61,7 @@ def register(app: typer.Typer) -> None:
         ] = None,
     ) -> None:
         """Render harbour scenes, train the instance detector, print validation recall, save weights."""
+        from training.lite.detector_train import TrainDetectorConfig, run
+
         given = {"frames": frames, "seed": seed, "out": out, "epochs": epochs}
-        _train("training.lite.detector_train", "TrainDetectorConfig", given, "train-detector")
+        _train(TrainDetectorConfig, run, given, "train-detector")
