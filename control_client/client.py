@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import queue
-import signal
 import threading
 import time
 from typing import Any
@@ -35,6 +34,7 @@ from control_client.methods import VISION_IMAGE_SIZE
 from control_client.target import GroundedTarget
 from services import contract as c
 from services.bus import open_session
+from services.signals import stop_on_signals
 
 log = logging.getLogger("sgnav.control")
 #: Sleep between polls while waiting for the next simulator state in lockstep (s).
@@ -122,14 +122,15 @@ class ControlClient:
 
     # ------------------------------------------------------------------ public
     def stop(self) -> None:
-        """Ask the loop to finish (thread- and signal-safe)."""
+        """Ask the loop to finish (thread-safe; SIGINT and SIGTERM in the main thread do the same)."""
         self._stop.set()
 
     def run(self) -> dict[str, Any]:
         """Connect, run the loop, then send a final zero-speed command and close everything."""
         import zenoh
 
-        restore = self._install_signals()
+        signals = contextlib.ExitStack()
+        signals.enter_context(stop_on_signals(self._stop))
         bus = contextlib.ExitStack()
         try:
             if self.config.record is not None:
@@ -170,7 +171,7 @@ class ControlClient:
             bus.close()  # already closed unless the session never opened
             if self.link is not None:
                 self.link.close()
-            restore()
+            signals.close()
         return self.stats
 
     # ------------------------------------------------------------------ bus
@@ -501,20 +502,6 @@ class ControlClient:
     @staticmethod
     def _clock() -> float:
         return time.monotonic()
-
-    def _install_signals(self) -> Any:
-        """SIGINT/SIGTERM stop the loop (main thread only); returns a function restoring the old handlers."""
-        if threading.current_thread() is not threading.main_thread():
-            return lambda: None
-        previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-        for sig in previous:
-            signal.signal(sig, lambda *_: self.stop())
-
-        def restore() -> None:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-
-        return restore
 
 
 def run_control(config: ControlConfig) -> dict[str, Any]:

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import signal
 import threading
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+
+from services.signals import stop_on_signals
 
 #: Seconds between two refreshes of the status line.
 STATUS_PERIOD_S = 1.0
@@ -126,7 +127,5 @@ def register(app: typer.Typer) -> None:
         stream_config = build_stream_config(
             config, listen, connect, backend.value if backend else None, instance, workers
         )
-        stop = threading.Event()
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, lambda *_: stop.set())
-        run(stream_config, stop, ros2=ros2)
+        with stop_on_signals(threading.Event()) as stop:
+            run(stream_config, stop, ros2=ros2)

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from services.errors import ContractError, ServiceUnavailableError
+from services.signals import stop_on_signals
 from sgnav.loop import ROLES, LoopConfig, loopback_endpoints, process_commands
 
 #: Seconds to wait for a process to become ready (the grounding server loads and warms its models).
@@ -312,15 +313,12 @@ def run_up(
     roles = ("sim", "grounding") if keep_up else ROLES
     supervisor = LoopSupervisor(config, log_dir, roles=roles)
     stop_requested = threading.Event()
-
-    def on_signal(signum, frame) -> None:  # noqa: ARG001 - signal handler signature
-        stop_requested.set()
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     outcome = None
     relay = _relay(config, supervisor, view, view_port, record) if view or record else None
     if relay is not None:
         supervisor.after_sim_ready = relay.start
+    signals = contextlib.ExitStack()
+    signals.enter_context(stop_on_signals(stop_requested))
     try:
         with console.status("starting simulator, grounding server and controller..."):
             supervisor.bring_up()
@@ -348,8 +346,7 @@ def run_up(
         if relay is not None:
             relay.stop()  # after the episode's last messages, before the processes go
         supervisor.stop_all()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        signals.close()
     return outcome, {role: managed.exit_codes for role, managed in supervisor.processes.items()}
 
 

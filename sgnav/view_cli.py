@@ -31,13 +31,13 @@ def register(app: typer.Typer) -> None:
         In Foxglove: Open connection -> Foxglove WebSocket -> ws://HOST:PORT.
         """
         import logging
-        import signal
         import threading
 
         from rich.console import Console
 
         from services.bus import DEFAULT_ENDPOINT, bus_config_from
         from services.config import validate
+        from services.signals import stop_on_signals
         from sgnav.view import LiveView, ViewConfig
 
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -66,13 +66,9 @@ def register(app: typer.Typer) -> None:
                 f"view {config.vehicle}: bus {', '.join(endpoints) or '-'} -> "
                 f"Foxglove ws://{config.host}:{view.port} (Ctrl-C stops)"
             )
-            stop = threading.Event()
-            signal.signal(signal.SIGTERM, lambda *_: stop.set())
-            try:
+            with stop_on_signals(threading.Event()) as stop:
                 while not stop.wait(0.2):
                     pass
-            except KeyboardInterrupt:
-                pass
         console.print(f"view {config.vehicle} stopped: relayed {sum(view.relayed.values())} messages")
         if record is not None:
             console.print(f"recorded {record}")

@@ -24,7 +24,6 @@ import contextlib
 import logging
 import math
 import queue
-import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -52,6 +51,7 @@ from services.contract import (
     state_key,
 )
 from services.errors import ContractError, SGNavError
+from services.signals import stop_on_signals
 from sim_service.env import EnvConfig, HarbourEnv
 from sim_service.world import build_scene
 
@@ -178,16 +178,8 @@ class SimService:
         """Serve until stopped, or until ``episodes`` episodes have ended. Returns the counters."""
         import zenoh
 
-        previous: dict[int, Any] = {}
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                previous[sig] = signal.signal(sig, lambda *_: self.stop())
-        try:
-            with open_session(self.config.bus) as session:
-                self._serve(session, zenoh)
-        finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
+        with stop_on_signals(self._stop), open_session(self.config.bus) as session:
+            self._serve(session, zenoh)
         return self.stats
 
     def _serve(self, session: Any, zenoh: Any) -> None:
