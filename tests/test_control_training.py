@@ -153,6 +153,66 @@ def test_resuming_a_finished_run_trains_nothing_and_keeps_its_policy(tmp_path: P
     assert all(torch.equal(before[k], after[k]) for k in before)
 
 
+def test_continue_from_takes_a_finished_run_to_a_larger_budget(tmp_path: Path) -> None:
+    import torch
+
+    from training.ppo.train import run_training
+
+    common = {"ppo": TINY_PPO, "n_envs": 2, "env": {"max_episode_steps": 20}}
+    first = run_training(_config(tmp_path / "one", "no_target", episodes=30, **common))
+    shipped = tmp_path / "one" / "out"
+    before = _policy_weights(shipped / "no_target_seed0.zip")
+
+    def second_stage(name: str) -> dict:
+        return run_training(
+            _config(tmp_path / name, "no_target", episodes=60, continue_from=shipped, **common)
+        )
+
+    second = second_stage("two")
+    # It went on from the first stage's steps and episodes, to the larger budget, and trained.
+    assert second["episodes"] >= 60 and second["timesteps"] > first["timesteps"]
+    assert sum(second["train_outcomes"].values()) == second["episodes"]
+    assert [stage["episodes"] for stage in second["stages"]] == [first["episodes"], second["episodes"]]
+    assert second["stages"][1]["continued_from"] == str(shipped)
+    after = _policy_weights(tmp_path / "two" / "out" / "no_target_seed0.zip")
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+    # Seeded like every run: the same continuation gives the same policy.
+    second_stage("three")
+    again = _policy_weights(tmp_path / "three" / "out" / "no_target_seed0.zip")
+    assert all(torch.equal(after[k], again[k]) for k in after)
+    # The shipped first stage is read, never rewritten.
+    assert all(torch.equal(before[k], v) for k, v in _policy_weights(shipped / "no_target_seed0.zip").items())
+
+
+def test_continue_from_refuses_other_settings_a_spent_budget_and_missing_files(tmp_path: Path) -> None:
+    from training.ppo.train import run_training
+
+    common = {"ppo": TINY_PPO, "n_envs": 2, "env": {"max_episode_steps": 20}}
+    run_training(_config(tmp_path, "no_target", episodes=6, **common))
+    shipped = tmp_path / "out"
+    with pytest.raises(ConfigError, match="already trained .* give a larger --episodes"):
+        run_training(_config(tmp_path / "b", "no_target", episodes=6, continue_from=shipped, **common))
+    with pytest.raises(ConfigError, match="its n_envs is 2, this run's is 3"):
+        run_training(
+            _config(
+                tmp_path / "c", "no_target", episodes=12, continue_from=shipped, **{**common, "n_envs": 3}
+            )
+        )
+    with pytest.raises(ConfigError, match="its ppo is"):
+        other_ppo = {**TINY_PPO, "learning_rate": 1e-3}
+        run_training(
+            _config(
+                tmp_path / "d",
+                "no_target",
+                episodes=12,
+                continue_from=shipped,
+                **{**common, "ppo": other_ppo},
+            )
+        )
+    with pytest.raises(ConfigError, match="oracle_seed0.zip and its run record oracle_seed0.json"):
+        run_training(_config(tmp_path / "e", "oracle", episodes=12, continue_from=shipped, **common))
+
+
 def test_resume_refuses_a_checkpoint_the_code_no_longer_replays(tmp_path: Path) -> None:
     from training.ppo.callbacks import latest_checkpoint
     from training.ppo.train import run_training

@@ -64,6 +64,13 @@ def train(
     out: Annotated[Path | None, typer.Option(help="Where the final zips and run records go")] = None,
     runs_dir: Annotated[Path | None, typer.Option(help="TensorBoard logs and periodic checkpoints")] = None,
     resume: Annotated[bool, typer.Option(help="Continue from the newest periodic checkpoint")] = False,
+    continue_from: Annotated[
+        Path | None,
+        typer.Option(
+            help="Directory of a finished run or set (its {method}_seed{seed}.zip and .json): start there "
+            "and train on up to this run's larger budget (Adam restarts: shipped zips have no optimizer)"
+        ),
+    ] = None,
     config: Annotated[
         Path | None, typer.Option(help="YAML file of training settings (TrainConfig fields)")
     ] = None,
@@ -105,6 +112,7 @@ def train(
         "out": out,
         "runs_dir": runs_dir,
         "eval_episodes_per_task": eval_episodes,
+        "continue_from": continue_from,
     }
     cfg = build_config(
         preset, base, **overrides, method=None if all_ else method, seed=None if all_ else seed

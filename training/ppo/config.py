@@ -67,6 +67,11 @@ class TrainConfig(BaseModel):
         3, ge=1, description="Newest periodic checkpoints kept (older ones are deleted after each save)"
     )
     eval_episodes_per_task: int = Field(20, ge=0, description="Quick deterministic evaluation after training")
+    continue_from: Path | None = Field(
+        None,
+        description="A finished set's directory: the run starts from its {method}_seed{seed}.zip and run "
+        "record there (same settings, a smaller budget spent) and trains on up to this run's budget",
+    )
     progress_bar: bool = True
     tensorboard: bool = True
     ppo: PPOSettings = Field(default_factory=PPOSettings)

@@ -6,6 +6,9 @@ A :class:`TrainConfig` maps onto stable-baselines3's ``PPO`` keyword arguments; 
     {out}/{method}_seed{seed}.zip           final policy (optimizer state stripped: inference only)
     {out}/{method}_seed{seed}.json          run record: budget used, wall time, quick evaluation
     {runs_dir}/{method}_seed{seed}/         TensorBoard logs and full periodic checkpoints (resume)
+
+``--resume`` goes on exactly from a periodic checkpoint; ``continue_from`` takes a finished run's
+shipped zip to a larger budget (a second stage, with a new optimizer), which the run record lists.
 """
 
 from __future__ import annotations
@@ -109,12 +112,87 @@ def git_commit(repo: Path | None = None) -> str:
         return "unknown"
 
 
+def _load_finished_run(config: TrainConfig, vec: Any) -> tuple[Any, dict[str, Any]]:
+    """``continue_from``: the finished run's policy on ``vec`` and its run record.
+
+    The shipped zips hold no optimizer state (``strip_optimizer``), so Adam starts afresh; a run
+    directory's periodic checkpoint (``--resume``) is the exact way on and takes precedence.
+
+    Raises:
+        ConfigError: The files are missing, the run was trained with other settings, or it has
+            already spent this run's budget.
+    """
+    import json
+
+    from control_client.policies import safe_load
+
+    directory = Path(config.continue_from)
+    zip_path = directory / f"{config.run_name}.zip"
+    record_path = zip_path.with_suffix(".json")
+    if not zip_path.is_file() or not record_path.is_file():
+        raise ConfigError(
+            f"--continue-from {directory}: {zip_path.name} and its run record {record_path.name} must "
+            "both be there"
+        )
+    previous = json.loads(record_path.read_text(encoding="utf-8"))
+    expected = {
+        "method": config.method,
+        "seed": config.seed,
+        "protocol": config.protocol,
+        "n_envs": config.n_envs,
+        "env": config.env,
+        "ppo": config.ppo.model_dump(),
+    }
+    for key, value in expected.items():
+        if previous.get(key) != value:
+            raise ConfigError(
+                f"--continue-from {record_path}: its {key} is {previous.get(key)!r}, this run's is "
+                f"{value!r}; a continued run keeps the first stage's settings"
+            )
+    spent, budget, unit = (
+        (int(previous["timesteps"]), config.timesteps, "steps")
+        if config.timesteps is not None
+        else (int(previous["episodes"]), config.episodes, "episodes")
+    )
+    if budget is None or spent >= budget:
+        raise ConfigError(
+            f"--continue-from {record_path}: that run has already trained {spent} {unit}, this run's "
+            f"budget is {budget}: give a larger --{unit}"
+        )
+    model = safe_load(
+        zip_path, config.method, learning_rate=config.ppo.learning_rate, clip_range=config.ppo.clip_range
+    )
+    model.set_env(vec)
+    model.num_timesteps = int(previous["timesteps"])
+    return model, previous
+
+
+def _add_stage(record: dict[str, Any], previous: dict[str, Any], source: Path) -> None:
+    """A continued run's record: every stage, outcome totals and wall time over all of them."""
+    first = {k: previous.get(k) for k in ("episodes", "timesteps", "wall_s", "commit", "date", "budget")}
+    stages = list(previous.get("stages") or [{**first, "optimizer": "new"}])
+    stages.append(
+        {
+            **{k: record[k] for k in ("episodes", "timesteps", "wall_s", "commit", "date", "budget")},
+            "optimizer": "new (the first stage's zip holds no optimizer state)",
+            "continued_from": str(source),
+        }
+    )
+    record["stages"] = stages
+    totals = dict(previous.get("train_outcomes") or {})
+    for outcome, count in record["train_outcomes"].items():
+        totals[outcome] = totals.get(outcome, 0) + count
+    record["train_outcomes"] = totals
+    record["wall_s"] = round(sum(float(stage.get("wall_s") or 0.0) for stage in stages), 1)
+
+
 def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None) -> dict[str, Any]:
     """Train one policy and write its final zip and run record; returns the record.
 
     Args:
         config: The run.
-        resume: Continue from the newest periodic checkpoint of this run, if any.
+        resume: Continue from the newest periodic checkpoint of this run, if any (before
+            ``config.continue_from``, which an interrupted continuation's checkpoints then supersede).
         grounder: A grounder to share (SGNav with ``dummy`` envs); one is built if None.
     """
     import torch
@@ -143,6 +221,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
     vec = make_vec_env(config, grounder)
     found = latest_checkpoint(ckpt_dir) if resume else None
     done_steps, done_episodes = 0, 0
+    previous: dict[str, Any] | None = None
     outcomes = EpisodeOutcomeCallback(config.episodes if config.timesteps is None else None)
     if found is not None:
         path, state = found
@@ -164,6 +243,12 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
             log.warning("%s: no exact resume state; continuing with fresh episodes", path)
             outcomes.episodes = done_episodes
             vec.seed(seeds.training_run_start(config.seed) + done_episodes)
+    elif config.continue_from is not None:
+        model, previous = _load_finished_run(config, vec)
+        done_steps, done_episodes = int(previous["timesteps"]), int(previous["episodes"])
+        outcomes.episodes = done_episodes
+        # The same seed rule as a resume without exact state: the episodes after the first stage's.
+        vec.seed(seeds.training_run_start(config.seed) + done_episodes)
     else:
         tb = str(run_dir / "tensorboard") if config.tensorboard else None
         from control_client.methods import spec_for
@@ -191,7 +276,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
             remaining,
             callback=CallbackList(callbacks),
             tb_log_name="ppo",
-            reset_num_timesteps=found is None,
+            reset_num_timesteps=found is None and previous is None,
         )
         checkpoints.save()
     # else: the budget was already spent (a finished run resumed): its newest checkpoint stands
@@ -221,6 +306,8 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
         "ppo": config.ppo.model_dump(),
         "env": config.env,
     }
+    if previous is not None:
+        _add_stage(record, previous, config.continue_from)
     if config.eval_episodes_per_task > 0:
         from training.ppo.quick_eval import quick_evaluate
 

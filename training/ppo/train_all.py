@@ -116,6 +116,8 @@ def write_manifest(directory: Path) -> dict[str, Any]:
                 "train_success_rate_last100": record.get("train_success_rate_last100"),
                 "eval": record.get("eval"),
                 "selection": record.get("selection", "final checkpoint of the run"),
+                # A run continued from a finished one (--continue-from) trained in several stages.
+                "stages": len(record.get("stages") or []) or 1,
             }
         )
     manifest = {"checkpoints": entries, "written": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")}
