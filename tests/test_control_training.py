@@ -184,6 +184,25 @@ def test_continue_from_takes_a_finished_run_to_a_larger_budget(tmp_path: Path) -
     assert all(torch.equal(before[k], v) for k, v in _policy_weights(shipped / "no_target_seed0.zip").items())
 
 
+def test_a_resumed_continuation_keeps_its_first_stage_and_its_wall_time(tmp_path: Path) -> None:
+    from training.ppo.train import run_training
+
+    common = {"ppo": TINY_PPO, "n_envs": 2, "env": {"max_episode_steps": 20}}
+    first = run_training(_config(tmp_path / "one", "no_target", episodes=30, **common))
+    shipped = tmp_path / "one" / "out"
+    second = run_training(_config(tmp_path, "no_target", episodes=60, continue_from=shipped, **common))
+    # On from the second stage's last checkpoint (exactly), to a still larger budget.
+    third = run_training(
+        _config(tmp_path, "no_target", episodes=90, continue_from=shipped, **common), resume=True
+    )
+    assert third["episodes"] >= 90 and third["timesteps"] > second["timesteps"]
+    assert [stage["episodes"] for stage in third["stages"]] == [first["episodes"], third["episodes"]]
+    # Wall time: the second stage's invocations add up; the record's total adds the first stage's.
+    assert third["stages"][1]["wall_s"] >= second["stages"][1]["wall_s"]
+    assert third["wall_s"] == round(third["stages"][0]["wall_s"] + third["stages"][1]["wall_s"], 1)
+    assert sum(third["train_outcomes"].values()) == third["episodes"]
+
+
 def test_continue_from_refuses_other_settings_a_spent_budget_and_missing_files(tmp_path: Path) -> None:
     from training.ppo.train import run_training
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from collections import Counter, deque
 from pathlib import Path
 from typing import Any
@@ -113,11 +114,21 @@ class PeriodicCheckpointCallback(BaseCallback):
         self.every = max(1, int(every))
         self.keep = max(1, int(keep))
         self.outcomes = outcomes
+        #: Wall seconds the run trained before this process (a resumed run's earlier invocations).
+        self.wall_before = 0.0
         self._last = 0
         self._collecting = False
+        self._last_step: tuple[Any, Any] | None = None
+        self._started = time.perf_counter()
 
     def _on_training_start(self) -> None:
         self._last = self.num_timesteps
+        self._started = time.perf_counter()
+
+    @property
+    def wall_s(self) -> float:
+        """Wall seconds of training so far, earlier invocations of a resumed run included."""
+        return self.wall_before + time.perf_counter() - self._started
 
     def _on_rollout_start(self) -> None:
         if self.num_timesteps - self._last >= self.every:
@@ -128,6 +139,8 @@ class PeriodicCheckpointCallback(BaseCallback):
         self._collecting = False
 
     def _on_step(self) -> bool:
+        # What this step returned: the start of the next rollout if training stops here (see save).
+        self._last_step = (self.locals.get("new_obs"), self.locals.get("dones"))
         return True
 
     def save(self) -> Path:
@@ -147,7 +160,10 @@ class PeriodicCheckpointCallback(BaseCallback):
                 "timesteps": int(self.num_timesteps),
                 "episodes": int(self.outcomes.episodes),
                 "between_rollouts": bool(between),
-                "resume": resume.capture(self.model, self.training_env, self.outcomes),
+                "wall_s": round(self.wall_s, 1),
+                "resume": resume.capture(
+                    self.model, self.training_env, self.outcomes, None if between else self._last_step
+                ),
             },
         )
         # The sidecar is written last: a checkpoint counts once both files exist, then older ones go.

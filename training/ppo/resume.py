@@ -120,9 +120,20 @@ def _stack(observations: list[Any]) -> Any:
     return np.stack(observations)
 
 
-def capture(model: PPO, vec: VecEnv, outcomes: EpisodeOutcomeCallback) -> dict[str, Any]:
-    """The state beside the model zip that makes a resume exact (JSON-ready)."""
+def capture(
+    model: PPO, vec: VecEnv, outcomes: EpisodeOutcomeCallback, last_step: tuple[Any, Any] | None = None
+) -> dict[str, Any]:
+    """The state beside the model zip that makes a resume exact (JSON-ready).
+
+    ``last_step``: the (observations, dones) of the step a stop inside a rollout ended on. SB3 returns
+    from that step before it stores them as the next rollout's start, so the model's copy is a step
+    behind the environments; the resumed run starts its next rollout from these instead.
+    """
     import torch
+
+    last_obs, episode_starts = (
+        last_step if last_step is not None else (model._last_obs, model._last_episode_starts)
+    )
 
     numpy_state = np.random.get_state()
     python_state = random.getstate()
@@ -139,8 +150,8 @@ def capture(model: PPO, vec: VecEnv, outcomes: EpisodeOutcomeCallback) -> dict[s
         "python_rng": [python_state[0], list(python_state[1]), python_state[2]],
         "env_rngs": vec.env_method("rng_state"),
         "journals": vec.env_method("journal"),
-        "last_obs": _encode_observation(model._last_obs),
-        "last_episode_starts": _encode_array(np.asarray(model._last_episode_starts)),
+        "last_obs": _encode_observation(last_obs),
+        "last_episode_starts": _encode_array(np.asarray(episode_starts)),
         "outcomes": {
             "episodes": int(outcomes.episodes),
             "totals": dict(outcomes.totals),

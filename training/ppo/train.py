@@ -122,9 +122,21 @@ def _load_finished_run(config: TrainConfig, vec: Any) -> tuple[Any, dict[str, An
         ConfigError: The files are missing, the run was trained with other settings, or it has
             already spent this run's budget.
     """
-    import json
-
     from control_client.policies import safe_load
+
+    previous = _first_stage_record(config)
+    zip_path = Path(config.continue_from) / f"{config.run_name}.zip"
+    model = safe_load(
+        zip_path, config.method, learning_rate=config.ppo.learning_rate, clip_range=config.ppo.clip_range
+    )
+    model.set_env(vec)
+    model.num_timesteps = int(previous["timesteps"])
+    return model, previous
+
+
+def _first_stage_record(config: TrainConfig) -> dict[str, Any]:
+    """The run record in ``config.continue_from``, checked against ``config`` (see above)."""
+    import json
 
     directory = Path(config.continue_from)
     zip_path = directory / f"{config.run_name}.zip"
@@ -159,12 +171,7 @@ def _load_finished_run(config: TrainConfig, vec: Any) -> tuple[Any, dict[str, An
             f"--continue-from {record_path}: that run has already trained {spent} {unit}, this run's "
             f"budget is {budget}: give a larger --{unit}"
         )
-    model = safe_load(
-        zip_path, config.method, learning_rate=config.ppo.learning_rate, clip_range=config.ppo.clip_range
-    )
-    model.set_env(vec)
-    model.num_timesteps = int(previous["timesteps"])
-    return model, previous
+    return previous
 
 
 def _add_stage(record: dict[str, Any], previous: dict[str, Any], source: Path) -> None:
@@ -223,9 +230,13 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
     done_steps, done_episodes = 0, 0
     previous: dict[str, Any] | None = None
     outcomes = EpisodeOutcomeCallback(config.episodes if config.timesteps is None else None)
+    wall_before = 0.0
     if found is not None:
         path, state = found
         done_steps, done_episodes = int(state["timesteps"]), int(state["episodes"])
+        wall_before = float(state.get("wall_s") or 0.0)
+        if config.continue_from is not None:  # an interrupted continuation: its first stage still counts
+            previous = _first_stage_record(config)
         model = safe_load(
             path, config.method, learning_rate=config.ppo.learning_rate, clip_range=config.ppo.clip_range
         )
@@ -260,6 +271,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
     checkpoints = PeriodicCheckpointCallback(
         ckpt_dir, config.checkpoint_every, outcomes, config.keep_checkpoints
     )
+    checkpoints.wall_before = wall_before
     callbacks = [outcomes, checkpoints]
     if config.timesteps is not None:
         total, unit = config.timesteps, "steps"
@@ -280,7 +292,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
         )
         checkpoints.save()
     # else: the budget was already spent (a finished run resumed): its newest checkpoint stands
-    wall_s = time.perf_counter() - started
+    wall_s = wall_before + time.perf_counter() - started
     vec.close()
     config.out.mkdir(parents=True, exist_ok=True)
     final = config.out / f"{config.run_name}.zip"
