@@ -194,10 +194,17 @@ def test_shipped_checkpoints_are_complete_small_and_load(protocol: str) -> None:
     for (method, seed), entry in entries.items():
         assert entry["timesteps"] > 0 and entry["commit"] and entry["eval"]["task1"]["success_rate"] >= 0
         load_policy(method, seed, protocol=protocol)
-    # both sets trained under the equal-budget rule: one budget for every run, no selection
-    assert {json.dumps(e["budget"], sort_keys=True) for e in entries.values()} == {
-        json.dumps({"episodes": 600, "timesteps": None}, sort_keys=True)
-    }
+    # both sets trained under the equal-budget rule: one budget in episodes for every run of a set, spent
+    # in the same stages (each stage's budget the same for every run), no selection
+    budgets = {json.dumps(e["budget"], sort_keys=True) for e in entries.values()}
+    assert len(budgets) == 1 and json.loads(budgets.pop())["episodes"] >= 600
+    stage_budgets = set()
+    for entry in entries.values():
+        record = json.loads((folder / entry["file"]).with_suffix(".json").read_text())
+        stages = record.get("stages") or [record]
+        assert len(stages) == entry["stages"] and stages[-1]["episodes"] == record["episodes"]
+        stage_budgets.add(json.dumps([stage["budget"] for stage in stages], sort_keys=True))
+    assert len(stage_budgets) == 1
     assert all(e["protocol"] == protocol and e["selection"].startswith("final") for e in entries.values())
 
 
