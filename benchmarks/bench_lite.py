@@ -6,6 +6,10 @@ Frames are simulator renders (640x480) of the three tasks with all Exp-3 distrac
 seen from each scene's start pose. The process is pinned to one CPU core and torch to one thread.
 Prints a table of median / p90 / mean wall-clock milliseconds per call, and the median CPU time
 of the calling thread (the figure that counts when other processes share the core).
+
+``--batch-sizes 1,2,3,4,8`` adds a table of the instance detector's forward pass over a batch of
+frames, per frame, as one call grounding the refresh frames of several training envs at once would
+run it (the policies issue's batched grounding): how much one call saves against one call a frame.
 """
 
 from __future__ import annotations
@@ -36,6 +40,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=30, help="rendered frames (tasks cycle 1, 2, 3)")
     parser.add_argument("--repeats", type=int, default=5, help="timed calls per frame")
     parser.add_argument("--core", type=int, default=0, help="CPU core to pin the process to")
+    parser.add_argument(
+        "--batch-sizes", default="", help="comma list: also time the detector's forward pass at these batches"
+    )
     args = parser.parse_args()
     os.sched_setaffinity(0, {args.core})
 
@@ -107,7 +114,40 @@ def main() -> None:
         f"scored boxes (with refinements): median {statistics.median(scored_counts):.0f}, "
         f"max {max(scored_counts)}"
     )
+    if args.batch_sizes:
+        Console().print(_detector_batches(backend, frames, [int(b) for b in args.batch_sizes.split(",")]))
     print(f"load average during the run: {os.getloadavg()[0]:.2f} (machine cores: {os.cpu_count()})")
+
+
+def _detector_batches(backend, frames, sizes: list[int], calls: int = 30):  # type: ignore[no-untyped-def]
+    """Thread CPU ms of the detector network per batch and per frame, for each batch size."""
+    import numpy as np
+    import torch
+    from rich.table import Table
+
+    from grounding_service.lite.detector import resize_for_detector, to_input
+
+    small = np.stack([resize_for_detector(image) for image, _ in frames])
+    net = backend.detector.net
+    table = Table(title=f"instance detector forward pass, batched frames ({calls} calls a size)")
+    for column in ("batch", "median CPU ms a call", "median CPU ms a frame", "a frame vs batch 1"):
+        table.add_column(column, justify="right")
+    per_frame_at_one = None
+    for size in sizes:
+        picks = [small[(np.arange(size) + k * size) % len(small)] for k in range(calls + 3)]
+        samples = []
+        with torch.inference_mode():
+            for k, batch in enumerate(picks):
+                tensor = to_input(batch).contiguous(memory_format=torch.channels_last)
+                start = time.thread_time()
+                net(tensor)
+                if k >= 3:  # warm-up calls at each new shape
+                    samples.append((time.thread_time() - start) * 1e3)
+        per_call = statistics.median(samples)
+        per_frame = per_call / size
+        per_frame_at_one = per_frame if per_frame_at_one is None else per_frame_at_one
+        table.add_row(str(size), f"{per_call:.2f}", f"{per_frame:.2f}", f"{per_frame / per_frame_at_one:.2f}")
+    return table
 
 
 if __name__ == "__main__":
