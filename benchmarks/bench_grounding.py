@@ -11,8 +11,13 @@ which the lite models never train on):
              on ``paper`` and ``randomised`` scenes; correct = selected box IoU >= 0.5 with the
              instructed target's truth box. Start view: the episode's start position, facing the
              target when the start heading does not show it (randomised starts may face away).
-             Approach view: 30-70 % of the way to the target, facing it (+- 8 deg).
-  rejection  descriptions of objects absent from the scene, on every accuracy view; correct = no target.
+             Approach view: 30-70 % of the way to the target, facing it (+- 8 deg). Episode views
+             (``--episode-every N``, default 20): every N steps of an episode the protocol's shipped
+             seed-0 Oracle drives, where the target shows; the side-on, close and crowded views that
+             episodes' refreshes see. Out-of-view views: the same steps with no part of the target in
+             the frame; correct = no target (as STA counts them).
+  rejection  descriptions of objects absent from the scene, on the start and approach views; correct =
+             no target.
   suite      the public description suite (grounding_service/data/description_suite.yaml) on seeded
              randomised Exp-3 scenes: each entry on ``--suite-seeds`` scenes, seen on the approach to
              its instructed object (the task's target, or the scene objects its spec names, any one of
@@ -63,7 +68,10 @@ SPLITS = {"evaluation": seed_ranges.EVALUATION.start, "validation": seed_ranges.
 SUITE_SEED_OFFSET = 5_000
 INSTRUCTION_TYPES = ("seen", "synonym", "attribute", "context", "long")
 PROTOCOLS = ("paper", "randomised")
-VIEWS = ("start", "approach")
+VIEWS = ("start", "approach", "episode", "out-of-view")
+#: Episode views: every this many steps of an Oracle episode (the shipped seed-0 Oracle of the
+#: protocol drives, so the path does not depend on what the grounder picks).
+EPISODE_VIEW_EVERY = 20
 TASK_TARGETS = {1: "magenta_floating_marker", 2: "large_green_buoy", 3: "yellow_patrol_boat"}
 TASK_NAMES = {1: "1 magenta floating marker", 2: "2 large green buoy", 3: "3 yellow patrol boat"}
 #: A view counts when the instructed object shows at least this fraction of itself.
@@ -189,6 +197,59 @@ def views(
     return out, skipped
 
 
+def episode_views(
+    seeds: int, layout: str, distractors: str, protocols: tuple[str, ...], seed_base: int, every: int
+) -> tuple[list[View], Counter]:
+    """Views along Oracle episodes, every ``every`` steps after the start, that see the target.
+
+    The start and approach views are two poses an episode passes; on the way the vehicle also sees
+    the target from the side, close by and beside look-alikes, which is where episodes' wrong
+    refreshes come from. Returns (views, episodes that ended before a view showed the target)."""
+    from control_client.policies import load_policy
+    from training.ppo.envs import make_env
+
+    renderer = _renderer()
+    out: list[View] = []
+    skipped: Counter = Counter()
+    jobs = [(p, task, seed) for p in protocols for task in (1, 2, 3) for seed in range(seeds)]
+    policies, envs = {}, {}
+    for protocol, task, seed in track(jobs, description="episode views", console=console):
+        if protocol not in envs:
+            policies[protocol] = load_policy("oracle", 0, protocol=protocol)
+            envs[protocol] = make_env("oracle", 0, protocol=protocol, layout=layout, distractors=distractors)
+        env, policy = envs[protocol], policies[protocol]
+        observation, _ = env.reset(seed=seed_base + seed, options={"task": task})
+        scene, found, done, step = env.scene, 0, False, 0
+        while not done:
+            action, _ = policy.predict(observation, deterministic=True)
+            observation, _, terminated, truncated, _ = env.step(action)
+            done, step = terminated or truncated, step + 1
+            if step % every == 0 and not done:
+                state = env.dynamics.state
+                image, truth = renderer.render(scene, state.pose, state.time_s)
+                seen = truth.get(scene.target_id)
+                # Out of view (nothing of it in the frame): right iff nothing is grounded, as STA counts
+                # it; a target partly in view is neither kind.
+                kind = (
+                    "episode"
+                    if _visible(truth, scene.target_id)
+                    else "out-of-view"
+                    if seen.box is None
+                    else None
+                )
+                if kind is not None:
+                    present = {(o.category, o.colour) for o in truth.objects if o.box is not None}
+                    out.append(
+                        View(protocol, kind, task, seed, image, truth, dict(scene.descriptions), present)
+                    )
+                    found += kind == "episode"
+        if not found:
+            skipped[(protocol, "episode")] += 1
+    for env in envs.values():
+        env.close()
+    return out, skipped
+
+
 def _pick_label(result: Any, truth: Any) -> str:
     """What the grounder picked, named by the truth object it overlaps most (for the confusion column)."""
     if result.target is None:
@@ -211,7 +272,10 @@ def bench_accuracy(grounder: Any, shots: list[View]) -> dict:
             result = grounder.ground(shot.image, shot.descriptions[kind])
             tally = tallies[(shot.protocol, shot.view, shot.task, kind)]
             tally.total += 1
-            ok = result.target is not None and iou(result.target.box, truth_box) >= IOU_OK
+            if truth_box is None:  # an out-of-view episode view
+                ok = result.target is None
+            else:
+                ok = result.target is not None and iou(result.target.box, truth_box) >= IOU_OK
             tally.correct += ok
             if not ok:
                 tally.picks[_pick_label(result, shot.truth)] += 1
@@ -527,6 +591,12 @@ def main(
     split: Annotated[
         str, typer.Option(help="Scene seeds: evaluation (reported figures) or validation (development).")
     ] = "evaluation",
+    episode_every: Annotated[
+        int,
+        typer.Option(
+            min=0, help="Accuracy also on views every N steps of Oracle episodes (0: start, approach only)."
+        ),
+    ] = EPISODE_VIEW_EVERY,
 ) -> None:
     """Run the grounding benchmark and print its tables, then one summary table."""
     import cv2
@@ -570,7 +640,16 @@ def main(
         )
         console.print(f"{len(shots)} views; without a view of the target: {dict(skipped) or 'none'}")
     if "accuracy" in sections:
-        tallies = bench_accuracy(grounder, shots)
+        accuracy_shots = shots
+        if episode_every:
+            along, missed = episode_views(seeds, layout, distractors, protocols, seed_base, episode_every)
+            accuracy_shots = shots + along
+            report["episode_views"], report["episodes_without_a_view"] = (
+                len(along),
+                {f"{p}/{v}": n for (p, v), n in missed.items()},
+            )
+            console.print(f"{len(along)} episode views; episodes without one: {dict(missed) or 'none'}")
+        tallies = bench_accuracy(grounder, accuracy_shots)
         for p in protocols:
             for v in VIEWS:
                 console.print(accuracy_table(tallies, p, v))

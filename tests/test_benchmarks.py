@@ -47,6 +47,27 @@ def test_grounding_benchmark_prints_its_summary() -> None:
     assert "absent-object rejection" in out
 
 
+def test_grounding_accuracy_covers_oracle_episode_views() -> None:
+    out = _bench(
+        "bench_grounding.py",
+        "--seeds",
+        "1",
+        "--protocol",
+        "paper",
+        "--section",
+        "accuracy",
+        "--distractors",
+        "none",
+        "--episode-every",
+        "40",
+        "--split",
+        "validation",
+    )
+    # the views along an episode are scored beside the start and approach views, with their own rows
+    assert "accuracy: paper scenes, episode views" in out
+    assert "accuracy paper episode, task 2 large green buoy" in out
+
+
 def test_benchmarks_refuse_an_unknown_split() -> None:
     done = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "bench_stages.py"), "--split", "test"],
