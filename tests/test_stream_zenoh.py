@@ -129,7 +129,8 @@ def test_only_the_newest_frame_per_vehicle_is_grounded():
         assert watcher.alive.wait(WAIT_S)
         vehicle = Vehicle(session, "asv4")
         vehicle.describe(DESCRIPTION)
-        vehicle.send(0)  # may arrive before the description and be skipped: then the burst drives it
+        # The first frames may arrive before the description and be skipped: then the rest drive it.
+        vehicle.send(0)
         burst = range(1, 21)
         for seq in burst:
             vehicle.send(seq)
@@ -142,7 +143,10 @@ def test_only_the_newest_frame_per_vehicle_is_grounded():
             seqs.append(vehicle.results.get(timeout=WAIT_S).frame_seq)
         # One frame was in the model when the burst came; of the rest only the newest was kept.
         assert len(seqs) <= 2 and seqs[-1] == 20, seqs
-        assert stream.stats.frames_superseded >= 18
+        # Every frame is accounted for: grounded, superseded by a newer one, or ahead of the description.
+        stats = stream.stats
+        assert stats.frames_grounded <= 2 and stats.frames_dropped == 0, stats
+        assert stats.frames_grounded + stats.frames_superseded + stats.frames_without_description == 21, stats
 
 
 def test_bad_frames_are_counted_not_fatal(grounder):
