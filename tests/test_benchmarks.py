@@ -32,37 +32,18 @@ def test_stage_evidence_benchmark_prints_its_table() -> None:
     assert "semantic verification" in out and "filtering" in out
 
 
+def _grounding_bench(*args: str) -> str:
+    """``bench_grounding.py`` on one validation scene a task, paper protocol."""
+    return _bench("bench_grounding.py", "--seeds", "1", "--protocol", "paper", "--split", "validation", *args)
+
+
 def test_grounding_benchmark_prints_its_summary() -> None:
-    out = _bench(
-        "bench_grounding.py",
-        "--seeds",
-        "1",
-        "--protocol",
-        "paper",
-        "--section",
-        "rejection",
-        "--split",
-        "validation",
-    )
+    out = _grounding_bench("--section", "rejection")
     assert "absent-object rejection" in out
 
 
 def test_grounding_accuracy_covers_oracle_episode_views() -> None:
-    out = _bench(
-        "bench_grounding.py",
-        "--seeds",
-        "1",
-        "--protocol",
-        "paper",
-        "--section",
-        "accuracy",
-        "--distractors",
-        "none",
-        "--episode-every",
-        "40",
-        "--split",
-        "validation",
-    )
+    out = _grounding_bench("--section", "accuracy", "--distractors", "none", "--episode-every", "40")
     # the views along an episode are scored beside the start and approach views, with their own rows
     assert "accuracy: paper scenes, episode views" in out
     assert "accuracy paper episode, task 2 large green buoy" in out
