@@ -108,22 +108,27 @@ class PeriodicCheckpointCallback(BaseCallback):
     Only the newest ``keep`` checkpoints stay (a paper-budget run would otherwise leave ~100 of them).
     """
 
-    def __init__(self, directory: Path, every: int, outcomes: EpisodeOutcomeCallback, keep: int = 3) -> None:
+    def __init__(
+        self,
+        directory: Path,
+        every: int,
+        outcomes: EpisodeOutcomeCallback,
+        keep: int = 3,
+        wall_before: float = 0.0,
+    ) -> None:
         super().__init__()
         self.directory = Path(directory)
         self.every = max(1, int(every))
         self.keep = max(1, int(keep))
         self.outcomes = outcomes
         #: Wall seconds the run trained before this process (a resumed run's earlier invocations).
-        self.wall_before = 0.0
+        self.wall_before = float(wall_before)
         self._last = 0
         self._collecting = False
-        self._last_step: tuple[Any, Any] | None = None
-        self._started = time.perf_counter()
+        self._started = time.perf_counter()  # the run's clock: the callback is built just before learn()
 
     def _on_training_start(self) -> None:
         self._last = self.num_timesteps
-        self._started = time.perf_counter()
 
     @property
     def wall_s(self) -> float:
@@ -139,8 +144,6 @@ class PeriodicCheckpointCallback(BaseCallback):
         self._collecting = False
 
     def _on_step(self) -> bool:
-        # What this step returned: the start of the next rollout if training stops here (see save).
-        self._last_step = (self.locals.get("new_obs"), self.locals.get("dones"))
         return True
 
     def save(self) -> Path:
@@ -161,8 +164,12 @@ class PeriodicCheckpointCallback(BaseCallback):
                 "episodes": int(self.outcomes.episodes),
                 "between_rollouts": bool(between),
                 "wall_s": round(self.wall_s, 1),
+                # Stopped inside a rollout: the last step's outputs are still the collection's locals.
                 "resume": resume.capture(
-                    self.model, self.training_env, self.outcomes, None if between else self._last_step
+                    self.model,
+                    self.training_env,
+                    self.outcomes,
+                    None if between else (self.locals["new_obs"], self.locals["dones"]),
                 ),
             },
         )

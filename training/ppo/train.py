@@ -17,7 +17,6 @@ import datetime as dt
 import functools
 import logging
 import subprocess
-import time
 from pathlib import Path
 from typing import Any
 
@@ -112,8 +111,24 @@ def git_commit(repo: Path | None = None) -> str:
         return "unknown"
 
 
-def _load_finished_run(config: TrainConfig, vec: Any) -> tuple[Any, dict[str, Any]]:
-    """``continue_from``: the finished run's policy on ``vec`` and its run record.
+def _load_to_train_on(path: Path, config: TrainConfig) -> Any:
+    """A zip loaded to go on training: the run's learning rate and clip range, not the saved ones."""
+    from control_client.policies import safe_load
+
+    return safe_load(
+        path, config.method, learning_rate=config.ppo.learning_rate, clip_range=config.ppo.clip_range
+    )
+
+
+def _fresh_episodes_after(done_episodes: int, config: TrainConfig, vec: Any, outcomes: Any) -> None:
+    """Go on without the environments' exact state: count from ``done_episodes`` and seed the episodes
+    after them (a checkpoint without resume state, or a continued run's first stage)."""
+    outcomes.episodes = done_episodes
+    vec.seed(seeds.training_run_start(config.seed) + done_episodes)
+
+
+def _first_stage_record(config: TrainConfig) -> dict[str, Any]:
+    """The run record in ``config.continue_from``, checked against ``config``.
 
     The shipped zips hold no optimizer state (``strip_optimizer``), so Adam starts afresh; a run
     directory's periodic checkpoint (``--resume``) is the exact way on and takes precedence.
@@ -122,20 +137,6 @@ def _load_finished_run(config: TrainConfig, vec: Any) -> tuple[Any, dict[str, An
         ConfigError: The files are missing, the run was trained with other settings, or it has
             already spent this run's budget.
     """
-    from control_client.policies import safe_load
-
-    previous = _first_stage_record(config)
-    zip_path = Path(config.continue_from) / f"{config.run_name}.zip"
-    model = safe_load(
-        zip_path, config.method, learning_rate=config.ppo.learning_rate, clip_range=config.ppo.clip_range
-    )
-    model.set_env(vec)
-    model.num_timesteps = int(previous["timesteps"])
-    return model, previous
-
-
-def _first_stage_record(config: TrainConfig) -> dict[str, Any]:
-    """The run record in ``config.continue_from``, checked against ``config`` (see above)."""
     import json
 
     directory = Path(config.continue_from)
@@ -174,13 +175,17 @@ def _first_stage_record(config: TrainConfig) -> dict[str, Any]:
     return previous
 
 
+#: What a run record's ``stages`` keep of each stage's record.
+_STAGE_FIELDS = ("episodes", "timesteps", "wall_s", "commit", "date", "budget")
+
+
 def _add_stage(record: dict[str, Any], previous: dict[str, Any], source: Path) -> None:
     """A continued run's record: every stage, outcome totals and wall time over all of them."""
-    first = {k: previous.get(k) for k in ("episodes", "timesteps", "wall_s", "commit", "date", "budget")}
+    first = {k: previous.get(k) for k in _STAGE_FIELDS}
     stages = list(previous.get("stages") or [{**first, "optimizer": "new"}])
     stages.append(
         {
-            **{k: record[k] for k in ("episodes", "timesteps", "wall_s", "commit", "date", "budget")},
+            **{k: record[k] for k in _STAGE_FIELDS},
             "optimizer": "new (the first stage's zip holds no optimizer state)",
             "continued_from": str(source),
         }
@@ -207,7 +212,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.utils import set_random_seed
 
-    from control_client.policies import safe_load, strip_optimizer
+    from control_client.policies import strip_optimizer
     from training.ppo import resume as resume_state
     from training.ppo.callbacks import (
         EpisodeOutcomeCallback,
@@ -237,9 +242,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
         wall_before = float(state.get("wall_s") or 0.0)
         if config.continue_from is not None:  # an interrupted continuation: its first stage still counts
             previous = _first_stage_record(config)
-        model = safe_load(
-            path, config.method, learning_rate=config.ppo.learning_rate, clip_range=config.ppo.clip_range
-        )
+        model = _load_to_train_on(path, config)
         if model.n_envs != vec.num_envs:
             raise ConfigError(
                 f"{path} was trained with {model.n_envs} environments, this run has {vec.num_envs}: "
@@ -252,14 +255,14 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
             resume_state.restore(model, vec, outcomes, saved)
         else:  # a checkpoint without that state: fresh episodes from where it stopped
             log.warning("%s: no exact resume state; continuing with fresh episodes", path)
-            outcomes.episodes = done_episodes
-            vec.seed(seeds.training_run_start(config.seed) + done_episodes)
+            _fresh_episodes_after(done_episodes, config, vec, outcomes)
     elif config.continue_from is not None:
-        model, previous = _load_finished_run(config, vec)
+        previous = _first_stage_record(config)
         done_steps, done_episodes = int(previous["timesteps"]), int(previous["episodes"])
-        outcomes.episodes = done_episodes
-        # The same seed rule as a resume without exact state: the episodes after the first stage's.
-        vec.seed(seeds.training_run_start(config.seed) + done_episodes)
+        model = _load_to_train_on(Path(config.continue_from) / f"{config.run_name}.zip", config)
+        model.set_env(vec)
+        model.num_timesteps = done_steps
+        _fresh_episodes_after(done_episodes, config, vec, outcomes)
     else:
         tb = str(run_dir / "tensorboard") if config.tensorboard else None
         from control_client.methods import spec_for
@@ -269,9 +272,8 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
         # the runs apart inside the training seed range (later resets draw from that range too).
         vec.seed(seeds.training_run_start(config.seed))
     checkpoints = PeriodicCheckpointCallback(
-        ckpt_dir, config.checkpoint_every, outcomes, config.keep_checkpoints
+        ckpt_dir, config.checkpoint_every, outcomes, config.keep_checkpoints, wall_before
     )
-    checkpoints.wall_before = wall_before
     callbacks = [outcomes, checkpoints]
     if config.timesteps is not None:
         total, unit = config.timesteps, "steps"
@@ -282,7 +284,6 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
     remaining = (
         max(0, config.timesteps - done_steps) if config.timesteps is not None else _EPISODE_BUDGET_CEILING
     )
-    started = time.perf_counter()
     if remaining > 0 and (config.timesteps is not None or done_episodes < total):
         model.learn(
             remaining,
@@ -292,7 +293,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
         )
         checkpoints.save()
     # else: the budget was already spent (a finished run resumed): its newest checkpoint stands
-    wall_s = wall_before + time.perf_counter() - started
+    wall_s = checkpoints.wall_s
     vec.close()
     config.out.mkdir(parents=True, exist_ok=True)
     final = config.out / f"{config.run_name}.zip"
