@@ -191,10 +191,14 @@ def views(
             if got is None:
                 skipped[(protocol, kind)] += 1
                 continue
-            image, truth = got
-            present = {(o.category, o.colour) for o in truth.objects if o.box is not None}
-            out.append(View(protocol, kind, task, seed, image, truth, dict(scene.descriptions), present))
+            out.append(_view(protocol, kind, task, seed, scene, *got))
     return out, skipped
+
+
+def _view(protocol: str, kind: str, task: int, seed: int, scene: Any, image: np.ndarray, truth: Any) -> View:
+    """A benchmark view of ``scene``'s rendered frame, with the kinds of object it shows."""
+    present = {(o.category, o.colour) for o in truth.objects if o.box is not None}
+    return View(protocol, kind, task, seed, image, truth, dict(scene.descriptions), present)
 
 
 def episode_views(
@@ -227,22 +231,13 @@ def episode_views(
             if step % every == 0 and not done:
                 state = env.dynamics.state
                 image, truth = renderer.render(scene, state.pose, state.time_s)
-                seen = truth.get(scene.target_id)
-                # Out of view (nothing of it in the frame): right iff nothing is grounded, as STA counts
-                # it; a target partly in view is neither kind.
-                kind = (
-                    "episode"
-                    if _visible(truth, scene.target_id)
-                    else "out-of-view"
-                    if seen.box is None
-                    else None
-                )
-                if kind is not None:
-                    present = {(o.category, o.colour) for o in truth.objects if o.box is not None}
-                    out.append(
-                        View(protocol, kind, task, seed, image, truth, dict(scene.descriptions), present)
-                    )
-                    found += kind == "episode"
+                if _visible(truth, scene.target_id):
+                    out.append(_view(protocol, "episode", task, seed, scene, image, truth))
+                    found += 1
+                elif truth.get(scene.target_id).box is None:
+                    # Out of view: right iff nothing is grounded, as STA counts it (a target partly in
+                    # view is neither kind).
+                    out.append(_view(protocol, "out-of-view", task, seed, scene, image, truth))
         if not found:
             skipped[(protocol, "episode")] += 1
     for env in envs.values():

@@ -130,9 +130,9 @@ def _detector_batches(backend, frames, sizes: list[int], calls: int = 30):  # ty
     small = np.stack([resize_for_detector(image) for image, _ in frames])
     net = backend.detector.net
     table = Table(title=f"instance detector forward pass, batched frames ({calls} calls a size)")
-    for column in ("batch", "median CPU ms a call", "median CPU ms a frame", "a frame vs batch 1"):
+    for column in ("batch", "median CPU ms a call", "median CPU ms a frame", f"a frame vs batch {sizes[0]}"):
         table.add_column(column, justify="right")
-    per_frame_at_one = None
+    per_frame_at_first = None
     for size in sizes:
         picks = [small[(np.arange(size) + k * size) % len(small)] for k in range(calls + 3)]
         samples = []
@@ -145,8 +145,9 @@ def _detector_batches(backend, frames, sizes: list[int], calls: int = 30):  # ty
                     samples.append((time.thread_time() - start) * 1e3)
         per_call = statistics.median(samples)
         per_frame = per_call / size
-        per_frame_at_one = per_frame if per_frame_at_one is None else per_frame_at_one
-        table.add_row(str(size), f"{per_call:.2f}", f"{per_frame:.2f}", f"{per_frame / per_frame_at_one:.2f}")
+        per_frame_at_first = per_frame if per_frame_at_first is None else per_frame_at_first
+        ratio = per_frame / per_frame_at_first
+        table.add_row(str(size), f"{per_call:.2f}", f"{per_frame:.2f}", f"{ratio:.2f}")
     return table
 
 
