@@ -184,6 +184,51 @@ def test_suppression_drops_overlaps_and_looser_boxes_of_the_same_phrase_only() -
     assert _nms(list(range(5)), boxes, scores, labels, iou=0.5, contain=0.8) == [0, 3, 4]
 
 
+def test_suppression_keeps_the_whole_hull_beside_its_half_and_no_looser_frame() -> None:
+    from grounding_service.lite.backend import _nms
+
+    boxes = [
+        (150, 160, 330, 277),  # the bow half of a patrol boat, rated best
+        (148, 149, 479, 289),  # the whole boat: wider, about as tall, rated alike
+        (140, 120, 340, 300),  # the half with sky and reflection: taller, a looser frame
+        (150, 150, 640, 285),  # the boat and the ship behind it: wider, rated much lower
+    ]
+    scores = np.array([0.75, 0.72, 0.70, 0.60])
+    labels = np.array([0, 0, 0, 0])
+    assert _nms(list(range(4)), boxes, scores, labels, 0.45, 0.7, 0.1, 1.25) == [0, 1]
+    # off (no margin): the paper's plain suppression keeps the half alone
+    assert _nms(list(range(4)), boxes, scores, labels, 0.45, 0.7) == [0]
+    # another phrase's box is never "more of" the kept one
+    assert _nms(list(range(2)), boxes, scores, np.array([0, 1]), 0.45, 0.7, 0.1, 1.25) == [0]
+
+
+def test_the_whole_hull_wins_over_its_half_in_a_real_frame() -> None:
+    """A patrol boat in front of a same-coloured container ship (paper Layout A, Exp-3 distractors,
+    a validation seed, 40 % of the way from the start): with plain suppression the bow half is the
+    answer; kept beside it, the whole boat is."""
+    from grounding_service.config import GroundingConfig
+    from grounding_service.pipeline import Grounder
+    from services.geometry import iou
+    from sim_service.camera import CameraConfig
+    from sim_service.render import Renderer
+    from sim_service.world import build_scene
+
+    scene = build_scene(3, layout="A", distractors="all", seed=5_000_002, protocol="paper")
+    e, n, _ = scene.start_pose
+    te, tn = scene.get(scene.target_id).position(0.0)
+    pose = (e + 0.4 * (te - e), n + 0.4 * (tn - n), float(np.arctan2(tn - n, te - e)))
+    image, truth = Renderer(CameraConfig(width=640, height=480)).render(scene, pose, 0.0)
+    target = truth.target()
+    assert target.box is not None and target.visible_fraction > 0.9
+
+    def overlap(config: GroundingConfig) -> float:
+        result = Grounder(config).ground(image, "Navigate to the yellow patrol boat.")
+        return 0.0 if result.target is None else iou(result.target.box, target.box)
+
+    assert overlap(GroundingConfig(lite={"nms_whole_margin": 0.0})) < 0.5
+    assert overlap(GroundingConfig()) >= 0.8
+
+
 def test_embed_text_is_the_sentence_encoder() -> None:
     from grounding_service import text_encoder
     from grounding_service.lite.backend import LiteBackend

@@ -81,13 +81,27 @@ def _check_image(image: np.ndarray) -> np.ndarray:
 
 
 def _nms(
-    indices: list[int], boxes: list[Box], scores: np.ndarray, labels: np.ndarray, iou: float, contain: float
+    indices: list[int],
+    boxes: list[Box],
+    scores: np.ndarray,
+    labels: np.ndarray,
+    iou: float,
+    contain: float,
+    whole_margin: float = 0.0,
+    whole_height_ratio: float = 1.0,
 ) -> list[int]:
     """Greedy non-maximum suppression over ``indices`` (best score first).
 
     A box is dropped when it overlaps a kept box by more than ``iou``, or when it has the same
     label (phrase) as a kept box and one of the two lies mostly (``contain`` of its area) inside
     the other: a looser box around the same object (with its reflection, or a neighbour's edge).
+    A wider same-label box that holds a kept box (``contain`` of the kept box's area), is at most
+    ``whole_height_ratio`` times as tall and scores within ``whole_margin`` of it is kept beside
+    it, unless it clashes with another kept box: the crop model rates a length of a hull (its bow
+    half) about as well as the whole vessel, and verification then lets the part give way to the
+    whole (:func:`~grounding_service.verification.absorb_fragments`) or keeps the part when the
+    whole fails a filter. A box that is also taller is a looser frame of the same object, not
+    more of it.
     """
     if not indices:
         return []
@@ -99,9 +113,23 @@ def _nms(
     inside = inter / np.maximum(np.minimum(areas[:, None], areas[None, :]), 1e-9)
     same = labels[order][:, None] == labels[order][None, :]
     clash = (overlaps > iou) | (same & (inside >= contain))
+    ranked_scores = np.asarray([scores[k] for k in order], np.float64)
+    widths, heights = ordered[:, 2] - ordered[:, 0], ordered[:, 3] - ordered[:, 1]
+
+    def more_of(rank: int, part: int) -> bool:
+        return bool(
+            whole_margin > 0.0
+            and same[rank, part]
+            and widths[rank] > widths[part]
+            and heights[rank] <= whole_height_ratio * heights[part]
+            and inside[rank, part] >= contain
+            and ranked_scores[rank] >= ranked_scores[part] - whole_margin
+        )
+
     kept: list[int] = []
     for rank in range(len(order)):
-        if not kept or not clash[rank, kept].any():
+        hits = [q for q in kept if clash[rank, q]]
+        if not hits or (len(hits) == 1 and more_of(rank, hits[0])):
             kept.append(rank)
     return [order[rank] for rank in kept]
 
@@ -322,7 +350,16 @@ class LiteBackend:
         positives: list[Detection] = []
         negatives: list[Detection] = []
         categories, colours = self.model.categories, self.model.colours
-        kept = _nms(confident, boxes, best_score, best, self.settings.nms_iou, self.settings.nms_contain)
+        kept = _nms(
+            confident,
+            boxes,
+            best_score,
+            best,
+            self.settings.nms_iou,
+            self.settings.nms_contain,
+            self.settings.nms_whole_margin,
+            self.settings.nms_whole_height_ratio,
+        )
         for i in kept:
             j = int(best[i])
             detection = Detection(

@@ -123,6 +123,18 @@ class LiteConfig(BaseModel):
     nms_contain: float = Field(
         0.7, gt=0.0, le=1.0, description="Same-phrase boxes lying this much inside one another are suppressed"
     )
+    nms_whole_margin: float = Field(
+        0.1,
+        ge=0.0,
+        le=1.0,
+        description="A wider same-phrase box holding a kept one and scoring within this of it replaces it",
+    )
+    nms_whole_height_ratio: float = Field(
+        1.25,
+        ge=1.0,
+        le=4.0,
+        description="... when at most this times as tall (more of a hull, not a looser frame)",
+    )
     unknown_category_weight: float = Field(
         0.25,
         ge=0.0,
