@@ -198,6 +198,9 @@ def test_suppression_keeps_the_whole_hull_beside_its_half_and_no_looser_frame() 
     assert _nms(list(range(4)), boxes, scores, labels, 0.45, 0.7, 0.1, 1.25) == [0, 1]
     # off (no margin): the paper's plain suppression keeps the half alone
     assert _nms(list(range(4)), boxes, scores, labels, 0.45, 0.7) == [0]
+    # a wider but much lower strip inside the kept box holds none of it: suppressed as before
+    strip = [(150, 160, 330, 277), (140, 200, 340, 230)]
+    assert _nms([0, 1], strip, np.array([0.75, 0.72]), np.array([0, 0]), 0.45, 0.7, 0.1, 1.25) == [0]
     # another phrase's box is never "more of" the kept one
     assert _nms(list(range(2)), boxes, scores, np.array([0, 1]), 0.45, 0.7, 0.1, 1.25) == [0]
 

@@ -121,6 +121,7 @@ def _nms(
             whole_margin > 0.0
             and same[rank, part]
             and widths[rank] > widths[part]
+            and areas[rank] > areas[part]  # so ``inside`` is the share of the part's area
             and heights[rank] <= whole_height_ratio * heights[part]
             and inside[rank, part] >= contain
             and ranked_scores[rank] >= ranked_scores[part] - whole_margin
