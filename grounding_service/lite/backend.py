@@ -95,13 +95,13 @@ def _nms(
     A box is dropped when it overlaps a kept box by more than ``iou``, or when it has the same
     label (phrase) as a kept box and one of the two lies mostly (``contain`` of its area) inside
     the other: a looser box around the same object (with its reflection, or a neighbour's edge).
-    A wider same-label box that holds a kept box (``contain`` of the kept box's area), is at most
-    ``whole_height_ratio`` times as tall and scores within ``whole_margin`` of it is kept beside
-    it, unless it clashes with another kept box: the crop model rates a length of a hull (its bow
-    half) about as well as the whole vessel, and verification then lets the part give way to the
-    whole (:func:`~grounding_service.verification.absorb_fragments`) or keeps the part when the
-    whole fails a filter. A box that is also taller is a looser frame of the same object, not
-    more of it.
+    A wider and larger same-label box that holds a kept box (``contain`` of the kept box's area),
+    is at most ``whole_height_ratio`` times as tall and scores within ``whole_margin`` of it is
+    kept beside it, unless it clashes with another kept box: the crop model rates a length of a
+    hull (its bow half) about as well as the whole vessel, and verification then lets the part
+    give way to the whole (:func:`~grounding_service.verification.absorb_fragments`) or keeps the
+    part when the whole fails a filter. A box that is also taller is a looser frame of the same
+    object, not more of it.
     """
     if not indices:
         return []
@@ -113,7 +113,7 @@ def _nms(
     inside = inter / np.maximum(np.minimum(areas[:, None], areas[None, :]), 1e-9)
     same = labels[order][:, None] == labels[order][None, :]
     clash = (overlaps > iou) | (same & (inside >= contain))
-    ranked_scores = np.asarray([scores[k] for k in order], np.float64)
+    ranked_scores = np.asarray(scores, np.float64)[order]
     widths, heights = ordered[:, 2] - ordered[:, 0], ordered[:, 3] - ordered[:, 1]
 
     def more_of(rank: int, part: int) -> bool:

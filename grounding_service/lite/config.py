@@ -127,7 +127,7 @@ class LiteConfig(BaseModel):
         0.1,
         ge=0.0,
         le=1.0,
-        description="A wider same-phrase box holding a kept one and scoring within this of it is kept too",
+        description="A wider, larger same-phrase box holding a kept one and scoring within this is kept too",
     )
     nms_whole_height_ratio: float = Field(
         1.25,
