@@ -12,6 +12,9 @@
 The beams are spread evenly over the forward sector (``sector_deg``, default 180 deg, from
 starboard to port, beam ``N_BEAMS // 2`` straight ahead) and hit every obstacle footprint,
 structure and the water boundary alike, so they never tell which object is the instructed target.
+A beam may cast ``rays_per_beam`` rays over its share of the sector and report the nearest hit, as
+a laser scan is min-pooled into sectors: with single rays 12.9 deg apart, a 1.2 m buoy 20 m off can
+lie between two beams and go unseen until close.
 
 Geometry is held as one array of line segments (east-north metres) per episode; moving traffic
 is re-sampled each step. Distances and ray hits are numpy-vectorised over all segments.
@@ -49,6 +52,12 @@ class SensorConfig(BaseModel):
 
     sector_deg: float = Field(180.0, gt=0, le=360, description="Angular span of the beams (deg)")
     max_range_m: float = Field(40.0, gt=0, le=500, description="Beam range; 1.0 in o_env (m)")
+    rays_per_beam: int = Field(
+        1,
+        ge=1,
+        le=16,
+        description="Rays cast across each beam's share of the sector; the beam reports the nearest hit",
+    )
 
 
 def beam_angles(config: SensorConfig) -> np.ndarray:
@@ -57,6 +66,23 @@ def beam_angles(config: SensorConfig) -> np.ndarray:
     if config.sector_deg >= 360.0:
         return np.linspace(-math.pi, math.pi, N_BEAMS, endpoint=False)
     return np.linspace(-half, half, N_BEAMS)
+
+
+def ray_angles(config: SensorConfig) -> np.ndarray:
+    """Directions of every ray cast (radians, positive to port), ``rays_per_beam`` per beam, beam-major.
+
+    One ray a beam is the beam itself. With more, a beam's rays spread evenly over its share of the
+    sector (the beam spacing, centred on the beam), so an object narrower than the gap between two
+    beams still shows in the beam whose share it lies in. An odd count keeps a ray along the beam, so
+    a beam never reports farther than its single ray would.
+    """
+    beams = beam_angles(config)
+    rays = config.rays_per_beam
+    if rays == 1:
+        return beams
+    spacing = float(beams[1] - beams[0])
+    offsets = spacing * ((np.arange(rays) + 0.5) / rays - 0.5)
+    return (beams[:, None] + offsets[None, :]).ravel()
 
 
 def geometry_segments(geometry: BaseGeometry) -> tuple[np.ndarray, np.ndarray]:
@@ -136,7 +162,7 @@ class ObstacleField:
         self._static_owner = np.concatenate(
             [np.full(len(a), i, dtype=np.intp) for i, (a, _) in enumerate(parts)]
         )
-        self._angles = beam_angles(self.config)
+        self._angles = ray_angles(self.config)
         self._obstacle_mask = np.array([o.kind != "water" for o in self.owners])
         self._time: float | None = None
         self.update(0.0)
@@ -231,7 +257,8 @@ class ObstacleField:
                 s = (ax * ey - ay * ex) * inv
                 w = (ax * dy - ay * dx) * inv
             hit = (s >= 0.0) & (w >= 0.0) & (w <= 1.0) & np.isfinite(inv)
-            ranges = np.minimum(np.where(hit, s, max_range).min(axis=1), max_range)
+            ranges = np.where(hit, s, max_range).min(axis=1)
+            ranges = np.minimum(ranges.reshape(N_BEAMS, -1).min(axis=1), max_range)
         in_water = bool(shapely.contains_xy(self.water, east, north))
         return Probe(ranges_m=ranges, clearance_m=clearance, in_water=in_water)
 

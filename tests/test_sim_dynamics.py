@@ -24,6 +24,7 @@ from sim_service.sensors import (
     Owner,
     SensorConfig,
     beam_angles,
+    ray_angles,
     build_o_env,
     o_env_bounds,
 )
@@ -162,6 +163,29 @@ def test_beams_measure_distance_to_walls_buoys_and_water(field: ObstacleField) -
     assert probe.ranges_m[N_BEAMS // 2] == pytest.approx(5.0)
     assert probe.in_water
     assert not field.probe(0.0, 60.0, 0.0).in_water
+
+
+def test_a_buoy_between_two_beams_shows_once_each_beam_casts_several_rays() -> None:
+    """A 1.2 m buoy 20 m off, half-way between two beams 12.9 deg apart, slips between single rays;
+    with five rays a beam, the beams whose share of the sector it lies in report its range."""
+    spacing = math.pi / (N_BEAMS - 1)
+    bearing = spacing * 0.5  # half-way between the bow beam and the next one to port
+    centre = (20.0 * math.cos(bearing), 20.0 * math.sin(bearing))
+    static = [(Owner("buoy", "object"), Point(*centre).buffer(0.6))]
+    water = box(-100, -100, 100, 100)
+    single = ObstacleField(static, water, config=SensorConfig(max_range_m=40.0, rays_per_beam=1))
+    several = ObstacleField(static, water, config=SensorConfig(max_range_m=40.0, rays_per_beam=5))
+    assert np.all(single.probe(0.0, 0.0, 0.0).ranges_m == pytest.approx(40.0))
+    ranges = several.probe(0.0, 0.0, 0.0).ranges_m
+    hit = np.flatnonzero(ranges < 40.0)
+    # It straddles the two beams' shares, so the outer rays of both meet its near side.
+    assert set(hit) == {N_BEAMS // 2, N_BEAMS // 2 + 1}
+    assert np.all((ranges[hit] > 19.3) & (ranges[hit] < 20.0))
+    rays = ray_angles(several.config).reshape(N_BEAMS, 5)
+    # Each beam's rays sit inside its share of the sector, centred on the beam.
+    assert np.allclose(rays.mean(axis=1), beam_angles(several.config))
+    assert np.all(np.ptp(rays, axis=1) < spacing)
+    assert np.allclose(rays[:, 2], beam_angles(several.config))  # one ray along each beam
 
 
 def test_clearance_matches_shapely_distance(field: ObstacleField) -> None:
