@@ -24,9 +24,9 @@ from sim_service.sensors import (
     Owner,
     SensorConfig,
     beam_angles,
-    ray_angles,
     build_o_env,
     o_env_bounds,
+    ray_angles,
 )
 
 DT = 0.1
