@@ -100,6 +100,40 @@ def shipped_checkpoint_dir(protocol: str = DEFAULT_POLICY_PROTOCOL) -> Path:
     return CHECKPOINT_DIR / protocol
 
 
+#: ``EnvConfig`` fields that change what a trained policy observes: a set trained with any of them in
+#: its run records' ``env`` is evaluated and demonstrated with the same values.
+OBSERVATION_ENV_KEYS: tuple[str, ...] = ("sensor", "camera", "refresh_interval")
+
+
+def observation_settings(checkpoint_dir: Path) -> dict[str, Any]:
+    """The ``EnvConfig`` overrides that the policies in ``checkpoint_dir`` observe through.
+
+    Read from the run records (``{method}_seed{seed}.json``) beside the zips: their ``env`` entries of
+    :data:`OBSERVATION_ENV_KEYS`. Records that leave a key out trained with its default. A folder without
+    records gives no overrides.
+
+    Raises:
+        ConfigError: The records disagree on a key (one set must be observed one way).
+    """
+    settings: dict[str, Any] = {}
+    sources: dict[str, str] = {}
+    for record_path in sorted(Path(checkpoint_dir).glob("*_seed*.json")):
+        try:
+            env = json.loads(record_path.read_text(encoding="utf-8")).get("env") or {}
+        except (OSError, ValueError) as error:
+            raise ConfigError(f"run record {record_path} is unreadable: {error}") from error
+        for key in OBSERVATION_ENV_KEYS:
+            value = env.get(key)
+            if key in settings and settings[key] != value:
+                raise ConfigError(
+                    f"the checkpoints in {checkpoint_dir} observe through different {key!r} settings: "
+                    f"{sources[key]} has {settings[key]!r}, {record_path.name} has {value!r}"
+                )
+            settings.setdefault(key, value)
+            sources.setdefault(key, record_path.name)
+    return {key: value for key, value in settings.items() if value is not None}
+
+
 def checkpoint_path(
     method: str, seed: int, checkpoint_dir: Path | None = None, protocol: str = DEFAULT_POLICY_PROTOCOL
 ) -> Path:

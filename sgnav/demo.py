@@ -47,7 +47,7 @@ def run_demo(config: DemoConfig) -> dict:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from control_client.policies import load_policy
+    from control_client.policies import load_policy, observation_settings, shipped_checkpoint_dir
     from sgnav.visuals import draw_onboard_overlay, save_topdown_plot, write_video
     from sim_service.rollout import Step, deterministic, rollout
     from sim_service.world import TASK_DESCRIPTIONS
@@ -58,7 +58,12 @@ def run_demo(config: DemoConfig) -> dict:
     description = config.description or TASK_DESCRIPTIONS[config.task]
     model = load_policy("sgnav", config.policy_seed, protocol=config.protocol)  # trained on these scenes
     env = make_env(
-        "sgnav", config.seed, layout=config.layout, distractors=config.distractors, protocol=config.protocol
+        "sgnav",
+        config.seed,
+        layout=config.layout,
+        distractors=config.distractors,
+        protocol=config.protocol,
+        **observation_settings(shipped_checkpoint_dir(config.protocol)),  # sensing as trained
     )
     source = env.target_source
     frames: list[np.ndarray] = []

@@ -233,3 +233,37 @@ def test_an_unknown_policy_protocol_is_refused() -> None:
 
     with pytest.raises(ConfigError, match="policy protocol 'harbour' is unknown"):
         load_policy("sgnav", 0, protocol="harbour")
+
+
+def _write_records(folder: Path, envs: dict[str, dict]) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, env in envs.items():
+        (folder / f"{name}.json").write_text(json.dumps({"env": env}), encoding="utf-8")
+
+
+def test_a_set_is_observed_through_the_sensor_its_records_name(tmp_path: Path) -> None:
+    from control_client.policies import observation_settings
+
+    sensor = {"rays_per_beam": 5}
+    base = {"layout": "A", "protocol": "randomised"}
+    _write_records(tmp_path / "fine", {f"{m}_seed0": {**base, "sensor": sensor} for m in METHODS})
+    assert observation_settings(tmp_path / "fine") == {"sensor": sensor}
+    # records without observation keys (a set trained with the defaults), or no records: no overrides
+    _write_records(tmp_path / "plain", {"oracle_seed0": base, "sgnav_seed1": base})
+    assert observation_settings(tmp_path / "plain") == {}
+    assert observation_settings(tmp_path / "empty") == {}
+    # one set observed two ways is refused, naming the key and both records
+    _write_records(tmp_path / "mixed", {"oracle_seed0": {**base, "sensor": sensor}, "sgnav_seed0": base})
+    with pytest.raises(ConfigError, match=r"different 'sensor' settings: oracle_seed0.json .* sgnav_seed0"):
+        observation_settings(tmp_path / "mixed")
+
+
+def test_evaluation_senses_as_the_set_was_trained(tmp_path: Path) -> None:
+    from sgnav.evaluation.episode_loop import EpisodeRunner
+    from sgnav.evaluation.experiments import Cell
+
+    _write_records(tmp_path, {"oracle_seed0": {"sensor": {"rays_per_beam": 3}, "protocol": "randomised"}})
+    runner = EpisodeRunner(checkpoint_dir=tmp_path, protocol="randomised")
+    env, _ = runner.env(Cell("exp1", "random", 1, "layoutA"), 0)
+    assert env.config.sensor.rays_per_beam == 3
+    assert EpisodeRunner(protocol="paper").env_overrides == {"protocol": "paper"}  # the paper set: defaults

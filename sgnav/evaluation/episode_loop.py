@@ -249,12 +249,14 @@ class EpisodeRunner:
         if max_episode_steps is not None:
             self.env_overrides["max_episode_steps"] = int(max_episode_steps)
         self.grounding_config = grounding_config
-        from control_client.policies import shipped_checkpoint_dir
+        from control_client.policies import observation_settings, shipped_checkpoint_dir
 
         #: Policies trained on the protocol under evaluation, unless a directory is given.
         self.checkpoint_dir = (
             Path(checkpoint_dir) if checkpoint_dir is not None else shipped_checkpoint_dir(protocol)
         )
+        # The environments sense as the policies were trained to (a set's range sensor, camera...).
+        self.env_overrides.update(observation_settings(self.checkpoint_dir))
         self.policy_factory = policy_factory
         self._grounders: dict[str, RecordingGrounder] = {}
         self._policies: dict[tuple[str, int], Any] = {}
