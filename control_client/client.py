@@ -62,11 +62,25 @@ class ControlClient:
 
         self.config = config
         if model is None:
-            from control_client.policies import load_policy
+            from control_client.policies import (
+                load_policy,
+                observation_settings,
+                shipped_checkpoint_dir,
+            )
 
             model = load_policy(
                 config.method, config.seed, config.checkpoint_dir, protocol=config.policy_protocol
             )
+            folder = config.checkpoint_dir or shipped_checkpoint_dir(config.policy_protocol)
+            if sensed := observation_settings(folder):
+                # o_env comes from the vehicle: it must sense as the policy was trained to
+                log.info(
+                    "control %s: the policies in %s were trained observing through %s; run the "
+                    "vehicle with the same (sgnav sim run --config: env)",
+                    config.vehicle,
+                    folder,
+                    sensed,
+                )
         self.runner = PolicyRunner(model)
         self.uses_grounding = config.method == "sgnav"
         self.link = (

@@ -267,3 +267,26 @@ def test_evaluation_senses_as_the_set_was_trained(tmp_path: Path) -> None:
     env, _ = runner.env(Cell("exp1", "random", 1, "layoutA"), 0)
     assert env.config.sensor.rays_per_beam == 3
     assert EpisodeRunner(protocol="paper").env_overrides == {"protocol": "paper"}  # the paper set: defaults
+
+
+def test_the_control_client_says_how_the_vehicle_must_sense(
+    ci_models: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    import logging
+    import shutil
+
+    from control_client.client import ControlClient
+    from control_client.config import ControlConfig
+
+    shutil.copy(ci_models / "vision_only_seed0.zip", tmp_path)
+    record = json.loads((ci_models / "vision_only_seed0.json").read_text(encoding="utf-8"))
+    record["env"]["sensor"] = {"rays_per_beam": 5}
+    (tmp_path / "vision_only_seed0.json").write_text(json.dumps(record), encoding="utf-8")
+    config = ControlConfig(description="Go to the buoy.", method="vision_only", checkpoint_dir=tmp_path)
+    with caplog.at_level(logging.INFO, logger="sgnav.control"):
+        ControlClient(config)
+    assert "observing through {'sensor': {'rays_per_beam': 5}}" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="sgnav.control"):
+        ControlClient(config.model_copy(update={"checkpoint_dir": ci_models}))  # trained with the defaults
+    assert "observing through" not in caplog.text
