@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -58,3 +59,14 @@ def test_benchmarks_refuse_an_unknown_split() -> None:
         timeout=120,
     )
     assert done.returncode == 2 and "--split 'test'" in done.stdout + done.stderr
+
+
+def test_policy_validation_benchmark_prints_and_writes_its_figures(tmp_path: Path) -> None:
+    out_file = tmp_path / "validation.jsonl"
+    args = ["--method", "oracle", "--checkpoint-dir", "control_client/checkpoints/paper", "--seeds", "0"]
+    out = _bench(
+        "bench_policy_validation.py", *args, "--episodes", "1", "--protocol", "paper", "--json", str(out_file)
+    )
+    assert "oracle on 1 validation episodes a task (paper)" in out and "defaults" in out
+    row = json.loads(out_file.read_text(encoding="utf-8"))
+    assert row["seed"] == 0 and sum(sum(c.values()) for c in row["outcomes"].values()) == 3

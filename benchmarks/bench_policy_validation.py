@@ -1,0 +1,103 @@
+"""Validation success of trained policies: the figures that chose the training settings.
+
+Runs deterministic episodes of each task on validation seeds (``sim_service.seeds.VALIDATION``, offset
+by ``VALIDATION_OFFSET`` from the quick evaluation's, never evaluation's), with the environment sensing
+as the checkpoints' run records say (``control_client.policies.observation_settings``), and prints each
+checkpoint's success rate per task and its outcome counts; ``--json`` also writes one line per
+checkpoint. The outcome is the simulator's (decided by the ground truth).
+
+    .venv/bin/python benchmarks/bench_policy_validation.py --method oracle --checkpoint-dir DIR \
+        [--seeds 0,1,2] [--episodes 60] [--protocol randomised] [--json out.jsonl]
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import track
+from rich.table import Table
+
+#: Episode seeds: ``VALIDATION.start + VALIDATION_OFFSET + 1000 * task + i``, apart from the quick
+#: evaluation's (``VALIDATION.start + 1000 * task + i``).
+VALIDATION_OFFSET = 300_000
+OUTCOME_ORDER = ("success", "collision", "wrong_target", "timeout", "out_of_bounds")
+
+console = Console()
+
+
+def validate(method: str, checkpoint_dir: Path, seed: int, episodes: int, protocol: str) -> dict:
+    """Outcome counts per task of one checkpoint over ``episodes`` validation episodes a task."""
+    import torch
+
+    from control_client.policies import load_policy, observation_settings
+    from sim_service import seeds
+    from sim_service.rollout import deterministic, rollout
+    from training.ppo.envs import make_env
+
+    torch.set_num_threads(1)
+    sensing = observation_settings(checkpoint_dir)
+    env = make_env(method, seed, protocol=protocol, **sensing)
+    policy = load_policy(method, seed, checkpoint_dir=checkpoint_dir)
+    outcomes: dict[int, Counter] = {}
+    try:
+        for task in (1, 2, 3):
+            counts: Counter = Counter()
+            for i in track(range(episodes), description=f"{method} seed {seed} task {task}", console=console):
+                episode_seed = seeds.VALIDATION.start + VALIDATION_OFFSET + 1000 * task + i
+                summary = rollout(env, deterministic(policy), seed=episode_seed, options={"task": task})
+                counts[summary.outcome or "timeout"] += 1
+            outcomes[task] = counts
+    finally:
+        env.close()
+    return {
+        "method": method,
+        "checkpoint_dir": str(checkpoint_dir),
+        "seed": seed,
+        "protocol": protocol,
+        "sensing": sensing,
+        "episodes_per_task": episodes,
+        "outcomes": {str(task): dict(counts) for task, counts in outcomes.items()},
+    }
+
+
+def main(
+    method: Annotated[str, typer.Option(help="sgnav | oracle | no_target | vision_only")] = "oracle",
+    checkpoint_dir: Annotated[Path, typer.Option(help="Folder of {method}_seed{seed}.zip and .json")] = Path(
+        "control_client/checkpoints/randomised"
+    ),
+    seeds: Annotated[str, typer.Option(help="Comma-separated policy seeds")] = "0,1,2",
+    episodes: Annotated[int, typer.Option(min=1, help="Episodes a task and seed")] = 60,
+    protocol: Annotated[str, typer.Option(help="Scene protocol: paper or randomised")] = "randomised",
+    json_out: Annotated[Path | None, typer.Option("--json", help="Also write one JSON line a seed")] = None,
+) -> None:
+    from control_client.methods import check_method
+
+    check_method(method)
+    if not checkpoint_dir.is_dir():
+        raise typer.BadParameter(f"{checkpoint_dir} is not a folder", param_hint="--checkpoint-dir")
+    rows = [validate(method, checkpoint_dir, int(s), episodes, protocol) for s in seeds.split(",")]
+    table = Table(title=f"{method} on {episodes} validation episodes a task ({protocol})")
+    for column in ("seed", "sensing", "SR T1", "SR T2", "SR T3", "mean SR", *OUTCOME_ORDER[1:]):
+        table.add_column(column)
+    for row in rows:
+        rates = [row["outcomes"][str(t)].get("success", 0) / episodes for t in (1, 2, 3)]
+        pooled = sum((Counter(row["outcomes"][str(t)]) for t in (1, 2, 3)), Counter())
+        table.add_row(
+            str(row["seed"]),
+            json.dumps(row["sensing"]) if row["sensing"] else "defaults",
+            *(f"{100 * r:.1f} %" for r in rates),
+            f"{100 * sum(rates) / 3:.1f} %",
+            *(str(pooled.get(name, 0)) for name in OUTCOME_ORDER[1:]),
+        )
+    console.print(table)
+    if json_out is not None:
+        json_out.write_text("".join(json.dumps(row, sort_keys=True) + "\n" for row in rows), encoding="utf-8")
+
+
+if __name__ == "__main__":
+    typer.run(main)
