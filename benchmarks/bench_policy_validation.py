@@ -19,13 +19,13 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import track
 from rich.table import Table
+
+from sim_service.reward import OUTCOMES
 
 #: Episode seeds: ``VALIDATION.start + VALIDATION_OFFSET + 1000 * task + i``, apart from the quick
 #: evaluation's (``VALIDATION.start + 1000 * task + i``).
 VALIDATION_OFFSET = 300_000
-OUTCOME_ORDER = ("success", "collision", "wrong_target", "timeout", "out_of_bounds")
 
 console = Console()
 
@@ -36,24 +36,18 @@ def validate(method: str, checkpoint_dir: Path, seed: int, episodes: int, protoc
 
     from control_client.policies import load_policy, observation_settings
     from sim_service import seeds
-    from sim_service.rollout import deterministic, rollout
-    from training.ppo.envs import make_env
+    from training.ppo.quick_eval import quick_evaluate
 
     torch.set_num_threads(1)
     sensing = observation_settings(checkpoint_dir)
-    env = make_env(method, seed, protocol=protocol, **sensing)
-    policy = load_policy(method, seed, checkpoint_dir=checkpoint_dir)
-    outcomes: dict[int, Counter] = {}
-    try:
-        for task in (1, 2, 3):
-            counts: Counter = Counter()
-            for i in track(range(episodes), description=f"{method} seed {seed} task {task}", console=console):
-                episode_seed = seeds.VALIDATION.start + VALIDATION_OFFSET + 1000 * task + i
-                summary = rollout(env, deterministic(policy), seed=episode_seed, options={"task": task})
-                counts[summary.outcome or "timeout"] += 1
-            outcomes[task] = counts
-    finally:
-        env.close()
+    report = quick_evaluate(
+        load_policy(method, seed, checkpoint_dir=checkpoint_dir),
+        method,
+        episodes,
+        seed_base=seeds.VALIDATION.start + VALIDATION_OFFSET,
+        protocol=protocol,
+        **sensing,
+    )
     return {
         "method": method,
         "checkpoint_dir": str(checkpoint_dir),
@@ -61,7 +55,7 @@ def validate(method: str, checkpoint_dir: Path, seed: int, episodes: int, protoc
         "protocol": protocol,
         "sensing": sensing,
         "episodes_per_task": episodes,
-        "outcomes": {str(task): dict(counts) for task, counts in outcomes.items()},
+        "outcomes": {str(task): report[f"task{task}"]["outcomes"] for task in (1, 2, 3)},
     }
 
 
@@ -82,7 +76,7 @@ def main(
         raise typer.BadParameter(f"{checkpoint_dir} is not a folder", param_hint="--checkpoint-dir")
     rows = [validate(method, checkpoint_dir, int(s), episodes, protocol) for s in seeds.split(",")]
     table = Table(title=f"{method} on {episodes} validation episodes a task ({protocol})")
-    for column in ("seed", "sensing", "SR T1", "SR T2", "SR T3", "mean SR", *OUTCOME_ORDER[1:]):
+    for column in ("seed", "sensing", "SR T1", "SR T2", "SR T3", "mean SR", *OUTCOMES[1:]):
         table.add_column(column)
     for row in rows:
         rates = [row["outcomes"][str(t)].get("success", 0) / episodes for t in (1, 2, 3)]
@@ -92,7 +86,7 @@ def main(
             json.dumps(row["sensing"]) if row["sensing"] else "defaults",
             *(f"{100 * r:.1f} %" for r in rates),
             f"{100 * sum(rates) / 3:.1f} %",
-            *(str(pooled.get(name, 0)) for name in OUTCOME_ORDER[1:]),
+            *(str(pooled.get(name, 0)) for name in OUTCOMES[1:]),
         )
     console.print(table)
     if json_out is not None:

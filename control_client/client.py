@@ -62,16 +62,14 @@ class ControlClient:
 
         self.config = config
         if model is None:
-            from control_client.policies import (
-                load_policy,
-                observation_settings,
-                shipped_checkpoint_dir,
-            )
+            from control_client.policies import checkpoint_path, load_policy, observation_settings
 
             model = load_policy(
                 config.method, config.seed, config.checkpoint_dir, protocol=config.policy_protocol
             )
-            folder = config.checkpoint_dir or shipped_checkpoint_dir(config.policy_protocol)
+            folder = checkpoint_path(
+                config.method, config.seed, config.checkpoint_dir, config.policy_protocol
+            ).parent
             if sensed := observation_settings(folder):
                 # o_env comes from the vehicle: it must sense as the policy was trained to
                 log.info(

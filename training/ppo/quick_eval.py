@@ -29,6 +29,7 @@ def quick_evaluate(
     episodes_per_task: int,
     tasks: tuple[int, ...] = (1, 2, 3),
     grounder: Any = None,
+    seed_base: int = QUICK_EVAL_SEED_BASE,
     **env_overrides: Any,
 ) -> dict[str, Any]:
     """Success rate and outcome counts per task over ``episodes_per_task`` deterministic episodes.
@@ -39,6 +40,9 @@ def quick_evaluate(
         episodes_per_task: Episodes per task.
         tasks: Tasks to evaluate.
         grounder: Grounder to share (SGNav).
+        seed_base: Episode ``i`` of ``task`` has seed ``seed_base + 1000 * task + i`` (the quick
+            evaluation's own by default; ``benchmarks/bench_policy_validation.py`` takes others of the
+            validation range).
         **env_overrides: ``EnvConfig`` fields (layout, distractors...).
 
     Returns:
@@ -48,7 +52,7 @@ def quick_evaluate(
 
     from training.ppo.envs import make_env
 
-    env = make_env(method, QUICK_EVAL_SEED_BASE, grounder=grounder, **env_overrides)
+    env = make_env(method, seed_base, grounder=grounder, **env_overrides)
     report: dict[str, Any] = {"episodes_per_task": episodes_per_task, "deterministic": True}
     try:
         with Progress(transient=True) as progress:
@@ -57,7 +61,7 @@ def quick_evaluate(
                 outcomes: Counter[str] = Counter()
                 steps: list[int] = []
                 for i in range(episodes_per_task):
-                    summary = run_episode(model, env, QUICK_EVAL_SEED_BASE + 1000 * task + i, task)
+                    summary = run_episode(model, env, seed_base + 1000 * task + i, task)
                     outcomes[summary.outcome or "timeout"] += 1
                     steps.append(summary.steps)
                     progress.advance(bar)
