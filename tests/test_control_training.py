@@ -139,6 +139,55 @@ def test_resume_continues_an_interrupted_run_exactly(tmp_path: Path, method: str
         assert all(torch.equal(weights[k], reference[k]) for k in reference), folder
 
 
+def _optimizer_rate(path: Path) -> float:
+    import io
+
+    import torch
+
+    with zipfile.ZipFile(path) as archive:
+        state = torch.load(io.BytesIO(archive.read("policy.optimizer.pth")), weights_only=True)
+    return float(state["param_groups"][0]["lr"])
+
+
+def test_linear_learning_rate_falls_over_the_budget_and_resumes_exactly(tmp_path: Path) -> None:
+    """Each update's rate is the schedule's at the share of the budget spent before it; a run killed
+    after its second checkpoint resumes onto the same rates and the same final policy."""
+    import shutil
+
+    import torch
+
+    from training.ppo.config import PPOSettings
+    from training.ppo.train import run_training
+
+    ppo = {**TINY_PPO, "learning_rate_schedule": "linear", "learning_rate_end": 0.25}
+    settings = PPOSettings.model_validate(ppo)
+    assert settings.rate_at(0.0) == pytest.approx(3e-4) and settings.rate_at(1.0) == pytest.approx(7.5e-5)
+    assert settings.rate_at(2.0) == settings.rate_at(1.0)
+    common = {"checkpoint_every": 256, "ppo": ppo, "env": {"max_episode_steps": 150}}
+    straight = run_training(_config(tmp_path / "straight", "no_target", timesteps=768, **common))
+    assert straight["ppo"]["learning_rate_schedule"] == "linear"
+    checkpoints = tmp_path / "straight" / "runs" / "no_target_seed0" / "checkpoints"
+    # A checkpoint is taken after its rollout's update, which ran at the rate of the steps spent by then.
+    assert _optimizer_rate(checkpoints / "step_000000512.zip") == pytest.approx(settings.rate_at(512 / 768))
+    assert _optimizer_rate(checkpoints / "step_000000768.zip") == pytest.approx(settings.rate_at(1.0))
+    reference = _policy_weights(tmp_path / "straight" / "out" / "no_target_seed0.zip")
+
+    killed = tmp_path / "killed"
+    shutil.copytree(tmp_path / "straight" / "runs", killed / "runs")
+    for late in (killed / "runs" / "no_target_seed0" / "checkpoints").glob("step_000000768.*"):
+        late.unlink()
+    run_training(_config(killed, "no_target", timesteps=768, **common), resume=True)
+    weights = _policy_weights(killed / "out" / "no_target_seed0.zip")
+    assert all(torch.equal(weights[k], reference[k]) for k in reference)
+
+    constant = run_training(
+        _config(tmp_path / "constant", "no_target", timesteps=768, **{**common, "ppo": TINY_PPO})
+    )
+    assert constant["ppo"]["learning_rate_schedule"] == "constant"
+    other = _policy_weights(tmp_path / "constant" / "out" / "no_target_seed0.zip")
+    assert not all(torch.equal(other[k], reference[k]) for k in reference)
+
+
 def test_resuming_a_finished_run_trains_nothing_and_keeps_its_policy(tmp_path: Path) -> None:
     import torch
 

@@ -56,6 +56,30 @@ class EpisodeOutcomeCallback(BaseCallback):
         return self.recent.count("success") / len(self.recent) if self.recent else 0.0
 
 
+class LearningRateCallback(BaseCallback):
+    """Sets each PPO update's learning rate from the share of the run's budget spent so far.
+
+    The share is counted from the run's episode (or step) counters, which a resumed or continued run
+    restores, so the schedule goes on where it stopped rather than restarting with the optimizer.
+    """
+
+    def __init__(self, settings: Any, outcomes: EpisodeOutcomeCallback, total: int, unit: str) -> None:
+        super().__init__()
+        self.settings = settings
+        self.outcomes = outcomes
+        self.total = max(1, total)
+        self.unit = unit
+
+    def _on_rollout_end(self) -> None:
+        from stable_baselines3.common.utils import ConstantSchedule
+
+        spent = self.outcomes.episodes if self.unit == "episodes" else self.model.num_timesteps
+        self.model.lr_schedule = ConstantSchedule(self.settings.rate_at(spent / self.total))
+
+    def _on_step(self) -> bool:
+        return True
+
+
 class RichProgressCallback(BaseCallback):
     """A rich progress bar over the budget (timesteps or episodes) with the rolling success rate."""
 

@@ -37,6 +37,13 @@ class PPOSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     learning_rate: float = Field(3e-4, gt=0, le=1)
+    learning_rate_schedule: Literal["constant", "linear"] = Field(
+        "constant",
+        description="linear: the rate falls in a straight line from learning_rate to "
+        "learning_rate x learning_rate_end over the run's budget (episodes or steps, continued stages "
+        "counted from the first)",
+    )
+    learning_rate_end: float = Field(0.0, ge=0, le=1, description="Linear schedule's end, a fraction")
     n_steps: int = Field(128, ge=8, description="Rollout length per environment")
     batch_size: int = Field(256, ge=2)
     n_epochs: int = Field(4, ge=1)
@@ -46,6 +53,17 @@ class PPOSettings(BaseModel):
     ent_coef: float = Field(0.001, ge=0)
     vf_coef: float = Field(0.5, ge=0)
     max_grad_norm: float = Field(0.5, gt=0)
+
+    def ppo_arguments(self) -> dict[str, Any]:
+        """The stable-baselines3 ``PPO(...)`` arguments (the schedule is applied by a callback)."""
+        return self.model_dump(exclude={"learning_rate_schedule", "learning_rate_end"})
+
+    def rate_at(self, progress: float) -> float:
+        """The learning rate when ``progress`` (0 to 1) of the budget is spent."""
+        if self.learning_rate_schedule == "constant":
+            return self.learning_rate
+        done = min(max(progress, 0.0), 1.0)
+        return self.learning_rate * (1.0 - done * (1.0 - self.learning_rate_end))
 
 
 class TrainConfig(BaseModel):

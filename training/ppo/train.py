@@ -42,7 +42,7 @@ def ppo_kwargs(config: TrainConfig) -> dict[str, Any]:
 
     batch = min(config.ppo.batch_size, config.ppo.n_steps * config.n_envs)
     return {
-        **config.ppo.model_dump(),
+        **config.ppo.ppo_arguments(),
         "batch_size": batch,
         "policy_kwargs": policy_kwargs_for(config.method),
         "seed": config.seed,
@@ -156,6 +156,8 @@ def _first_stage_record(config: TrainConfig) -> dict[str, Any]:
         "env": config.env,
         "ppo": config.ppo.model_dump(),
     }
+    if isinstance(previous.get("ppo"), dict):  # records from before a setting existed hold its default
+        previous = {**previous, "ppo": PPOSettings.model_validate(previous["ppo"]).model_dump()}
     for key, value in expected.items():
         if previous.get(key) != value:
             raise ConfigError(
@@ -216,6 +218,7 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
     from training.ppo import resume as resume_state
     from training.ppo.callbacks import (
         EpisodeOutcomeCallback,
+        LearningRateCallback,
         PeriodicCheckpointCallback,
         RichProgressCallback,
         latest_checkpoint,
@@ -279,6 +282,8 @@ def run_training(config: TrainConfig, resume: bool = False, grounder: Any = None
         total, unit = config.timesteps, "steps"
     else:
         total, unit = int(config.episodes or 0), "episodes"
+    if config.ppo.learning_rate_schedule != "constant":
+        callbacks.append(LearningRateCallback(config.ppo, outcomes, total, unit))
     if config.progress_bar:
         callbacks.append(RichProgressCallback(outcomes, total, unit, config.run_name))
     remaining = (
