@@ -20,8 +20,14 @@ import numpy as np
 from grounding_service.backends.base import Detection
 from grounding_service.lite import concept
 from grounding_service.lite.config import LiteConfig
-from grounding_service.lite.crops import CropOutputs, apply_deltas, extract_crops
-from grounding_service.lite.proposals import propose
+from grounding_service.lite.crops import (
+    CROP_CHANNELS,
+    CROP_SIZE,
+    CropOutputs,
+    apply_deltas_rows,
+    extract_crops,
+)
+from grounding_service.lite.proposals import propose, reduce_frame
 from grounding_service.vocabulary import PARENT_CATEGORIES
 from services.errors import InputError
 from services.geometry import Box, area, clip_box_min_size, iou_matrix, paired_iou
@@ -144,12 +150,21 @@ def first_boxes(
     Returns:
         ``(boxes, sources, horizon_y)``: pixels, where each box came from, the horizon row.
     """
-    result = propose(image, settings.proposals)
+    small = reduce_frame(image, settings.proposals)
+    result = propose(image, settings.proposals, small)
     boxes = [p.box for p in result.proposals]
     sources = [p.source for p in result.proposals]
     if detector is not None:
+        from grounding_service.lite.detector import DETECTOR_SIZE
+
+        # A reduced frame of the detector's size (from 640x480) is the detector's input too: both
+        # are the frame shrunk to that size by area averaging. One resize instead of two.
+        resized = small if small.shape[1::-1] == DETECTOR_SIZE else None
         found = [
-            box for box, _ in detector.boxes(image, settings.detector.min_score, settings.detector.max_boxes)
+            box
+            for box, _ in detector.boxes(
+                image, settings.detector.min_score, settings.detector.max_boxes, resized
+            )
         ]
         if found and boxes:
             # Colour regions and detector boxes around the same object: keep the first.
@@ -231,11 +246,21 @@ class LiteBackend:
         return value
 
     def warmup(self) -> None:
-        """Load the weights and run one pass over a synthetic frame."""
+        """Load the weights, run one pass over a synthetic frame, and run the crop model once at
+        every batch size a refresh can give it.
+
+        The convolution library builds (and caches) its kernels per input shape, which costs a
+        few times a whole forward pass: without this the first frame with each new crop count
+        pays that (a spike of several milliseconds) instead of the start-up.
+        """
         frame = np.zeros((96, 128, 3), np.uint8)
         frame[48:, :] = (30, 60, 90)
         frame[40:60, 60:70] = (230, 20, 200)
         self.detect(frame, ["magenta floating marker"], ["red floating marker"])
+        detector_boxes = self.settings.detector.max_boxes if self.settings.detector.enabled else 0
+        largest = max(self.settings.proposals.max_proposals + detector_boxes, self.settings.refine_max_boxes)
+        for count in range(1, largest + 1):
+            self.model.predict(np.zeros((count, CROP_SIZE, CROP_SIZE, CROP_CHANNELS), np.uint8))
 
     def classify(self, image: np.ndarray, boxes: list[Box]) -> CropOutputs:
         """Crop-model outputs for boxes (pixels).
@@ -296,14 +321,8 @@ class LiteBackend:
                 : self.settings.refine_max_boxes
             ]
             origins = np.asarray([all_boxes[latest[row]] for row in rows], np.float64).reshape(-1, 4)
-            moved = [
-                clip_box_min_size(
-                    apply_deltas(tuple(origin), outputs.deltas[row], self.settings.crop_context),
-                    width,
-                    height,
-                )
-                for origin, row in zip(origins, rows, strict=True)
-            ]
+            regressed = apply_deltas_rows(origins, outputs.deltas[rows], self.settings.crop_context)
+            moved = [clip_box_min_size(box, width, height) for box in regressed.tolist()]
             still = paired_iou(origins, np.asarray(moved, np.float64).reshape(-1, 4))
             keep = np.flatnonzero(still < self.settings.refine_same_iou).tolist()
             refined = [moved[k] for k in keep]

@@ -64,29 +64,40 @@ def extract_crops(image: np.ndarray, boxes: list[Box], context: float) -> np.nda
         (N, CROP_SIZE, CROP_SIZE, CROP_CHANNELS) uint8: RGB and the box mask.
     """
     height, width = image.shape[:2]
-    out = np.empty((len(boxes), CROP_SIZE, CROP_SIZE, CROP_CHANNELS), np.uint8)
     if not len(boxes):
-        return out
+        return np.empty((0, CROP_SIZE, CROP_SIZE, CROP_CHANNELS), np.uint8)
     box_array = np.asarray(boxes, np.float64).reshape(-1, 4)
     windows = crop_windows(box_array, context)
+    # Each window's part inside the image (at least one pixel), and how far it reaches beyond.
+    left, top, right, bottom = windows.T
+    x1, y1 = np.minimum(np.maximum(left, 0), width - 1), np.minimum(np.maximum(top, 0), height - 1)
+    x2, y2 = np.maximum(np.minimum(width, right), x1 + 1), np.maximum(np.minimum(height, bottom), y1 + 1)
+    pads = np.maximum(0, np.stack([y1 - top, bottom - y2, x1 - left, right - x2], 1))
+    # Large windows: bilinear to twice the crop side, then an exact 2x2 average (a fixed, cheap
+    # anti-aliased resize; INTER_AREA at arbitrary ratios costs ~10x more). The averages of all
+    # of them are one INTER_AREA call over the doubled crops stacked in a column: at an exact
+    # factor of 2 each output pixel is its own 2x2 block's mean, so no crop sees its neighbour.
+    large = right - left > 2 * CROP_SIZE
+    rgb = np.empty((len(boxes), CROP_SIZE, CROP_SIZE, 3), np.uint8)
+    doubled = np.empty((int(large.sum()), 2 * CROP_SIZE, 2 * CROP_SIZE, 3), np.uint8)
+    slots = np.cumsum(large) - 1  # the row of doubled of each large window
     double = (2 * CROP_SIZE, 2 * CROP_SIZE)
-    for i, (left, top, right, bottom) in enumerate(windows.tolist()):
-        x1, y1 = min(max(0, left), width - 1), min(max(0, top), height - 1)
-        x2, y2 = max(min(width, right), x1 + 1), max(min(height, bottom), y1 + 1)
-        patch = image[y1:y2, x1:x2]
-        if x1 != left or y1 != top or x2 != right or y2 != bottom:
-            pads = (max(0, y1 - top), max(0, bottom - y2), max(0, x1 - left), max(0, right - x2))
-            patch = cv2.copyMakeBorder(patch, *pads, cv2.BORDER_REPLICATE)
-        if right - left <= 2 * CROP_SIZE:
-            out[i, :, :, :3] = cv2.resize(patch, (CROP_SIZE, CROP_SIZE), interpolation=cv2.INTER_LINEAR)
+    placements = zip(*(a.tolist() for a in (x1, y1, x2, y2, pads, large, slots)), strict=True)
+    for i, (xa, ya, xb, yb, pad, is_large, slot) in enumerate(placements):
+        patch = image[ya:yb, xa:xb]
+        if any(pad):
+            patch = cv2.copyMakeBorder(patch, *pad, cv2.BORDER_REPLICATE)
+        if is_large:
+            cv2.resize(patch, double, dst=doubled[slot], interpolation=cv2.INTER_LINEAR)
         else:
-            # Bilinear to twice the crop side, then an exact 2x2 average: a fixed, cheap
-            # anti-aliased resize (INTER_AREA at arbitrary ratios costs ~10x more).
-            out[i, :, :, :3] = cv2.resize(
-                cv2.resize(patch, double, interpolation=cv2.INTER_LINEAR),
-                (CROP_SIZE, CROP_SIZE),
-                interpolation=cv2.INTER_AREA,
-            )
+            cv2.resize(patch, (CROP_SIZE, CROP_SIZE), dst=rgb[i], interpolation=cv2.INTER_LINEAR)
+    if len(doubled):
+        column = doubled.reshape(-1, 2 * CROP_SIZE, 3)
+        halved = cv2.resize(column, (CROP_SIZE, len(column) // 2), interpolation=cv2.INTER_AREA)
+        rgb[large] = halved.reshape(-1, CROP_SIZE, CROP_SIZE, 3)
+    # RGB to RGBA in one OpenCV pass (a strided numpy copy into 4 channels costs ~15x more); the
+    # fourth channel then becomes the box mask.
+    out = cv2.cvtColor(rgb.reshape(-1, CROP_SIZE, 3), cv2.COLOR_RGB2RGBA).reshape(-1, CROP_SIZE, CROP_SIZE, 4)
     # The box mask channel, for all crops at once.
     scale = CROP_SIZE / (windows[:, 2] - windows[:, 0])
     edges = np.round((box_array - windows[:, [0, 1, 0, 1]]) * scale[:, None])
@@ -146,8 +157,16 @@ def regression_targets(box: Box, target: Box, context: float) -> np.ndarray:
 
 def apply_deltas(box: Box, deltas: np.ndarray, context: float) -> tuple[float, ...]:
     """The box that ``deltas`` (from :func:`regression_targets`' units) describe, pixels."""
-    left, _, right, _ = crop_window(box, context)
-    refined = np.asarray(box, np.float64) + np.asarray(deltas, np.float64) * float(right - left)
-    x1, x2 = sorted((refined[0], refined[2]))
-    y1, y2 = sorted((refined[1], refined[3]))
-    return (float(x1), float(y1), float(max(x2, x1 + 1.0)), float(max(y2, y1 + 1.0)))
+    return tuple(apply_deltas_rows(np.asarray(box)[None], np.asarray(deltas)[None], context)[0].tolist())
+
+
+def apply_deltas_rows(boxes: np.ndarray, deltas: np.ndarray, context: float) -> np.ndarray:
+    """:func:`apply_deltas` of many boxes at once: (N, 4) boxes and deltas -> (N, 4) float64 boxes,
+    each at least one pixel wide and tall."""
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+    windows = crop_windows(boxes, context)
+    sides = (windows[:, 2] - windows[:, 0]).astype(np.float64)
+    refined = boxes + np.asarray(deltas, np.float64).reshape(-1, 4) * sides[:, None]
+    x1, x2 = np.minimum(refined[:, 0], refined[:, 2]), np.maximum(refined[:, 0], refined[:, 2])
+    y1, y2 = np.minimum(refined[:, 1], refined[:, 3]), np.maximum(refined[:, 1], refined[:, 3])
+    return np.stack([x1, y1, np.maximum(x2, x1 + 1.0), np.maximum(y2, y1 + 1.0)], 1)

@@ -39,6 +39,22 @@ HEAD = 16
 OUTPUTS = 5
 #: Format version written into the weights file; bump when the layout changes.
 FORMAT_VERSION = 1
+#: A box centre is a heatmap cell that is the maximum of its 3x3 neighbourhood.
+_PEAK_WINDOW = np.ones((3, 3), np.uint8)
+
+
+class OneDnnConv2d(nn.Conv2d):
+    """A Conv2d that always runs oneDNN's kernel (inference only).
+
+    PyTorch sends a one-image convolution with a small input (the 15x20 stride-16 layer) or a 1x1
+    kernel on one thread to its generic im2col path, which on these layers takes about twice as
+    long; the result differs only in float32 rounding (another summation order).
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.mkldnn_convolution(
+            x, self.weight, self.bias, self.padding, self.stride, self.dilation, self.groups
+        )
 
 
 def _conv(inputs: int, outputs: int, stride: int) -> list[nn.Module]:
@@ -108,26 +124,31 @@ def decode(
         ``[(box, score)]``, boxes in frame pixels, clipped to the frame.
     """
     heat = torch.sigmoid(outputs[0])
-    peaks = heat == F.max_pool2d(heat[None, None], 3, stride=1, padding=1)[0, 0]
-    scores = torch.where(peaks & (heat >= min_score), heat, torch.zeros_like(heat)).flatten()
+    # A 3x3 dilation is the 3x3 max filter (borders count as -inf, as max_pool2d's padding does):
+    # the same peaks as a max_pool2d, at a fraction of its cost on one small map.
+    heat_map = np.ascontiguousarray(heat.numpy())
+    local_max = cv2.dilate(heat_map, _PEAK_WINDOW, borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
+    peaks = heat_map == local_max
+    scores = torch.from_numpy(np.where(peaks & (heat_map >= min_score), heat_map, np.float32(0.0)).ravel())
     count = min(int(max_boxes), int(torch.count_nonzero(scores)))
     if count == 0:
         return []
-    top = torch.topk(scores, count).indices
+    best = torch.topk(scores, count)
+    top = best.indices.numpy()
     columns = outputs.shape[-1]
     rows_, cols_ = top // columns, top % columns
-    maps = outputs[1:, rows_, cols_].numpy().astype(np.float64)
+    maps = outputs[1:].numpy()[:, rows_, cols_].astype(np.float64)
     sx, sy = frame_size[0] / DETECTOR_SIZE[0], frame_size[1] / DETECTOR_SIZE[1]
-    cx = (cols_.numpy() + maps[2]) * STRIDE * sx
-    cy = (rows_.numpy() + maps[3]) * STRIDE * sy
+    cx = (cols_ + maps[2]) * STRIDE * sx
+    cy = (rows_ + maps[3]) * STRIDE * sy
     w, h = np.exp(maps[0]) * sx, np.exp(maps[1]) * sy
-    boxes = []
-    for i in range(count):
-        x1, y1 = max(0.0, cx[i] - w[i] / 2), max(0.0, cy[i] - h[i] / 2)
-        x2, y2 = min(float(frame_size[0]), cx[i] + w[i] / 2), min(float(frame_size[1]), cy[i] + h[i] / 2)
-        if x2 > x1 and y2 > y1:
-            boxes.append(((x1, y1, x2, y2), float(scores[top[i]])))
-    return boxes
+    # fmax / fmin: clipped to the frame; a NaN edge takes the frame's edge.
+    x1, y1 = np.fmax(0.0, cx - w / 2), np.fmax(0.0, cy - h / 2)
+    x2, y2 = np.fmin(float(frame_size[0]), cx + w / 2), np.fmin(float(frame_size[1]), cy + h / 2)
+    found = (x2 > x1) & (y2 > y1)
+    corners = np.stack([x1, y1, x2, y2], 1)[found].tolist()
+    scores_found = best.values.numpy()[found].tolist()
+    return [(tuple(box), score) for box, score in zip(corners, scores_found, strict=True)]
 
 
 @dataclass
@@ -138,10 +159,16 @@ class LoadedDetector:
     metadata: dict
 
     @torch.inference_mode()
-    def boxes(self, image: np.ndarray, min_score: float, max_boxes: int) -> list[tuple[Box, float]]:
-        """Object boxes of an HxWx3 uint8 RGB frame, in its pixels, strongest first."""
+    def boxes(
+        self, image: np.ndarray, min_score: float, max_boxes: int, resized: np.ndarray | None = None
+    ) -> list[tuple[Box, float]]:
+        """Object boxes of an HxWx3 uint8 RGB frame, in its pixels, strongest first.
+
+        ``resized`` is ``resize_for_detector(image)`` when the caller has it already.
+        """
         height, width = image.shape[:2]
-        batch = to_input(resize_for_detector(image)[None]).contiguous(memory_format=torch.channels_last)
+        resized = resize_for_detector(image) if resized is None else resized
+        batch = to_input(resized[None]).contiguous(memory_format=torch.channels_last)
         outputs = self.net(batch)[0].contiguous()
         return decode(outputs, min_score, max_boxes, (width, height))
 
@@ -185,4 +212,8 @@ def load_detector(path: Path) -> LoadedDetector:
         setattr(net, name, fold_batchnorm(getattr(net, name)))
     # Channels-last convolutions of these narrow layers run about 30 % faster on one CPU core.
     net = net.to(memory_format=torch.channels_last)
+    if torch.backends.mkldnn.is_available():
+        for module in net.modules():
+            if isinstance(module, nn.Conv2d):
+                module.__class__ = OneDnnConv2d  # same parameters; only the kernel choice differs
     return LoadedDetector(net=net, metadata=dict(payload.get("metadata", {})))

@@ -119,18 +119,21 @@ def save_model(
 
 
 def fold_batchnorm(sequence: nn.Sequential) -> nn.Sequential:
-    """The same layers with each eval-mode BatchNorm folded into the conv before it (same outputs,
-    fewer ops per call)."""
-    layers = list(sequence)
-    for i, layer in enumerate(layers):
+    """The same layers for inference: each eval-mode BatchNorm folded into the conv before it and
+    dropped, each ReLU in place (same outputs, fewer ops and allocations per call)."""
+    layers: list[nn.Module] = []
+    for layer in sequence:
         if isinstance(layer, nn.BatchNorm2d):
-            conv = layers[i - 1]
+            conv = layers[-1]
             assert isinstance(conv, nn.Conv2d)
             scale = layer.weight / torch.sqrt(layer.running_var + layer.eps)
             conv.weight.data *= scale[:, None, None, None]
             bias = conv.bias if conv.bias is not None else torch.zeros_like(layer.running_mean)
             conv.bias = nn.Parameter((bias - layer.running_mean) * scale + layer.bias)
-            layers[i] = nn.Identity()
+        elif isinstance(layer, nn.ReLU):
+            layers.append(nn.ReLU(inplace=True))
+        else:
+            layers.append(layer)
     return nn.Sequential(*layers)
 
 

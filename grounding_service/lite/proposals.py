@@ -135,12 +135,23 @@ def _column_pieces(
     return pieces
 
 
-def propose(image: np.ndarray, config: ProposalConfig | None = None) -> ProposalResult:
+def reduce_frame(image: np.ndarray, config: ProposalConfig) -> np.ndarray:
+    """The frame at 1/``config.downscale`` (area averaging): the resolution proposals are found at."""
+    height, width = image.shape[:2]
+    factor = config.downscale
+    small_size = (max(1, width // factor), max(1, height // factor))
+    return cv2.resize(image, small_size, interpolation=cv2.INTER_AREA) if factor > 1 else image
+
+
+def propose(
+    image: np.ndarray, config: ProposalConfig | None = None, small: np.ndarray | None = None
+) -> ProposalResult:
     """Find candidate object boxes in a frame.
 
     Args:
         image: HxWx3 uint8 RGB frame.
         config: proposal settings; defaults if None.
+        small: ``reduce_frame(image, config)`` when the caller has it already; made here if None.
 
     Returns:
         At most ``config.max_proposals`` proposals (colour seeds, then contrast regions, larger
@@ -148,9 +159,7 @@ def propose(image: np.ndarray, config: ProposalConfig | None = None) -> Proposal
     """
     config = config or ProposalConfig()
     height, width = image.shape[:2]
-    factor = config.downscale
-    small_size = (max(1, width // factor), max(1, height // factor))
-    small = cv2.resize(image, small_size, interpolation=cv2.INTER_AREA) if factor > 1 else image
+    small = reduce_frame(image, config) if small is None else small
     scale_x, scale_y = width / small.shape[1], height / small.shape[0]
     max_area = config.max_area_fraction * small.shape[0] * small.shape[1]
     horizon_y = estimate_horizon(small, config.median_column_step) * scale_y
