@@ -234,12 +234,17 @@ class Renderer:
         """Draw a frame. With ``colour``, into RGBA whose alpha channel is the id mask (one fill
         paints colour and id together); without, into the id mask alone, with the same fills.
         ``with_truth`` False skips counting each object's unoccluded pixels (truth only);
-        ``counted`` counts them for that object index alone."""
+        ``counted`` counts them for that object index alone, and then only that object's pixels
+        are right: what cannot change them is not drawn (see ``ObjectBatch.project``)."""
         cache = self._prepare(scene)
         rot, origin = self.camera.rotation(pose[2]), self.camera.origin(pose)
-        drawn = cache.objects.project(pose, t, colour)
-        layers = self._order(cache, drawn, self._structures(cache, rot, origin, colour))
+        drawn = cache.objects.project(pose, t, colour, only=counted)
         h, w = self.config.height, self.config.width
+        if counted is not None and not drawn:  # the counted object is not drawn: nothing to show of it
+            return None, np.zeros((h, w), np.uint8), drawn
+        layers = self._order(cache, drawn, self._structures(cache, rot, origin, colour))
+        if counted is not None:
+            layers.pop(0, None)  # drawn before the counted object, first in ``drawn``: it paints over them
         if colour:
             canvas = np.empty((h, w, 4), np.uint8)
             cache.sky.draw_base(canvas, pose)
@@ -306,7 +311,7 @@ class Renderer:
             box = (x0 + int(cols[0]), y0 + int(rows[0]), x0 + int(cols[-1]) + 1, y0 + int(rows[-1]) + 1)
             found[d.index] = (box, min(1.0, count / max(d.unoccluded_px, 1.0)))
         cache = self._prepare(scene)
-        distances = _footprint_distances(cache, scene, pose, t)
+        distances = _footprint_distances(cache, scene, pose, t, only)
         objects = []
         for i, obj in enumerate(scene.objects):
             if only is not None and i != only:
@@ -326,21 +331,29 @@ class Renderer:
         return FrameTruth(width=w, height=h, target_id=scene.target_id, objects=objects)
 
 
-def _footprint_distances(cache: _SceneCache, scene: Scene, pose: Pose, t: float) -> list[float]:
-    """Horizontal distance (m) from the camera to every object's footprint (0 inside it)."""
+def _footprint_distances(
+    cache: _SceneCache, scene: Scene, pose: Pose, t: float, only: int | None = None
+) -> dict[int, float]:
+    """Horizontal distance (m) from the camera to every object's footprint (0 inside it), by object
+    index; ``only``: that object's alone (the same number, from the same per-edge arithmetic)."""
     edges = cache.footprints
-    a, b = edges["a"], edges["b"]
-    if edges["movers"]:
+    a, b, starts, movers = edges["a"], edges["b"], edges["starts"], edges["movers"]
+    indexes: list[int] | range = range(len(scene.objects))
+    if only is not None:
+        lo, hi = edges["spans"][only]
+        a, b, starts, indexes = a[lo:hi], b[lo:hi], np.zeros(1, np.int64), [only]
+        movers = [(i, 0, hi - lo) for i, _, _ in movers if i == only]
+    if movers:
         a, b = a.copy(), b.copy()
-        for i, lo, hi in edges["movers"]:
+        for i, lo, hi in movers:
             outline = scene.objects[i].outline_world(t)
             a[lo:hi], b[lo:hi] = outline, np.roll(outline, -1, axis=0)
     p = np.array([pose[0], pose[1]])
     ab = b - a
     s = np.clip(((p - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
-    nearest = np.minimum.reduceat(np.hypot(*(a + s[:, None] * ab - p).T), edges["starts"])
-    out = nearest.tolist()
-    for i, d in enumerate(out):
+    nearest = np.minimum.reduceat(np.hypot(*(a + s[:, None] * ab - p).T), starts)
+    out = dict(zip(indexes, nearest.tolist(), strict=True))
+    for i, d in out.items():
         if d < scene.objects[i].size_m and scene.objects[i].footprint(t).contains(Point(*p)):
             out[i] = 0.0  # inside: only on a collision
     return out
@@ -356,6 +369,7 @@ def _footprint_edges(scene: Scene) -> dict:
         "a": np.concatenate(outlines),
         "b": np.concatenate([np.roll(o, -1, axis=0) for o in outlines]),
         "starts": starts,
+        "spans": [(int(lo), int(lo) + size) for lo, size in zip(starts, sizes, strict=True)],
         "movers": movers,
     }
 

@@ -23,6 +23,9 @@ FLAT_SHADE_PIXELS = 32
 #: Sphere shading discs: (radius scale, offset towards the light, shade; < 0: highlight).
 SPHERE_DISCS = ((1.0, 0.0, 0.62), (0.78, 0.18, 0.95), (0.3, 0.42, -1.0))
 SPHERE_VERTICES = 20
+#: A polygon fill may touch pixels this far outside its corners' box (a safety margin; with
+#: integer corners it stays inside): objects this far apart cannot touch each other's pixels.
+FILL_REACH_PX = 2
 #: Reflections are this much shorter than the object.
 REFLECTION_SQUASH = 0.5
 
@@ -55,6 +58,15 @@ class DrawnObject:
         self.bbox = np.concatenate(
             [np.minimum(self.bbox[:2], pts.min(axis=0)), np.maximum(self.bbox[2:], pts.max(axis=0))]
         )
+
+
+def _fill_extent(parts: list[DrawnPart]) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) pixel corners of every fill polygon of ``parts``; (inf, -inf) when there are none."""
+    polys = [poly for part in parts for _, group in part.fills for poly in group]
+    if not polys:
+        return np.full(2, np.inf), np.full(2, -np.inf)
+    points = np.concatenate(polys)
+    return points.min(axis=0), points.max(axis=0)
 
 
 def _lit(base: np.ndarray, normals: np.ndarray, sun: np.ndarray) -> np.ndarray:
@@ -153,8 +165,13 @@ class ObjectBatch:
         self.cents[f0:f1] = self.body_cents[f0:f1] @ body.T + shift
 
     # ------------------------------------------------------------------ per frame
-    def project(self, pose: Pose, t: float, colour: bool) -> list[DrawnObject]:
-        """Projected objects at camera ``pose`` and time ``t``, far to near."""
+    def project(self, pose: Pose, t: float, colour: bool, only: int | None = None) -> list[DrawnObject]:
+        """Projected objects at camera ``pose`` and time ``t``, far to near.
+
+        ``only``: an object index whose pixels alone matter (a one-object truth): the objects
+        farther than it are left out, as it paints over all of them, so it comes first; [] when
+        it is not drawn at all.
+        """
         cam, cfg = self.camera, self.camera.config
         for i in self.movers:
             self.poses[i] = self.scene.objects[i].pose(t)
@@ -215,8 +232,25 @@ class ObjectBatch:
             hi[has_verts] = np.maximum.reduceat(uvi, vstarts)
             any_bad[has_verts] = np.logical_or.reduceat(bad, vstarts)
         boxes = np.hstack([lo, hi])
-        out = []
-        for i in np.flatnonzero(active)[np.argsort(-distance[active], kind="stable")].tolist():
+        order = np.flatnonzero(active)[np.argsort(-distance[active], kind="stable")].tolist()
+        if only is not None:
+            if not active[only]:
+                return []
+            order = order[order.index(only) :]
+        out: list[DrawnObject] = []
+        only_extent: tuple[np.ndarray, np.ndarray] | None = None
+        for i in order:
+            if only is not None and not out and i != only:
+                return []  # the object of interest has nothing to draw: the nearer ones do not matter
+            if out and only is not None and not any_bad[i]:  # nearer: built only if it may cover it
+                if only_extent is None:
+                    only_extent = _fill_extent(out[0].parts)
+                placeholder = self._placeholder(
+                    i, only_extent, boxes[i], front, rot, rel[i], discs, float(distance[i])
+                )
+                if placeholder is not None:
+                    out += placeholder
+                    continue
             drawn = DrawnObject(index=i, distance_m=float(distance[i]), bbox=boxes[i])
             if any_bad[i]:  # some vertex does not project: bound the drawn polygons instead
                 drawn.bbox = np.array([np.inf, np.inf, -np.inf, -np.inf])
@@ -265,6 +299,33 @@ class ObjectBatch:
                     )
                 out.append(drawn)
         return out
+
+    def _placeholder(
+        self,
+        i: int,
+        extent: tuple[np.ndarray, np.ndarray],
+        box: np.ndarray,
+        front: np.ndarray,
+        rot: np.ndarray,
+        rel: np.ndarray,
+        discs: np.ndarray,
+        distance: float,
+    ) -> list[DrawnObject] | None:
+        """Object ``i`` (all its vertices project, into ``box``) when none of its fills can reach
+        the pixel ``extent`` (min, max corners): [] when it would draw nothing, else itself without
+        parts, with the index and bbox it has when built, so structure faces keep their order.
+        None when it may reach ``extent``: it must be built."""
+        drawn = DrawnObject(index=i, distance_m=distance, bbox=box)
+        self._spheres(drawn, i, rot, rel, discs, distance)  # they extend the bbox, as when built
+        f0, f1 = self.face_range[i]
+        if not drawn.parts and not front[f0:f1].any():
+            return []  # no face towards the camera and no sphere: left out, as when built
+        sphere_lo, sphere_hi = _fill_extent(drawn.parts)
+        lo, hi = np.minimum(box[:2], sphere_lo), np.maximum(box[2:], sphere_hi)  # mesh fills: inside ``box``
+        if (lo > extent[1] + 2 * FILL_REACH_PX).any() or (extent[0] > hi + 2 * FILL_REACH_PX).any():
+            drawn.parts = []
+            return [drawn]
+        return None
 
     def _hull_parts(
         self, drawn: DrawnObject, i: int, piece_visible: list[bool], uvi: np.ndarray, rgb: list[list[int]]
