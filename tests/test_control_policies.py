@@ -215,7 +215,7 @@ def test_shipped_sets_were_trained_with_their_settings_file(protocol: str) -> No
     import yaml
 
     from control_client.policies import shipped_checkpoint_dir
-    from training.ppo.config import build_config
+    from training.ppo.config import PPOSettings, build_config
 
     settings_file = Path(__file__).resolve().parents[1] / "training" / "ppo" / "data" / f"{protocol}-set.yaml"
     settings = yaml.safe_load(settings_file.read_text(encoding="utf-8"))
@@ -223,7 +223,9 @@ def test_shipped_sets_were_trained_with_their_settings_file(protocol: str) -> No
         for seed in (0, 1, 2):
             config = build_config("quick", settings, method=method, seed=seed).model_dump(mode="json")
             record = json.loads((shipped_checkpoint_dir(protocol) / f"{method}_seed{seed}.json").read_text())
-            assert record["ppo"] == config["ppo"] and record["env"] == config["env"], (method, seed)
+            # A record from before a PPO setting existed was trained with that setting's default.
+            trained_ppo = PPOSettings.model_validate(record["ppo"]).model_dump(mode="json")
+            assert trained_ppo == config["ppo"] and record["env"] == config["env"], (method, seed)
             assert record["n_envs"] == config["n_envs"]
             assert record["budget"] == {"episodes": config["episodes"], "timesteps": config["timesteps"]}
 
