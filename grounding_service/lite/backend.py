@@ -155,15 +155,10 @@ def first_boxes(
     boxes = [p.box for p in result.proposals]
     sources = [p.source for p in result.proposals]
     if detector is not None:
-        from grounding_service.lite.detector import DETECTOR_SIZE
-
-        # A reduced frame of the detector's size (from 640x480) is the detector's input too: both
-        # are the frame shrunk to that size by area averaging. One resize instead of two.
-        resized = small if small.shape[1::-1] == DETECTOR_SIZE else None
         found = [
             box
             for box, _ in detector.boxes(
-                image, settings.detector.min_score, settings.detector.max_boxes, resized
+                image, settings.detector.min_score, settings.detector.max_boxes, reduced=small
             )
         ]
         if found and boxes:

@@ -160,14 +160,16 @@ class LoadedDetector:
 
     @torch.inference_mode()
     def boxes(
-        self, image: np.ndarray, min_score: float, max_boxes: int, resized: np.ndarray | None = None
+        self, image: np.ndarray, min_score: float, max_boxes: int, reduced: np.ndarray | None = None
     ) -> list[tuple[Box, float]]:
         """Object boxes of an HxWx3 uint8 RGB frame, in its pixels, strongest first.
 
-        ``resized`` is ``resize_for_detector(image)`` when the caller has it already.
+        ``reduced``: the frame already shrunk by area averaging (the proposals' frame). When it is
+        the detector's size it is the detector's input as it stands: one resize instead of two.
         """
         height, width = image.shape[:2]
-        resized = resize_for_detector(image) if resized is None else resized
+        at_size = reduced is not None and reduced.shape[1::-1] == DETECTOR_SIZE
+        resized = reduced if at_size else resize_for_detector(image)
         batch = to_input(resized[None]).contiguous(memory_format=torch.channels_last)
         outputs = self.net(batch)[0].contiguous()
         return decode(outputs, min_score, max_boxes, (width, height))

@@ -11,6 +11,7 @@ from typing import Any
 from stable_baselines3.common.callbacks import BaseCallback
 
 from services.files import atomic_path, atomic_write_text
+from training.ppo.config import PPOSettings
 
 #: Episode outcomes the environment reports (``info["outcome"]`` at episode end).
 OUTCOMES: tuple[str, ...] = ("success", "collision", "wrong_target", "out_of_bounds", "timeout")
@@ -63,7 +64,9 @@ class LearningRateCallback(BaseCallback):
     restores, so the schedule goes on where it stopped rather than restarting with the optimizer.
     """
 
-    def __init__(self, settings: Any, outcomes: EpisodeOutcomeCallback, total: int, unit: str) -> None:
+    def __init__(
+        self, settings: PPOSettings, outcomes: EpisodeOutcomeCallback, total: int, unit: str
+    ) -> None:
         super().__init__()
         self.settings = settings
         self.outcomes = outcomes
