@@ -66,6 +66,8 @@ SUITE = ROOT / "grounding_service" / "data" / "description_suite.yaml"
 #: for looking into failures while developing. The suite's scenes start SUITE_SEED_OFFSET further on.
 SPLITS = {"evaluation": seed_ranges.EVALUATION.start, "validation": seed_ranges.VALIDATION.start}
 SUITE_SEED_OFFSET = 5_000
+#: The speed section times renders of this size, and those resized to the goal's smaller size.
+SPEED_FRAME = (640, 480)
 INSTRUCTION_TYPES = ("seen", "synonym", "attribute", "context", "long")
 PROTOCOLS = ("paper", "randomised")
 VIEWS = ("start", "approach", "episode", "out-of-view")
@@ -130,11 +132,25 @@ class Tally:
 
 
 # --------------------------------------------------------------------------- views
-def _renderer():
-    from sim_service.camera import CameraConfig
+def _renderer(camera: Any):
     from sim_service.render import Renderer
 
-    return Renderer(CameraConfig(width=640, height=480))
+    return Renderer(camera)
+
+
+def _camera(frame: str, hfov: float) -> Any:
+    """The benchmark camera for ``--frame WIDTHxHEIGHT`` and ``--hfov``; a bad value is a usage error."""
+    from pydantic import ValidationError
+
+    from sim_service.camera import CameraConfig
+
+    width, sep, height = frame.lower().partition("x")
+    if not sep or not width.isdigit() or not height.isdigit():
+        raise typer.BadParameter(f"--frame {frame!r}: give WIDTHxHEIGHT in pixels, e.g. 640x480")
+    try:
+        return CameraConfig(width=int(width), height=int(height), hfov_deg=hfov)
+    except ValidationError as error:
+        raise typer.BadParameter(f"--frame {frame!r} / --hfov {hfov}: {error.errors()[0]['msg']}") from error
 
 
 def _visible(truth: Any, object_id: str) -> bool:
@@ -170,12 +186,12 @@ def start_view(renderer, scene, object_id: str):
 
 
 def views(
-    seeds: int, layout: str, distractors: str, protocols: tuple[str, ...], seed_base: int
+    seeds: int, layout: str, distractors: str, protocols: tuple[str, ...], seed_base: int, camera: Any
 ) -> tuple[list[View], Counter]:
     """Start and approach views per protocol, task and seed that see the target; returns (views, skipped)."""
     from sim_service.world import build_scene
 
-    renderer = _renderer()
+    renderer = _renderer(camera)
     out: list[View] = []
     skipped: Counter = Counter()
     jobs = [(p, task, seed) for p in protocols for task in (1, 2, 3) for seed in range(seeds)]
@@ -202,7 +218,13 @@ def _view(protocol: str, kind: str, task: int, seed: int, scene: Any, image: np.
 
 
 def episode_views(
-    seeds: int, layout: str, distractors: str, protocols: tuple[str, ...], seed_base: int, every: int
+    seeds: int,
+    layout: str,
+    distractors: str,
+    protocols: tuple[str, ...],
+    seed_base: int,
+    every: int,
+    camera: Any,
 ) -> tuple[list[View], Counter]:
     """Views along Oracle episodes, every ``every`` steps after the start, that see the target.
 
@@ -212,7 +234,7 @@ def episode_views(
     from control_client.policies import load_policy
     from training.ppo.envs import make_env
 
-    renderer = _renderer()
+    renderer = _renderer(camera)
     out: list[View] = []
     skipped: Counter = Counter()
     jobs = [(p, task, seed) for p in protocols for task in (1, 2, 3) for seed in range(seeds)]
@@ -313,14 +335,14 @@ def suite_objects(entry: dict, scene: Any) -> list[str]:
     return [o.id for o in hits]
 
 
-def bench_suite(grounder: Any, seeds: int, layout: str, seed_base: int) -> dict:
+def bench_suite(grounder: Any, seeds: int, layout: str, seed_base: int, camera: Any) -> dict:
     """The description suite end to end on seeded randomised Exp-3 scenes; tallies per kind."""
     import yaml
 
     from sim_service.world import build_scene
 
     entries = yaml.safe_load(SUITE.read_text(encoding="utf-8"))["descriptions"]
-    renderer = _renderer()
+    renderer = _renderer(camera)
     tallies: dict[str, Tally] = defaultdict(Tally)
     misses: list[str] = []
     no_object = 0
@@ -592,6 +614,16 @@ def main(
             min=0, help="Accuracy also on views every N steps of Oracle episodes (0: start, approach only)."
         ),
     ] = EPISODE_VIEW_EVERY,
+    frame: Annotated[
+        str,
+        typer.Option(
+            help="Rendered frame WIDTHxHEIGHT for the accuracy, rejection and suite sections (another "
+            "camera's aspect: 640x360, 480x640); speed always times 640x480 and 320x240 frames."
+        ),
+    ] = "640x480",
+    hfov: Annotated[
+        float, typer.Option(help="Horizontal field of view of the rendered frames (deg).")
+    ] = 80.0,
 ) -> None:
     """Run the grounding benchmark and print its tables, then one summary table."""
     import cv2
@@ -608,6 +640,7 @@ def main(
     if split not in SPLITS:
         raise typer.BadParameter(f"--split {split!r}: use one of {', '.join(SPLITS)}")
     seed_base = SPLITS[split]
+    camera = _camera(frame, hfov)
     sections = set(section or ("accuracy", "rejection", "suite", "realworld", "speed"))
     protocols = tuple(protocol or PROTOCOLS)
     cfg = build_config(config, backend)
@@ -624,11 +657,13 @@ def main(
         "protocols": list(protocols),
         "filtering": filtering,
         "semantic_verification": verification,
+        "frame": [camera.width, camera.height],
+        "hfov_deg": camera.hfov_deg,
     }
     tallies = None
     shots: list[View] = []
     if sections & {"accuracy", "rejection", "speed"}:
-        shots, skipped = views(seeds, layout, distractors, protocols, seed_base)
+        shots, skipped = views(seeds, layout, distractors, protocols, seed_base, camera)
         report["views"], report["skipped_views"] = (
             len(shots),
             {f"{p}/{v}": n for (p, v), n in skipped.items()},
@@ -637,7 +672,9 @@ def main(
     if "accuracy" in sections:
         accuracy_shots = shots
         if episode_every:
-            along, missed = episode_views(seeds, layout, distractors, protocols, seed_base, episode_every)
+            along, missed = episode_views(
+                seeds, layout, distractors, protocols, seed_base, episode_every, camera
+            )
             accuracy_shots = shots + along
             report["episode_views"], report["episodes_without_a_view"] = (
                 len(along),
@@ -659,7 +696,7 @@ def main(
         if show_misses and rej.picks:
             console.print("rejection misses: " + ", ".join(f"{n} x{c}" for n, c in rej.picks.most_common()))
     if "suite" in sections:
-        suite = bench_suite(grounder, suite_seeds, layout, seed_base)
+        suite = bench_suite(grounder, suite_seeds, layout, seed_base, camera)
         table = Table(
             "kind", "correct", "rate", title=f"description suite, {suite_seeds} randomised Exp-3 scenes each"
         )
@@ -683,7 +720,10 @@ def main(
         else:
             console.print(realworld_table(counts))
             report["realworld"] = {q: dict(c) for q, c in counts.items()}
-    if "speed" in sections and shots:
+    if "speed" in sections and (camera.width, camera.height) != SPEED_FRAME:
+        width, height = SPEED_FRAME
+        console.print(f"speed skipped: it times {width}x{height} renders, not --frame {frame}")
+    elif "speed" in sections and shots:
         speed = bench_speed(grounder, shots)
         report["speed_ms"] = {f"{w}x{h}": v for (w, h), v in speed.items()}
     console.print(summary_table(report, tallies, (load_start, os.getloadavg()[0])))

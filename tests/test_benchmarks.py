@@ -50,6 +50,24 @@ def test_grounding_accuracy_covers_oracle_episode_views() -> None:
     assert "accuracy paper episode, task 2 large green buoy" in out
 
 
+def test_grounding_accuracy_renders_another_cameras_frame(tmp_path: Path) -> None:
+    report = tmp_path / "portrait.json"
+    args = ["--section", "accuracy", "--section", "speed", "--episode-every", "0", "--distractors", "none"]
+    out = _grounding_bench(*args, "--frame", "480x640", "--hfov", "60", "--out", str(report))
+    assert "accuracy paper start, task 1 magenta floating marker" in out
+    assert "speed skipped" in out  # its figures are for 640x480 renders only
+    written = json.loads(report.read_text(encoding="utf-8"))
+    assert written["frame"] == [480, 640] and written["hfov_deg"] == 60.0 and "speed_ms" not in written
+    bad = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "bench_grounding.py"), "--frame", "480by640"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert bad.returncode == 2 and "WIDTHxHEIGHT" in bad.stdout + bad.stderr
+
+
 def test_benchmarks_refuse_an_unknown_split() -> None:
     done = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "bench_stages.py"), "--split", "test"],

@@ -177,3 +177,35 @@ def test_the_crop_model_trains_on_the_detector_boxes_inference_will_see(tmp_path
     assert len(with_detector) == len(plain) + 5
     gaps = np.abs(with_detector.boxes[None, :, :] - np.asarray(expected, np.float32)[:, None, :]).max(axis=2)
     assert (gaps.min(axis=1) < 1e-3).all()  # every detector box is among the training crops
+
+
+def test_input_size_keeps_the_aspect_and_the_training_width() -> None:
+    from grounding_service.lite.detector import input_size
+
+    assert input_size(640, 480) == input_size(320, 240) == input_size(1600, 1200) == DETECTOR_SIZE
+    assert input_size(1280, 720) == (320, 176)  # 16:9: 180 rows, to a multiple of 16
+    assert input_size(546, 709) == (320, 416)  # portrait
+    assert input_size(4000, 100) == (320, 16)  # never a side of 0
+
+
+def test_a_taller_frame_is_read_at_the_same_scale_not_squeezed() -> None:
+    """Rows of sky and water added above and below a render leave the boxes where they were."""
+    import cv2
+
+    from grounding_service.lite.config import DEFAULT_DETECTOR_WEIGHTS
+    from services.geometry import iou
+    from sim_service.camera import CameraConfig
+    from sim_service.render import Renderer
+    from sim_service.seeds import TRAINING
+    from sim_service.world import build_scene
+
+    scene = build_scene(2, layout="A", distractors="all", seed=TRAINING.start + 7, protocol="paper")
+    image, truth = Renderer(CameraConfig()).render(scene, scene.start_pose, 0.0)
+    pad = 128  # 64 detector rows: a whole number of the network's coarsest cells
+    taller = cv2.copyMakeBorder(image, pad, pad, 0, 0, cv2.BORDER_REPLICATE)
+    detector = load_detector(DEFAULT_DETECTOR_WEIGHTS)
+    plain = [box for box, score in detector.boxes(image, 0.3, 20)]
+    padded = [(x1, y1 - pad, x2, y2 - pad) for (x1, y1, x2, y2), _ in detector.boxes(taller, 0.3, 20)]
+    assert len(plain) >= 3
+    kept = [max(iou(box, other) for other in padded) for box in plain]
+    assert min(kept) >= 0.8, kept

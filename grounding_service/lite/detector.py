@@ -2,7 +2,8 @@
 
 Colour regions merge touching objects of one colour into one proposal; this network, trained on
 renders with per-object truth (``sgnav models train-detector``), gives each object its own box.
-One pass over the frame resized to :data:`DETECTOR_SIZE` gives, per cell of a stride-4 grid:
+One pass over the frame resized to :data:`DETECTOR_SIZE`'s width, its aspect kept
+(:func:`input_size`), gives, per cell of a stride-4 grid:
   * an objectness heatmap: the likelihood that an object's box centre lies in the cell;
   * the box size there (log width and log height, detector pixels);
   * the centre's offset inside the cell (fractions of a cell).
@@ -27,10 +28,12 @@ from grounding_service.lite.model import fold_batchnorm, load_network
 from services.files import atomic_path
 from services.geometry import Box
 
-#: (width, height) every frame is resized to before detection: the grounding resolution of training.
+#: (width, height) a 4:3 frame is resized to before detection: the grounding resolution of training.
 DETECTOR_SIZE: tuple[int, int] = (320, 240)
 #: Output cells are this many detector pixels on a side.
 STRIDE = 4
+#: The network's coarsest stride: its input sides are multiples of this.
+INPUT_MULTIPLE = 16
 #: Conv widths at strides 2, 4, 8 and 16.
 CHANNELS: tuple[int, int, int, int] = (8, 16, 32, 64)
 #: Width of the prediction head.
@@ -95,22 +98,47 @@ class DetectorNet(nn.Module):
 
 
 def to_input(images: np.ndarray) -> torch.Tensor:
-    """(N, H, W, 3) uint8 frames at DETECTOR_SIZE -> (N, 3, H, W) float32 in [-1, 1]."""
+    """(N, H, W, 3) uint8 frames at an :func:`input_size` -> (N, 3, H, W) float32 in [-1, 1]."""
     tensor = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float()
     return tensor.mul_(2.0 / 255.0).sub_(1.0)
 
 
+def input_size(width: int, height: int) -> tuple[int, int]:
+    """(width, height) the detector reads a frame of this size at: the frame's aspect kept, its
+    width scaled to DETECTOR_SIZE's, sides rounded to INPUT_MULTIPLE (DETECTOR_SIZE for 4:3).
+
+    The network is convolutional, so any such size runs. Training frames all come from one
+    horizontal field of view, so scaling by width keeps objects at the pixel size training showed
+    them for any camera with a similar one; squeezing a wide or portrait frame into 4:3 instead
+    flattens or thins every object (validation renders, portrait 480x640, paper scenes: Task 3 start
+    views 19 % squeezed against 81 % by width; by pixel count, aspect kept, 16 %).
+    """
+    if width * DETECTOR_SIZE[1] == height * DETECTOR_SIZE[0]:
+        return DETECTOR_SIZE
+    scale = DETECTOR_SIZE[0] / width
+
+    def side(pixels: int) -> int:
+        return max(INPUT_MULTIPLE, round(pixels * scale / INPUT_MULTIPLE) * INPUT_MULTIPLE)
+
+    return side(width), side(height)
+
+
 def resize_for_detector(image: np.ndarray) -> np.ndarray:
-    """An RGB frame of any size at DETECTOR_SIZE (area averaging when shrinking)."""
+    """An RGB frame of any size at its :func:`input_size` (area averaging when shrinking)."""
     height, width = image.shape[:2]
-    if (width, height) == DETECTOR_SIZE:
+    size = input_size(width, height)
+    if (width, height) == size:
         return image
-    shrink = width > DETECTOR_SIZE[0] or height > DETECTOR_SIZE[1]
-    return cv2.resize(image, DETECTOR_SIZE, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    shrink = width > size[0] or height > size[1]
+    return cv2.resize(image, size, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
 def decode(
-    outputs: torch.Tensor, min_score: float, max_boxes: int, frame_size: tuple[int, int]
+    outputs: torch.Tensor,
+    min_score: float,
+    max_boxes: int,
+    frame_size: tuple[int, int],
+    read_size: tuple[int, int] = DETECTOR_SIZE,
 ) -> list[tuple[Box, float]]:
     """Boxes of one frame from the network's raw output.
 
@@ -119,6 +147,7 @@ def decode(
         min_score: heatmap peaks below this are no object.
         max_boxes: at most this many boxes, strongest first.
         frame_size: (width, height) of the frame the boxes are returned in (pixels).
+        read_size: (width, height) the network read the frame at (its :func:`input_size`).
 
     Returns:
         ``[(box, score)]``, boxes in frame pixels, clipped to the frame.
@@ -138,7 +167,7 @@ def decode(
     columns = outputs.shape[-1]
     rows_, cols_ = top // columns, top % columns
     maps = outputs[1:].numpy()[:, rows_, cols_].astype(np.float64)
-    sx, sy = frame_size[0] / DETECTOR_SIZE[0], frame_size[1] / DETECTOR_SIZE[1]
+    sx, sy = frame_size[0] / read_size[0], frame_size[1] / read_size[1]
     cx = (cols_ + maps[2]) * STRIDE * sx
     cy = (rows_ + maps[3]) * STRIDE * sy
     w, h = np.exp(maps[0]) * sx, np.exp(maps[1]) * sy
@@ -165,14 +194,15 @@ class LoadedDetector:
         """Object boxes of an HxWx3 uint8 RGB frame, in its pixels, strongest first.
 
         ``reduced``: the frame already shrunk by area averaging (the proposals' frame). When it is
-        the detector's size it is the detector's input as it stands: one resize instead of two.
+        the detector's input size it is the detector's input as it stands: one resize instead of two.
         """
         height, width = image.shape[:2]
-        at_size = reduced is not None and reduced.shape[1::-1] == DETECTOR_SIZE
+        size = input_size(width, height)
+        at_size = reduced is not None and reduced.shape[1::-1] == size
         resized = reduced if at_size else resize_for_detector(image)
         batch = to_input(resized[None]).contiguous(memory_format=torch.channels_last)
         outputs = self.net(batch)[0].contiguous()
-        return decode(outputs, min_score, max_boxes, (width, height))
+        return decode(outputs, min_score, max_boxes, (width, height), size)
 
 
 def save_detector(net: DetectorNet, path: Path, metadata: dict) -> None:
