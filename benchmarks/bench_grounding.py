@@ -26,6 +26,10 @@ which the lite models never train on):
              buoy", "the green buoy", "the white buoy", "the black buoy" per image; precision and
              recall against the YOLO labels at IoU >= 0.5 (no target is correct where the class is
              absent). The pipeline runs with its default thresholds, chosen on renders only.
+  camera     the start and approach views again under a real camera's conditions (white-balance
+             casts, exposure, haze, sensor noise, JPEG, defocus; CAMERA_CONDITIONS), all five
+             wordings: how far accuracy falls from the renders as drawn. No goal; it is the part of
+             the renders-to-cameras gap a render can show.
   speed      thread CPU time of a full refresh (``Grounder.ground`` on a frame not seen before) at
              640x480 and 320x240, one core, after warm-up; the load average beside it.
 
@@ -66,8 +70,23 @@ SUITE = ROOT / "grounding_service" / "data" / "description_suite.yaml"
 #: for looking into failures while developing. The suite's scenes start SUITE_SEED_OFFSET further on.
 SPLITS = {"evaluation": seed_ranges.EVALUATION.start, "validation": seed_ranges.VALIDATION.start}
 SUITE_SEED_OFFSET = 5_000
+#: The camera section's conditions: per-channel gains of a white-balance error about 2,000 K either
+#: way, exposure one stop under and about half a stop over, haze as a blend with a light grey,
+#: sensor noise (sigma, 8-bit units), JPEG quality and defocus (Gaussian sigma, pixels).
+CAMERA_CONDITIONS: dict[str, tuple[str, Any]] = {
+    "as rendered": ("none", None),
+    "cool cast (R x0.75, B x1.2)": ("gains", (0.75, 1.0, 1.2)),
+    "warm cast (R x1.2, B x0.75)": ("gains", (1.2, 1.0, 0.75)),
+    "under-exposed (x0.5)": ("gains", (0.5, 0.5, 0.5)),
+    "over-exposed (x1.5)": ("gains", (1.5, 1.5, 1.5)),
+    "haze (40 % grey 200)": ("haze", (0.4, 200.0)),
+    "sensor noise (sigma 8)": ("noise", 8.0),
+    "JPEG quality 40": ("jpeg", 40),
+    "defocus (sigma 1.2 px)": ("blur", 1.2),
+}
 #: The speed section times renders of this size, and those resized to the goal's smaller size.
 SPEED_FRAME = (640, 480)
+SECTIONS = ("accuracy", "rejection", "suite", "realworld", "camera", "speed")
 INSTRUCTION_TYPES = ("seen", "synonym", "attribute", "context", "long")
 PROTOCOLS = ("paper", "randomised")
 VIEWS = ("start", "approach", "episode", "out-of-view")
@@ -297,6 +316,54 @@ def bench_accuracy(grounder: Any, shots: list[View]) -> dict:
             if not ok:
                 tally.picks[_pick_label(result, shot.truth)] += 1
     return tallies
+
+
+def camera_condition(image: np.ndarray, condition: str, rng: np.random.Generator) -> np.ndarray:
+    """``image`` as a camera in ``condition`` (a CAMERA_CONDITIONS key) would have taken it."""
+    import cv2
+
+    kind, value = CAMERA_CONDITIONS[condition]
+    if kind == "none":
+        return image
+    if kind == "gains":
+        return np.clip(image * np.asarray(value, np.float32), 0, 255).astype(np.uint8)
+    if kind == "haze":
+        amount, grey = value
+        return np.clip((1.0 - amount) * image + amount * grey, 0, 255).astype(np.uint8)
+    if kind == "noise":
+        return np.clip(image + rng.normal(0.0, value, image.shape), 0, 255).astype(np.uint8)
+    if kind == "jpeg":
+        _, data = cv2.imencode(".jpg", image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, value])
+        return np.ascontiguousarray(cv2.imdecode(data, cv2.IMREAD_COLOR)[..., ::-1])
+    return cv2.GaussianBlur(image, (0, 0), value)
+
+
+def bench_camera(grounder: Any, shots: list[View]) -> dict[str, dict[tuple[str, int], Tally]]:
+    """Accuracy of the start and approach views under each camera condition, per protocol and task."""
+    rng = np.random.default_rng(0)
+    out: dict[str, dict[tuple[str, int], Tally]] = {}
+    jobs = [(condition, shot) for condition in CAMERA_CONDITIONS for shot in shots]
+    for condition, shot in track(jobs, description="camera conditions", console=console):
+        image = camera_condition(shot.image, condition, rng)
+        truth_box = shot.truth.target().box
+        tally = out.setdefault(condition, defaultdict(Tally))[(shot.protocol, shot.task)]
+        for kind in INSTRUCTION_TYPES:
+            result = grounder.ground(image, shot.descriptions[kind])
+            tally.total += 1
+            tally.correct += result.target is not None and iou(result.target.box, truth_box) >= IOU_OK
+    return out
+
+
+def camera_table(results: dict[str, dict[tuple[str, int], Tally]], protocols: tuple[str, ...]) -> Table:
+    columns = [f"{p} task {t}" for p in protocols for t in (1, 2, 3)]
+    table = Table(
+        "camera condition", *columns, "all", title="accuracy under camera conditions (start, approach)"
+    )
+    for condition, tallies in results.items():
+        cells = [tallies[(p, t)] for p in protocols for t in (1, 2, 3)]
+        total = Tally(sum(c.correct for c in cells), sum(c.total for c in cells))
+        table.add_row(condition, *(f"{c.rate:.1%}" for c in cells), f"{total.rate:.1%}")
+    return table
 
 
 def bench_rejection(grounder: Any, shots: list[View]) -> Tally:
@@ -567,6 +634,16 @@ def summary_table(report: dict, tallies: dict | None, load: tuple[float, float])
             f"P >= {GOAL_PRECISION}, R >= {GOAL_RECALL}",
             _met(precision >= GOAL_PRECISION and recall >= GOAL_RECALL),
         )
+    camera = report.get("camera")
+    if camera:
+        rates = {c: correct / total for c, (correct, total) in camera.items() if total}
+        worst = min(rates, key=rates.get)
+        table.add_row(
+            "camera conditions (start, approach): as rendered / worst",
+            f"{rates['as rendered']:.1%} / {rates[worst]:.1%} ({worst})",
+            "(no goal)",
+            "-",
+        )
     for size, figures in (report.get("speed_ms") or {}).items():
         median_goal, p95_goal = GOAL_SPEED_MS[tuple(int(v) for v in size.split("x"))]
         ok = figures["median"] <= median_goal and (p95_goal is None or figures["p95"] <= p95_goal)
@@ -598,7 +675,8 @@ def main(
         list[str] | None, typer.Option(help="paper|randomised (repeatable; default both).")
     ] = None,
     section: Annotated[
-        list[str] | None, typer.Option(help="accuracy|rejection|suite|realworld|speed (repeatable).")
+        list[str] | None,
+        typer.Option(help="accuracy|rejection|suite|realworld|camera|speed (repeatable; default all)."),
     ] = None,
     filtering: Annotated[bool, typer.Option(help="Harbour-aware filtering (Exp-5 ablation switch).")] = True,
     verification: Annotated[bool, typer.Option(help="Semantic verification (Exp-5 ablation switch).")] = True,
@@ -641,7 +719,9 @@ def main(
         raise typer.BadParameter(f"--split {split!r}: use one of {', '.join(SPLITS)}")
     seed_base = SPLITS[split]
     camera = _camera(frame, hfov)
-    sections = set(section or ("accuracy", "rejection", "suite", "realworld", "speed"))
+    sections = set(section or SECTIONS)
+    if sections - set(SECTIONS):
+        raise typer.BadParameter(f"--section {sorted(sections - set(SECTIONS))}: use {', '.join(SECTIONS)}")
     protocols = tuple(protocol or PROTOCOLS)
     cfg = build_config(config, backend)
     cfg = cfg.model_copy(update={"filtering": filtering, "semantic_verification": verification})
@@ -662,7 +742,7 @@ def main(
     }
     tallies = None
     shots: list[View] = []
-    if sections & {"accuracy", "rejection", "speed"}:
+    if sections & {"accuracy", "rejection", "camera", "speed"}:
         shots, skipped = views(seeds, layout, distractors, protocols, seed_base, camera)
         report["views"], report["skipped_views"] = (
             len(shots),
@@ -720,6 +800,17 @@ def main(
         else:
             console.print(realworld_table(counts))
             report["realworld"] = {q: dict(c) for q, c in counts.items()}
+    if "camera" in sections:
+        conditions = bench_camera(grounder, [shot for shot in shots if shot.view in ("start", "approach")])
+        console.print(camera_table(conditions, protocols))
+        report["camera"] = {
+            condition: [sum(t.correct for t in tallies.values()), sum(t.total for t in tallies.values())]
+            for condition, tallies in conditions.items()
+        }
+        report["camera_cells"] = {
+            condition: {f"{p}/{t}": [c.correct, c.total] for (p, t), c in tallies.items()}
+            for condition, tallies in conditions.items()
+        }
     if "speed" in sections and (camera.width, camera.height) != SPEED_FRAME:
         width, height = SPEED_FRAME
         console.print(f"speed skipped: it times {width}x{height} renders, not --frame {frame}")

@@ -100,6 +100,28 @@ def _default_colours() -> dict[str, ColourRange]:
     }
 
 
+class WhiteBalance(_Strict):
+    """The colour test's correction of a camera's colour cast (white-patch colour constancy).
+
+    The frame's illuminant is read as its per-channel ``percentile`` (the brightest pixels are
+    mostly white: clouds, hulls, glare) and compared with ``reference``, the same statistic of
+    neutral training renders; the crop's pixels are scaled by the ratio before the HSV test, so a
+    camera's white-balance error does not move a colour out of its hue range.
+
+    Attributes:
+        enabled: Correct the cast before the colour test (off: the frame's pixels as they are).
+        percentile: Per-channel percentile read as the illuminant.
+        sample_stride: The frame is sampled every this many rows and columns for it.
+        reference: The statistic (normalised to mean 1) of neutral renders: 230 start and approach
+            views of training-range seeds, Layout A, paper and randomised (sd 1.5-4.3 % a channel).
+    """
+
+    enabled: bool = True
+    percentile: float = Field(99.5, gt=50.0, le=100.0)
+    sample_stride: int = Field(4, ge=1, le=64)
+    reference: tuple[float, float, float] = (0.963, 0.990, 1.047)
+
+
 class Thresholds(_Strict):
     """Thresholds and weights of paper section 3.2.
 
@@ -126,6 +148,7 @@ class Thresholds(_Strict):
         geometry: Plausible box shapes per category, parent and "unknown".
         colours: Pixel colour ranges per colour class.
         colour_core: Fraction of the box (centred) the colour test looks at; the rim is mostly background.
+        white_balance: How the colour test corrects a camera's colour cast.
     """
 
     tau_excl: float = Field(0.9, ge=-1.0, le=1.0)
@@ -142,6 +165,7 @@ class Thresholds(_Strict):
     geometry: dict[str, GeometryLimits] = Field(default_factory=_default_geometry)
     colours: dict[str, ColourRange] = Field(default_factory=_default_colours)
     colour_core: float = Field(0.8, gt=0.0, le=1.0)
+    white_balance: WhiteBalance = Field(default_factory=WhiteBalance)
 
     @model_validator(mode="after")
     def _complete(self) -> Thresholds:

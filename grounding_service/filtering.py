@@ -5,7 +5,8 @@ Each target candidate ``b_i`` of B+ must pass, in order:
 1. geometric plausibility ``g_i``: box side, area and aspect ratio within the category's limits and
    the box bottom not above the horizon (objects float on the water);
 2. attribute consistency ``h_i``: ``rho_attr > tau_attr``, the fraction of the box core whose pixels
-   fall in the named colour class (OpenCV HSV ranges, computed on the crop), and a detection phrase
+   fall in the named colour class (OpenCV HSV ranges, computed on the crop after correcting the
+   camera's colour cast, :func:`cast_gains`), and a detection phrase
    whose category is compatible with the target's;
 3. distractor conflict: ``d_i = max IoU(b_i, B-) < tau_conf`` (``d_i = 0`` when B- is empty). A
    distractor box counts only when its detector score is at least ``conflict_score_ratio`` times the
@@ -23,7 +24,7 @@ import cv2
 import numpy as np
 
 from grounding_service.backends.base import Detection
-from grounding_service.config import ColourRange, GeometryLimits, Thresholds
+from grounding_service.config import ColourRange, GeometryLimits, Thresholds, WhiteBalance
 from grounding_service.parse import TargetSpec, parse_phrase
 from grounding_service.vocabulary import PARENTS
 from services.geometry import Box, iou
@@ -167,8 +168,40 @@ def colour_mask(hsv: np.ndarray, colour: ColourRange) -> np.ndarray:
     return ok & hue_ok
 
 
-def colour_fraction(image: np.ndarray, box: Box, colour: ColourRange, core: float = 1.0) -> float:
-    """rho_attr: fraction of the box's central ``core`` part whose pixels lie in ``colour``."""
+def cast_gains(image: np.ndarray, balance: WhiteBalance) -> np.ndarray | None:
+    """Per-channel gains that undo the frame's colour cast (None when off or nothing to read).
+
+    White-patch estimate: the frame's per-channel high percentile, normalised to mean 1, against
+    the same statistic of neutral renders; the gains keep the mean brightness.
+    """
+    if not balance.enabled:
+        return None
+    sample = np.ascontiguousarray(image[:: balance.sample_stride, :: balance.sample_stride])
+    if sample.size == 0:
+        return None
+    # The percentile from each channel's 256-bin histogram: 8-bit values are the histogram's bins,
+    # so this is np.percentile(..., method="lower") exactly, at a fraction of its cost.
+    rank = balance.percentile / 100.0 * (sample.shape[0] * sample.shape[1] - 1)
+    estimate = np.asarray(
+        [
+            np.searchsorted(
+                np.cumsum(cv2.calcHist([sample], [channel], None, [256], [0, 256])), rank, "right"
+            )
+            for channel in range(3)
+        ],
+        np.float64,
+    )
+    if estimate.min() <= 0.0:
+        return None  # a channel dark everywhere: no white to read
+    ratio = np.asarray(balance.reference, np.float64) / (estimate / estimate.mean())
+    return (ratio / ratio.mean()).astype(np.float32)
+
+
+def colour_fraction(
+    image: np.ndarray, box: Box, colour: ColourRange, core: float = 1.0, gains: np.ndarray | None = None
+) -> float:
+    """rho_attr: fraction of the box's central ``core`` part whose pixels lie in ``colour``, the
+    pixels first scaled by ``gains`` (:func:`cast_gains`) when given."""
     height, width = image.shape[:2]
     x1, y1, x2, y2 = box
     cx, cy, hw, hh = (x1 + x2) / 2, (y1 + y2) / 2, (x2 - x1) * core / 2, (y2 - y1) * core / 2
@@ -179,6 +212,8 @@ def colour_fraction(image: np.ndarray, box: Box, colour: ColourRange, core: floa
     crop = image[ya:yb, xa:xb]
     stride = max(1, int(np.sqrt(crop.shape[0] * crop.shape[1] / _MAX_COLOUR_PIXELS)))
     crop = np.ascontiguousarray(crop[::stride, ::stride])
+    if gains is not None:
+        crop = np.clip(crop * gains, 0.0, 255.0).astype(np.uint8)
     hsv = cv2.cvtColor(crop, cv2.COLOR_RGB2HSV)
     return float(colour_mask(hsv, colour).mean())
 
@@ -232,6 +267,7 @@ def filter_candidates(
     height, width = image.shape[:2]
     limits = geometry_limits(spec, thresholds)
     colour = thresholds.colours.get(spec.colour) if spec.colour else None
+    gains = cast_gains(image, thresholds.white_balance) if colour is not None and positives else None
     out: list[Candidate] = []
     for det in positives:
         cand = Candidate.from_detection(det)
@@ -240,7 +276,7 @@ def filter_candidates(
             cand.rejected_by = "geometry"
             continue
         if colour is not None:
-            cand.colour_fraction = colour_fraction(image, cand.box, colour, thresholds.colour_core)
+            cand.colour_fraction = colour_fraction(image, cand.box, colour, thresholds.colour_core, gains)
         if (cand.colour_fraction is not None and cand.colour_fraction <= thresholds.tau_attr) or not (
             _phrase_compatible(cand.phrase, spec)
         ):

@@ -68,6 +68,13 @@ def test_grounding_accuracy_renders_another_cameras_frame(tmp_path: Path) -> Non
     assert bad.returncode == 2 and "WIDTHxHEIGHT" in bad.stdout + bad.stderr
 
 
+def test_grounding_camera_section_scores_every_condition() -> None:
+    out = _grounding_bench("--section", "camera", "--distractors", "none")
+    assert "accuracy under camera conditions" in out
+    assert "cool cast (R x0.75, B x1.2)" in out and "JPEG quality 40" in out
+    assert "camera conditions (start, approach): as rendered / worst" in out
+
+
 def test_benchmarks_refuse_an_unknown_split() -> None:
     done = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "bench_stages.py"), "--split", "test"],

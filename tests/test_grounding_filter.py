@@ -127,3 +127,47 @@ def test_geometry_is_checked_first() -> None:
         img, parse_description("the magenta ball"), [Detection((0, 0, 320, 240), 0.9, "magenta ball")], [], TH
     )
     assert out[0].rejected_by == "geometry"
+
+
+def _render():
+    from sim_service.camera import CameraConfig
+    from sim_service.render import Renderer
+    from sim_service.seeds import VALIDATION
+    from sim_service.world import build_scene
+
+    scene = build_scene(3, layout="A", distractors="none", seed=VALIDATION.start + 3, protocol="paper")
+    image, truth = Renderer(CameraConfig()).render(scene, scene.start_pose, 0.0)
+    return image, truth.target().box
+
+
+def test_cast_gains_undo_a_white_balance_error_and_leave_a_neutral_frame_alone() -> None:
+    from grounding_service.filtering import cast_gains
+
+    image, _ = _render()
+    neutral = cast_gains(image, TH.white_balance)
+    assert neutral is not None and np.abs(neutral - 1.0).max() < 0.1
+    cast = np.asarray((0.75, 1.0, 1.2))
+    gains = cast_gains(np.clip(image * cast, 0, 255).astype(np.uint8), TH.white_balance)
+    # Cast, then corrected: the same balance as the neutral frame's (each scaled to mean 1).
+    corrected = gains * cast
+    assert np.abs(corrected / corrected.mean() - neutral / neutral.mean()).max() < 0.05, (gains, neutral)
+    off = TH.white_balance.model_copy(update={"enabled": False})
+    assert cast_gains(image, off) is None
+    assert cast_gains(np.zeros((8, 8, 3), np.uint8), TH.white_balance) is None  # nothing white to read
+
+
+def test_the_colour_test_sees_through_a_cool_cast() -> None:
+    """Under a cool cast the yellow patrol boat's hull reads lime in HSV; corrected, it is yellow."""
+    image, box = _render()
+    cooled = np.clip(image * np.asarray((0.75, 1.0, 1.2)), 0, 255).astype(np.uint8)
+    spec = parse_description("the yellow patrol boat")
+    detections = [Detection(box, 0.8, "yellow patrol boat")]
+    assert filter_candidates(image, spec, detections, [], TH)[0].rejected_by is None
+    assert filter_candidates(cooled, spec, detections, [], TH)[0].rejected_by is None
+    raw = Thresholds(white_balance={"enabled": False})
+    assert filter_candidates(cooled, spec, detections, [], raw)[0].rejected_by == "attribute"
+
+
+def test_white_balance_settings_are_validated() -> None:
+    with pytest.raises(ValueError, match="percentile"):
+        Thresholds(white_balance={"percentile": 120})

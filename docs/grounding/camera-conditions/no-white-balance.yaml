@@ -1,0 +1,3 @@
+thresholds:
+  white_balance:
+    enabled: false
