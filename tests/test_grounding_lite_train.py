@@ -124,6 +124,30 @@ def test_training_commands_state_their_configs_defaults(command, config) -> None
     for option in ("frames", "seed", "epochs"):
         stated = re.search(rf"--{option}\b.*?\(default (\d+)", result.output)
         assert stated and int(stated.group(1)) == fields[option].default, (command, option)
+    if "cast_jitter" in fields:
+        stated = re.search(r"--cast-jitter\b.*?\(default ([\d.]+)", result.output)
+        assert stated and float(stated.group(1)) == fields["cast_jitter"].default
+
+
+def test_white_balance_augmentation_spreads_the_channel_balance_by_its_jitter() -> None:
+    import torch
+
+    from training.lite.train import TrainLiteConfig, _augment_rgb
+
+    grey = torch.full((4000, 3, 16, 16), 0.5)
+
+    def red_to_blue(jitter: float) -> torch.Tensor:
+        out, _ = _augment_rgb(grey.clone(), torch.Generator().manual_seed(0), jitter)
+        means = out.mean(dim=(2, 3))
+        return (means[:, 0] / means[:, 2]).log()
+
+    mild, strong = red_to_blue(0.12), red_to_blue(0.3)
+    # log(R/B) of two independent uniform gains: its spread grows with the jitter (2.5x here).
+    assert 2.0 < float(strong.std() / mild.std()) < 3.0
+    # No cast: what spread is left is the sensor noise's, a fraction of the mild cast's.
+    assert float(red_to_blue(0.0).std()) < 0.3 * float(mild.std())
+    with pytest.raises(ValueError, match="cast_jitter"):
+        TrainLiteConfig(cast_jitter=1.0)
 
 
 def test_training_scenes_are_layout_a_training_seeds_of_both_protocols() -> None:

@@ -96,6 +96,8 @@ class TrainLiteConfig(TrainingScenes):
         weight_decay: AdamW weight decay.
         val_fraction: Validation frames as a fraction of ``frames``.
         threads: torch intra-op threads (the machine is shared: keep it small).
+        cast_jitter: White-balance augmentation: each crop's channels are scaled by gains drawn
+            uniformly from 1 +- this (0.12: a mild cast; 0.3 reaches a camera's 2,000 K error).
     """
 
     frames: int = Field(1800, ge=3)
@@ -106,6 +108,7 @@ class TrainLiteConfig(TrainingScenes):
     weight_decay: float = Field(1e-4, ge=0.0, le=1.0)
     val_fraction: float = Field(0.2, gt=0.0, le=1.0)
     threads: int = Field(1, ge=1, le=64)
+    cast_jitter: float = Field(0.12, ge=0.0, lt=1.0)
 
 
 def run_metadata(config, started: float) -> dict:
@@ -272,20 +275,20 @@ def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=No
     return CropSet.concatenate(parts)
 
 
-def _augment(x, generator):
+def _augment(x, generator, cast_jitter: float = 0.12):
     """Jitter the RGB channels of a (N, C, S, S) batch in [0, 1] (the box mask only flips).
 
     Returns the batch and the (N,) bool mask of horizontally flipped crops.
     """
     import torch
 
-    rgb, flipped = _augment_rgb(x[:, :3], generator)
+    rgb, flipped = _augment_rgb(x[:, :3], generator, cast_jitter)
     mask = x[:, 3:].clone()
     mask[flipped] = mask[flipped].flip(-1)
     return torch.cat([rgb, mask], 1), flipped
 
 
-def _augment_rgb(x, generator):
+def _augment_rgb(x, generator, cast_jitter: float = 0.12):
     """Photometric and geometric jitter of a (N, 3, S, S) batch in [0, 1], so real cameras are less foreign.
 
     Returns the batch and the (N,) bool mask of horizontally flipped crops.
@@ -306,7 +309,7 @@ def _augment_rgb(x, generator):
     x = (x - mean) * uniform(0.6, 1.4, 1, 1, 1) + mean
     grey = x.mean(dim=1, keepdim=True)
     x = (x - grey) * uniform(0.5, 1.4, 1, 1, 1) + grey
-    x = x * uniform(0.88, 1.12, 3, 1, 1)
+    x = x * uniform(1.0 - cast_jitter, 1.0 + cast_jitter, 3, 1, 1)
     small = torch.rand(n, generator=generator) < 0.3
     if small.any():
         side = x.shape[-1]
@@ -352,7 +355,7 @@ def fit(train_set, config: TrainLiteConfig, progress=None):
         order = torch.randperm(len(crops), generator=generator)
         for start in range(0, len(crops), config.batch_size):
             index = order[start : start + config.batch_size]
-            x, flipped = _augment(crops[index].float() / 255.0, generator)
+            x, flipped = _augment(crops[index].float() / 255.0, generator, config.cast_jitter)
             x = x * 2.0 - 1.0
             target_deltas = deltas[index]
             # A mirrored crop mirrors its x offsets: x1' = -x2, x2' = -x1.
@@ -531,6 +534,7 @@ def run(config: TrainLiteConfig) -> dict:
         metadata = {
             **metadata,
             "detector": file_digest(detector.weights) if detector.enabled else None,
+            "cast_jitter": config.cast_jitter,
             "train_crops": len(train_set),
             "val_crops": len(val_set),
             "category_accuracy": metrics["category_accuracy"],

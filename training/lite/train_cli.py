@@ -38,11 +38,15 @@ def register(app: typer.Typer) -> None:
         epochs: Annotated[
             int | None, typer.Option(help="Passes over the training crops (default 18).")
         ] = None,
+        cast_jitter: Annotated[
+            float | None,
+            typer.Option(help="White-balance augmentation: channel gains 1 +- this (default 0.12)."),
+        ] = None,
     ) -> None:
         """Render harbour scenes, train the crop classifier, print validation accuracy, save weights."""
         from training.lite.train import TrainLiteConfig, run
 
-        given = {"frames": frames, "seed": seed, "out": out, "epochs": epochs}
+        given = {"frames": frames, "seed": seed, "out": out, "epochs": epochs, "cast_jitter": cast_jitter}
         _train(TrainLiteConfig, run, given, "train-lite")
 
     @app.command("train-detector")
