@@ -502,21 +502,57 @@ def _yolo_boxes(path: Path, width: int, height: int) -> list[tuple[int, tuple[fl
     return boxes
 
 
-def bench_realworld(grounder: Any) -> dict[str, Counter] | str:
+#: Where a labelled real-photo object is lost, in pipeline order (``bench_realworld``'s losses).
+REALWORLD_LOSSES = (
+    "found (the grounding's box)",
+    "no candidate box at IoU >= 0.5",
+    "best candidate called background",
+    "best candidate given another colour",
+    "best candidate named right, not chosen",
+)
+
+
+def _realworld_loss(grounder: Any, image: np.ndarray, box: Any, colour: str, chosen: Any, seen: dict) -> str:
+    """Which of REALWORLD_LOSSES one labelled object falls under (the lite backend's candidates)."""
+    if chosen is not None and iou(chosen.box, box) >= IOU_OK:
+        return REALWORLD_LOSSES[0]
+    if "candidates" not in seen:
+        seen["candidates"] = grounder.backend.candidates(image)
+    boxes, _, outputs, _ = seen["candidates"]
+    overlaps = [iou(candidate, box) for candidate in boxes]
+    if not overlaps or max(overlaps) < IOU_OK:
+        return REALWORLD_LOSSES[1]
+    best = int(np.argmax(overlaps))
+    backend = grounder.backend
+    if int(outputs.p_category[best].argmax()) == len(backend.model.categories) - 1:
+        return REALWORLD_LOSSES[2]
+    if backend.model.colours[int(outputs.p_colour[best].argmax())] != colour:
+        return REALWORLD_LOSSES[3]
+    return REALWORLD_LOSSES[4]
+
+
+def bench_realworld(grounder: Any) -> tuple[dict[str, Counter], Counter | None] | str:
     import cv2
 
     images_dir, labels_dir = REALWORLD / "images", REALWORLD / "labels"
     if not images_dir.is_dir() or not labels_dir.is_dir():
         return f"skipped: {REALWORLD.resolve()} is absent"
     counts: dict[str, Counter] = {q: Counter() for q in REAL_QUERIES}
+    # Per labelled object, where it was lost; the stages are the lite backend's.
+    losses: Counter | None = Counter() if hasattr(grounder.backend, "candidates") else None
     files = sorted(images_dir.glob("*.jpg")) + sorted(images_dir.glob("*.png"))
     for path in track(files, description="real photographs", console=console):
         image = cv2.cvtColor(cv2.imread(str(path), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
         label = labels_dir / f"{path.stem}.txt"
         boxes = _yolo_boxes(label, image.shape[1], image.shape[0]) if label.is_file() else []
+        seen: dict = {}
         for query, cls in REAL_QUERIES.items():
             wanted = [b for c, b in boxes if c == cls]
             result = grounder.ground(image, query)
+            if losses is not None:
+                colour = query.split()[1]  # "the red buoy" -> red
+                for box in wanted:
+                    losses[_realworld_loss(grounder, image, box, colour, result.target, seen)] += 1
             c = counts[query]
             if not wanted:
                 c["absent"] += 1
@@ -529,7 +565,15 @@ def bench_realworld(grounder: Any) -> dict[str, Counter] | str:
                     c["tp"] += 1
                 else:
                     c["fp_wrong"] += 1
-    return counts
+    return counts, losses
+
+
+def realworld_loss_table(losses: Counter) -> Table:
+    table = Table("stage", "objects", "share", title="where the real photographs' labelled objects are lost")
+    total = sum(losses.values())
+    for stage in REALWORLD_LOSSES:
+        table.add_row(stage, str(losses[stage]), f"{losses[stage] / total:.1%}" if total else "-")
+    return table
 
 
 # --------------------------------------------------------------------------- report
@@ -794,12 +838,16 @@ def main(
         if show_misses:
             console.print("suite misses:\n" + "\n".join(suite["misses"]))
     if "realworld" in sections:
-        counts = bench_realworld(grounder)
-        if isinstance(counts, str):
-            report["realworld"] = counts
+        real = bench_realworld(grounder)
+        if isinstance(real, str):
+            report["realworld"] = real
         else:
+            counts, losses = real
             console.print(realworld_table(counts))
             report["realworld"] = {q: dict(c) for q, c in counts.items()}
+            if losses is not None:
+                console.print(realworld_loss_table(losses))
+                report["realworld_losses"] = {stage: losses[stage] for stage in REALWORLD_LOSSES}
     if "camera" in sections:
         conditions = bench_camera(grounder, [shot for shot in shots if shot.view in ("start", "approach")])
         console.print(camera_table(conditions, protocols))

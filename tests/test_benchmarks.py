@@ -75,6 +75,26 @@ def test_grounding_camera_section_scores_every_condition() -> None:
     assert "camera conditions (start, approach): as rendered / worst" in out
 
 
+def test_real_photographs_say_where_each_labelled_object_is_lost(shared_dir: Path, tmp_path: Path) -> None:
+    if not (shared_dir / "realworld" / "floating-buoys" / "images").is_dir():
+        pytest.skip("../shared/realworld/floating-buoys is absent")
+    report = tmp_path / "real.json"
+    out = _grounding_bench("--section", "realworld", "--out", str(report))
+    assert "where the real photographs' labelled objects are lost" in out
+    written = json.loads(report.read_text(encoding="utf-8"))
+    losses, counts = written["realworld_losses"], written["realworld"]
+    # Every labelled object of the four described classes is counted once, and the found ones are
+    # the true positives' objects (at least one per true positive).
+    labelled = sum(
+        1
+        for label in (shared_dir / "realworld" / "floating-buoys" / "labels").glob("*.txt")
+        for line in label.read_text(encoding="utf-8").split("\n")
+        if line.strip() and int(line.split()[0]) in (0, 1, 2, 5)
+    )
+    assert sum(losses.values()) == labelled
+    assert losses["found (the grounding's box)"] >= sum(c.get("tp", 0) for c in counts.values())
+
+
 def test_benchmarks_refuse_an_unknown_split() -> None:
     done = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "bench_stages.py"), "--split", "test"],
