@@ -154,6 +154,8 @@ def test_shipped_detector_is_small_trained_on_layout_a_training_seeds_and_on_by_
         defaults.seed,
     )
     assert detector.metadata["recall_detector"] > detector.metadata["recall_proposals"]
+    assert detector.metadata["fov_range_deg"] == list(defaults.fov_range_deg)
+    assert detector.metadata["fov_steps"] == defaults.fov_steps
 
 
 def test_the_crop_model_trains_on_the_detector_boxes_inference_will_see(tmp_path) -> None:
@@ -209,3 +211,31 @@ def test_a_taller_frame_is_read_at_the_same_scale_not_squeezed() -> None:
     assert len(plain) >= 3
     kept = [max(iou(box, other) for other in padded) for box in plain]
     assert min(kept) >= 0.8, kept
+
+
+def test_field_of_view_randomisation_shows_objects_at_other_sizes() -> None:
+    from training.lite.detector_train import render_frames
+
+    def median_height(fov: tuple[float, float]) -> float:
+        config = TrainDetectorConfig(fov_range_deg=fov, fov_steps=2)
+        images, _, truth = render_frames(48, "train", config)
+        native = truth[24:]  # the first half: the onboard camera's 640x480, resized
+        heights = [box[3] - box[1] for boxes, learnable in native for box in boxes[learnable]]
+        assert images.shape[1:3] == (DETECTOR_SIZE[1], DETECTOR_SIZE[0])
+        return float(np.median(heights))
+
+    # A wide lens shows the same kind of scene much smaller than a narrow one.
+    assert median_height((119.0, 120.0)) < 0.6 * median_height((50.0, 51.0))
+    with pytest.raises(ValueError, match="fov_range_deg"):
+        TrainDetectorConfig(fov_range_deg=(100.0, 60.0))
+
+
+def test_train_detector_refuses_a_range_and_a_fixed_field_of_view_together(tmp_path) -> None:
+    from sgnav.cli import main
+
+    for args in (["--fov-range", "60", "100", "--fixed-fov"], ["--fov-range", "100", "60"]):
+        with pytest.raises(SystemExit) as exit_info:
+            main(["models", "train-detector", *args, "--out", str(tmp_path / "d.pt")])
+        assert exit_info.value.code != 0, args
+    assert not (tmp_path / "d.pt").exists()
+    assert TrainDetectorConfig(fov_range_deg=()).fov_range_deg is None  # what --fixed-fov passes

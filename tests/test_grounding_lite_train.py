@@ -124,6 +124,9 @@ def test_training_commands_state_their_configs_defaults(command, config) -> None
     for option in ("frames", "seed", "epochs"):
         stated = re.search(rf"--{option}\b.*?\(default (\d+)", result.output)
         assert stated and int(stated.group(1)) == fields[option].default, (command, option)
+    if "fov_range_deg" in fields:
+        stated = re.search(r"--fov-range\b.*?\(default ([\d.]+) ([\d.]+)\)", result.output, re.S)
+        assert stated and tuple(map(float, stated.groups())) == fields["fov_range_deg"].default
     if "cast_jitter" in fields:
         stated = re.search(r"--cast-jitter\b.*?\(default ([\d.]+)", result.output)
         assert stated and float(stated.group(1)) == fields["cast_jitter"].default

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from grounding_service.lite.config import DEFAULT_DETECTOR_WEIGHTS, LiteConfig
 from grounding_service.lite.detector import DETECTOR_SIZE, STRIDE, resize_for_detector
@@ -62,6 +62,12 @@ class TrainDetectorConfig(TrainingScenes):
         weight_decay: AdamW weight decay.
         val_fraction: Validation frames as a fraction of ``frames``.
         threads: torch intra-op threads.
+        fov_range_deg: Scale randomisation: the 320x240 half of the frames is rendered at
+            ``fov_steps`` horizontal fields of view evenly spread over this range (degrees), so
+            objects appear at other pixel sizes than the onboard camera's; None or ``()``: all at its
+            80 deg. Measured on validation renders (docs/grounding/detector-fov/): recall at a 55 and
+            a 115 deg camera 52 / 39 % without, 81 / 63 % with; at 80 deg 82.9 against 81.9 %.
+        fov_steps: How many fields of view ``fov_range_deg`` is split into.
     """
 
     frames: int = Field(2400, ge=2)
@@ -72,6 +78,17 @@ class TrainDetectorConfig(TrainingScenes):
     weight_decay: float = Field(1e-4, ge=0.0, le=1.0)
     val_fraction: float = Field(0.15, gt=0.0, le=1.0)
     threads: int = Field(1, ge=1, le=64)
+    fov_range_deg: tuple[float, float] | tuple[()] | None = (55.0, 115.0)
+    fov_steps: int = Field(4, ge=2, le=32)
+
+    @field_validator("fov_range_deg")
+    @classmethod
+    def _ordered_fov(cls, fov: tuple[float, ...] | None) -> tuple[float, float] | None:
+        if not fov:
+            return None
+        if not 10.0 < fov[0] < fov[1] < 170.0:
+            raise ValueError(f"fov_range_deg {fov}: give (low, high) degrees with 10 < low < high < 170")
+        return fov
 
 
 def scaled_labels(labels, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -124,11 +141,18 @@ def render_frames(n_frames: int, split: str, config: TrainDetectorConfig, progre
 
     images, maps, truth = [], [], []
     half = (n_frames + 1) // 2
-    cameras = [(None, half), (CameraConfig(width=DETECTOR_SIZE[0], height=DETECTOR_SIZE[1]), n_frames - half)]
-    for camera, count in cameras:
-        for image, labels, _ in render_views(
-            count, f"{split}-{'native' if camera else 'full'}", config, camera
-        ):
+    native = CameraConfig(width=DETECTOR_SIZE[0], height=DETECTOR_SIZE[1])
+    cameras = [(None, half, "full"), (native, n_frames - half, "native")]
+    if config.fov_range_deg is not None:
+        low, high = config.fov_range_deg
+        fovs = np.linspace(low, high, config.fov_steps)
+        counts = np.diff(np.linspace(0, n_frames - half, config.fov_steps + 1).round().astype(int))
+        cameras = cameras[:1] + [
+            (native.model_copy(update={"hfov_deg": float(fov)}), int(count), f"native-fov{fov:.0f}")
+            for fov, count in zip(fovs, counts, strict=True)
+        ]
+    for camera, count, name in cameras:
+        for image, labels, _ in render_views(count, f"{split}-{name}", config, camera):
             height, width = image.shape[:2]
             boxes, learnable = scaled_labels(labels, width, height)
             images.append(resize_for_detector(image))
@@ -325,7 +349,14 @@ def run(config: TrainDetectorConfig) -> dict:
     from grounding_service.lite.detector import save_detector
 
     def save(net, _train, _val, metrics: dict, metadata: dict) -> None:
-        metadata = {**metadata, "parameters": sum(p.numel() for p in net.parameters()), **metrics}
+        fov = list(config.fov_range_deg) if config.fov_range_deg else None
+        metadata = {
+            **metadata,
+            "fov_range_deg": fov,
+            "fov_steps": config.fov_steps if fov else None,
+            "parameters": sum(p.numel() for p in net.parameters()),
+            **metrics,
+        }
         save_detector(net, Path(config.out), metadata)
 
     return train_and_save(

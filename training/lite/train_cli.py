@@ -63,9 +63,27 @@ def register(app: typer.Typer) -> None:
         epochs: Annotated[
             int | None, typer.Option(help="Passes over the training frames (default 16).")
         ] = None,
+        fov_range: Annotated[
+            tuple[float, float] | None,
+            typer.Option(
+                help="Fields of view (deg, LOW HIGH) the 320x240 half of the frames is rendered at "
+                "(default 55 115)."
+            ),
+        ] = None,
+        fixed_fov: Annotated[
+            bool, typer.Option(help="Render every frame at the onboard camera's field of view instead.")
+        ] = False,
     ) -> None:
         """Render harbour scenes, train the instance detector, print validation recall, save weights."""
         from training.lite.detector_train import TrainDetectorConfig, run
 
-        given = {"frames": frames, "seed": seed, "out": out, "epochs": epochs}
-        _train(TrainDetectorConfig, run, given, "train-detector")
+        if fixed_fov and fov_range is not None:
+            raise typer.BadParameter("give --fov-range or --fixed-fov, not both")
+        given = {"frames": frames, "seed": seed, "out": out, "epochs": epochs, "fov_range_deg": fov_range}
+        # None means "not given" to _train; a fixed field of view is an explicit empty range.
+        _train(
+            TrainDetectorConfig,
+            run,
+            {**given, "fov_range_deg": () if fixed_fov else fov_range},
+            "train-detector",
+        )
