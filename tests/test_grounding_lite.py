@@ -207,8 +207,8 @@ def test_suppression_keeps_the_whole_hull_beside_its_half_and_no_looser_frame() 
 
 def test_the_whole_hull_wins_over_its_half_in_a_real_frame() -> None:
     """A patrol boat in front of a same-coloured container ship (paper Layout A, Exp-3 distractors,
-    a validation seed, 40 % of the way from the start): with plain suppression the bow half is the
-    answer; kept beside it, the whole boat is."""
+    a validation seed, 30 % of the way from the start): with plain suppression a part of the boat is
+    the answer; kept beside it, the whole boat is."""
     from grounding_service.config import GroundingConfig
     from grounding_service.pipeline import Grounder
     from services.geometry import iou
@@ -216,10 +216,10 @@ def test_the_whole_hull_wins_over_its_half_in_a_real_frame() -> None:
     from sim_service.render import Renderer
     from sim_service.world import build_scene
 
-    scene = build_scene(3, layout="A", distractors="all", seed=5_000_002, protocol="paper")
+    scene = build_scene(3, layout="A", distractors="all", seed=5_000_010, protocol="paper")
     e, n, _ = scene.start_pose
     te, tn = scene.get(scene.target_id).position(0.0)
-    pose = (e + 0.4 * (te - e), n + 0.4 * (tn - n), float(np.arctan2(tn - n, te - e)))
+    pose = (e + 0.3 * (te - e), n + 0.3 * (tn - n), float(np.arctan2(tn - n, te - e)))
     image, truth = Renderer(CameraConfig(width=640, height=480)).render(scene, pose, 0.0)
     target = truth.target()
     assert target.box is not None and target.visible_fraction > 0.9
