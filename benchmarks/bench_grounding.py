@@ -151,10 +151,12 @@ class Tally:
 
 
 # --------------------------------------------------------------------------- views
-def _renderer(camera: Any):
+def _renderer(camera: Any = None):
+    """A renderer for ``camera`` (a CameraConfig; None: the onboard camera's 640x480, 80 deg)."""
+    from sim_service.camera import CameraConfig
     from sim_service.render import Renderer
 
-    return Renderer(camera)
+    return Renderer(camera or CameraConfig())
 
 
 def _camera(frame: str, hfov: float) -> Any:
@@ -205,7 +207,12 @@ def start_view(renderer, scene, object_id: str):
 
 
 def views(
-    seeds: int, layout: str, distractors: str, protocols: tuple[str, ...], seed_base: int, camera: Any
+    seeds: int,
+    layout: str,
+    distractors: str,
+    protocols: tuple[str, ...],
+    seed_base: int,
+    camera: Any = None,
 ) -> tuple[list[View], Counter]:
     """Start and approach views per protocol, task and seed that see the target; returns (views, skipped)."""
     from sim_service.world import build_scene
@@ -243,7 +250,7 @@ def episode_views(
     protocols: tuple[str, ...],
     seed_base: int,
     every: int,
-    camera: Any,
+    camera: Any = None,
 ) -> tuple[list[View], Counter]:
     """Views along Oracle episodes, every ``every`` steps after the start, that see the target.
 
@@ -402,7 +409,7 @@ def suite_objects(entry: dict, scene: Any) -> list[str]:
     return [o.id for o in hits]
 
 
-def bench_suite(grounder: Any, seeds: int, layout: str, seed_base: int, camera: Any) -> dict:
+def bench_suite(grounder: Any, seeds: int, layout: str, seed_base: int, camera: Any = None) -> dict:
     """The description suite end to end on seeded randomised Exp-3 scenes; tallies per kind."""
     import yaml
 
