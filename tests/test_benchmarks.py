@@ -15,15 +15,19 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
 
 
-def _bench(script: str, *args: str) -> str:
-    done = subprocess.run(
+def _run(script: str, *args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / script), *args],
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=timeout,
         env={**os.environ, "COLUMNS": "200", "NO_COLOR": "1"},
     )
+
+
+def _bench(script: str, *args: str) -> str:
+    done = _run(script, *args)
     assert done.returncode == 0, done.stderr[-3000:]
     return done.stdout
 
@@ -58,13 +62,7 @@ def test_grounding_accuracy_renders_another_cameras_frame(tmp_path: Path) -> Non
     assert "speed skipped" in out  # its figures are for 640x480 renders only
     written = json.loads(report.read_text(encoding="utf-8"))
     assert written["frame"] == [480, 640] and written["hfov_deg"] == 60.0 and "speed_ms" not in written
-    bad = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "bench_grounding.py"), "--frame", "480by640"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    bad = _run("bench_grounding.py", "--frame", "480by640", timeout=120)
     assert bad.returncode == 2 and "WIDTHxHEIGHT" in bad.stdout + bad.stderr
 
 
@@ -96,13 +94,7 @@ def test_real_photographs_say_where_each_labelled_object_is_lost(shared_dir: Pat
 
 
 def test_benchmarks_refuse_an_unknown_split() -> None:
-    done = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "bench_stages.py"), "--split", "test"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    done = _run("bench_stages.py", "--split", "test", timeout=120)
     assert done.returncode == 2 and "--split 'test'" in done.stdout + done.stderr
 
 
