@@ -105,7 +105,7 @@ def to_input(images: np.ndarray) -> torch.Tensor:
 
 def input_size(width: int, height: int) -> tuple[int, int]:
     """(width, height) the detector reads a frame of this size at: the frame's aspect kept, its
-    width scaled to DETECTOR_SIZE's, sides rounded to INPUT_MULTIPLE (DETECTOR_SIZE for 4:3).
+    width scaled to DETECTOR_SIZE's, sides rounded to INPUT_MULTIPLE (so DETECTOR_SIZE for 4:3).
 
     The network is convolutional, so any such size runs. Training frames all come from one
     horizontal field of view, so scaling by width keeps objects at the pixel size training showed
@@ -113,8 +113,6 @@ def input_size(width: int, height: int) -> tuple[int, int]:
     flattens or thins every object (validation renders, portrait 480x640, paper scenes: Task 3 start
     views 19 % squeezed against 81 % by width; by pixel count, aspect kept, 16 %).
     """
-    if width * DETECTOR_SIZE[1] == height * DETECTOR_SIZE[0]:
-        return DETECTOR_SIZE
     scale = DETECTOR_SIZE[0] / width
 
     def side(pixels: int) -> int:

@@ -66,7 +66,7 @@ class TrainDetectorConfig(TrainingScenes):
             ``fov_steps`` horizontal fields of view evenly spread over this range (degrees), so
             objects appear at other pixel sizes than the onboard camera's; None or ``()``: all at its
             80 deg. Measured on validation renders (docs/grounding/detector-fov/): recall at a 55 and
-            a 115 deg camera 52 / 39 % without, 81 / 63 % with; at 80 deg 82.9 against 81.9 %.
+            a 115 deg camera 52 / 39 % without, 81 / 63 % with; at 80 deg 82.6 against 82.7 %.
         fov_steps: How many fields of view ``fov_range_deg`` is split into.
     """
 

@@ -275,7 +275,7 @@ def render_crops(n_frames: int, split: str, config: TrainLiteConfig, progress=No
     return CropSet.concatenate(parts)
 
 
-def _augment(x, generator, cast_jitter: float = 0.12):
+def _augment(x, generator, cast_jitter: float):
     """Jitter the RGB channels of a (N, C, S, S) batch in [0, 1] (the box mask only flips).
 
     Returns the batch and the (N,) bool mask of horizontally flipped crops.
@@ -288,7 +288,7 @@ def _augment(x, generator, cast_jitter: float = 0.12):
     return torch.cat([rgb, mask], 1), flipped
 
 
-def _augment_rgb(x, generator, cast_jitter: float = 0.12):
+def _augment_rgb(x, generator, cast_jitter: float):
     """Photometric and geometric jitter of a (N, 3, S, S) batch in [0, 1], so real cameras are less foreign.
 
     Returns the batch and the (N,) bool mask of horizontally flipped crops.

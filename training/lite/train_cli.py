@@ -79,11 +79,7 @@ def register(app: typer.Typer) -> None:
 
         if fixed_fov and fov_range is not None:
             raise typer.BadParameter("give --fov-range or --fixed-fov, not both")
-        given = {"frames": frames, "seed": seed, "out": out, "epochs": epochs, "fov_range_deg": fov_range}
         # None means "not given" to _train; a fixed field of view is an explicit empty range.
-        _train(
-            TrainDetectorConfig,
-            run,
-            {**given, "fov_range_deg": () if fixed_fov else fov_range},
-            "train-detector",
-        )
+        fov_range_deg = () if fixed_fov else fov_range
+        given = {"frames": frames, "seed": seed, "out": out, "epochs": epochs, "fov_range_deg": fov_range_deg}
+        _train(TrainDetectorConfig, run, given, "train-detector")
