@@ -214,6 +214,12 @@ class HarbourEnv(gym.Env):
         self._candidates = [(self._field.index(c), scene.get(c).standoff_m, c) for c in scene.candidate_ids]
         self._not_target = np.ones(len(self._field.owners), dtype=bool)
         self._not_target[self._target_index] = False
+        # What the proximity penalty subtracts from each clearance: a candidate's stand-off, if asked.
+        self._keep_out_m = np.zeros(len(self._field.owners))
+        if cfg.reward.proximity_to_standoff:
+            for index, standoff, _ in self._candidates:
+                self._keep_out_m[index] = standoff
+        self._keep_out_m = self._keep_out_m[self._not_target]
         self._limit = cfg.max_episode_steps
         self._step = 0
         self._path_length = 0.0
@@ -261,7 +267,7 @@ class HarbourEnv(gym.Env):
             outcome = "timeout"
         target_e, target_n = self._target.position(state.time_s)
         bearing_error = wrap_angle(math.atan2(target_n - north, target_e - east) - heading)
-        clearance = float(probe.clearance_m[self._not_target].min())
+        clearance = float((probe.clearance_m[self._not_target] - self._keep_out_m).min())
         terms: RewardTerms = step_reward(
             self.config.reward,
             previous_distance_m=previous_distance,

@@ -18,8 +18,13 @@ stand-off region (0 inside it)::
 
 ``clearance`` is the true distance from the hull centre to the nearest obstacle outline other
 than the instructed target (objects, structures, water edge), so the mandatory approach to the
-target is never penalised as unsafe. ``allowed(d)`` rises linearly from ``approach_min_speed_mps``
-at the stand-off boundary to the full speed at ``approach_zone_m``. The alignment term is never
+target is never penalised as unsafe. With ``proximity_to_standoff`` another candidate's clearance is
+measured to the edge of its stand-off region instead of its outline: entering that region ends the
+episode as ``wrong_target``, so the penalty warns before it as it warns before a collision (a 4 m
+patrol-boat region lies beyond the default 3 m margin, which then never warns).
+
+``allowed(d)`` rises linearly from ``approach_min_speed_mps`` at the stand-off boundary to the full
+speed at ``approach_zone_m``. The alignment term is never
 positive, so loitering while facing the target earns nothing.
 """
 
@@ -42,6 +47,7 @@ class RewardConfig(BaseModel):
         alignment_weight: Largest per-step penalty for facing away from the target (target behind).
         proximity_margin_m: Clearance from the hull centre below which proximity is penalised (m).
         proximity_weight: Per-step penalty at zero clearance (linear in the margin's shortfall).
+        proximity_to_standoff: Measure another candidate's clearance to its stand-off region's edge.
         approach_zone_m: Distance to the stand-off region within which speed is limited (m).
         approach_min_speed_mps: Speed still allowed at the stand-off boundary (m/s).
         approach_weight: Per-step penalty per unit of excess speed / max speed.
@@ -58,6 +64,7 @@ class RewardConfig(BaseModel):
     alignment_weight: float = Field(0.02, ge=0)
     proximity_margin_m: float = Field(3.0, gt=0)
     proximity_weight: float = Field(0.1, ge=0)
+    proximity_to_standoff: bool = False
     approach_zone_m: float = Field(8.0, gt=0)
     approach_min_speed_mps: float = Field(0.8, ge=0)
     approach_weight: float = Field(0.1, ge=0)

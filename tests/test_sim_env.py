@@ -177,6 +177,32 @@ def test_wrong_target_names_the_object() -> None:
     assert info["outcome"] == "wrong_target" and info["wrong_target_id"] == wrong
 
 
+def test_proximity_to_standoff_warns_before_a_wrong_target_ending() -> None:
+    """The patrol boat's 4 m stand-off region lies beyond the 3 m margin: measured to its outline, the
+    penalty never warns before the wrong-target ending; measured to the region's edge, it does."""
+    proximity: dict[bool, list[float]] = {}
+    for to_standoff in (False, True):
+        reward = {"proximity_to_standoff": to_standoff}
+        env = HarbourEnv(EnvConfig.model_validate({"reward": reward}))
+        env.reset(seed=2, options={"task": 1})
+        boat = next(c for c in env.scene.candidate_ids if env.scene.get(c).category == "patrol_boat")
+        terms: list[float] = []
+        target = env.scene.get(boat)
+        for _ in range(600):
+            e, n, psi = env.dynamics.state.pose
+            te, tn = target.position(env.dynamics.state.time_s)
+            err = math.remainder(math.atan2(tn - n, te - e) - psi, 2 * math.pi)
+            _, _, terminated, truncated, info = env.step(np.array([np.clip(3 * err, -1, 1), 0.6], np.float32))
+            terms.append(info["reward_terms"]["proximity"])
+            if terminated or truncated:
+                break
+        assert info["outcome"] == "wrong_target" and info["wrong_target_id"] == boat
+        proximity[to_standoff] = terms
+    assert proximity[False][-5:] == [0.0] * 5
+    assert all(p < -0.05 for p in proximity[True][-3:])
+    assert len(proximity[True]) == len(proximity[False])  # the reward never changes the motion
+
+
 def test_driving_into_the_quay_is_a_collision() -> None:
     env = HarbourEnv()
     env.reset(seed=0, options={"start": (-22.0, 10.0, math.pi)})  # facing the west quay, 8 m off
