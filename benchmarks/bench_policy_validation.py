@@ -4,7 +4,8 @@ Runs deterministic episodes of each task on validation seeds (``sim_service.seed
 by ``VALIDATION_OFFSET`` from the quick evaluation's, never evaluation's), with the environment sensing
 as the checkpoints' run records say (``control_client.policies.observation_settings``), and prints each
 checkpoint's success rate per task and its outcome counts; ``--json`` also writes one line per
-checkpoint. The outcome is the simulator's (decided by the ground truth).
+checkpoint, with every episode's record (episode seed, outcome, steps, the object hit or wrongly
+reached, and the steps whose z_t held a box). The outcome is the simulator's (decided by the ground truth).
 
     .venv/bin/python benchmarks/bench_policy_validation.py --method oracle --checkpoint-dir DIR \
         [--seeds 0,1,2] [--episodes 60] [--protocol randomised] [--json out.jsonl]
@@ -40,12 +41,14 @@ def validate(method: str, checkpoint_dir: Path, seed: int, episodes: int, protoc
 
     torch.set_num_threads(1)
     sensing = observation_settings(checkpoint_dir)
+    episodes_out: list[dict] = []
     report = quick_evaluate(
         load_policy(method, seed, checkpoint_dir=checkpoint_dir),
         method,
         episodes,
         seed_base=seeds.VALIDATION.start + VALIDATION_OFFSET,
         protocol=protocol,
+        episode_records=episodes_out,
         **sensing,
     )
     return {
@@ -56,7 +59,27 @@ def validate(method: str, checkpoint_dir: Path, seed: int, episodes: int, protoc
         "sensing": sensing,
         "episodes_per_task": episodes,
         "outcomes": {str(task): report[f"task{task}"]["outcomes"] for task in (1, 2, 3)},
+        "episodes": episodes_out,
     }
+
+
+def failure_table(rows: list[dict]) -> Table:
+    """The objects that ended the failed episodes (collisions and wrong targets), pooled over seeds,
+    with timeouts split by whether z_t ever held a box."""
+    ends: Counter[tuple[str, str]] = Counter()
+    for row in rows:
+        for record in row["episodes"]:
+            if record["outcome"] in ("collision", "wrong_target"):
+                ends[(record["collision_id"] or record["wrong_target_id"], record["outcome"])] += 1
+            elif record["outcome"] == "timeout":
+                seen = "a box in z_t at some step" if record["z_t_steps_with_box"] else "z_t never held a box"
+                ends[(seen, "timeout")] += 1
+    table = Table(title="What ended the failed episodes (all seeds and tasks)")
+    for column in ("object or case", "outcome", "episodes"):
+        table.add_column(column)
+    for (what, outcome), count in ends.most_common():
+        table.add_row(what, outcome, str(count))
+    return table
 
 
 def main(
@@ -89,6 +112,7 @@ def main(
             *(str(pooled.get(name, 0)) for name in OUTCOMES[1:]),
         )
     console.print(table)
+    console.print(failure_table(rows))
     if json_out is not None:
         json_out.write_text("".join(json.dumps(row, sort_keys=True) + "\n" for row in rows), encoding="utf-8")
 

@@ -107,3 +107,9 @@ def test_policy_validation_benchmark_prints_and_writes_its_figures(tmp_path: Pat
     assert "oracle on 1 validation episodes a task (paper)" in out and "defaults" in out
     row = json.loads(out_file.read_text(encoding="utf-8"))
     assert row["seed"] == 0 and sum(sum(c.values()) for c in row["outcomes"].values()) == 3
+    # one record an episode, agreeing with the counts
+    assert [e["task"] for e in row["episodes"]] == [1, 2, 3]
+    for record in row["episodes"]:
+        assert row["outcomes"][str(record["task"])] == {record["outcome"]: 1}
+        assert record["z_t_steps_with_box"] <= record["steps"]
+        assert (record["z_t_first_box_step"] is None) == (record["z_t_steps_with_box"] == 0)

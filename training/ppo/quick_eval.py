@@ -8,19 +8,38 @@ seeds disjoint from training's); the full protocol (100 episodes a task, STA, WT
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
 from sim_service import seeds
-from sim_service.rollout import EpisodeSummary, deterministic, rollout
+from sim_service.rollout import EpisodeSummary, Step, deterministic, rollout
 
 #: Episode seeds of the quick evaluation: ``QUICK_EVAL_SEED_BASE + 1000 * task + i``, in the validation
 #: range of ``sim_service.seeds`` (training's episodes come from the training range).
 QUICK_EVAL_SEED_BASE = seeds.VALIDATION.start
 
 
-def run_episode(model: Any, env: Any, seed: int, task: int) -> EpisodeSummary:
+def run_episode(
+    model: Any, env: Any, seed: int, task: int, on_step: Callable[[Step], None] | None = None
+) -> EpisodeSummary:
     """Run one deterministic episode of ``task``; returns its summary (outcome, steps, ...)."""
-    return rollout(env, deterministic(model), seed=seed, options={"task": task})
+    return rollout(env, deterministic(model), seed=seed, options={"task": task}, on_step=on_step)
+
+
+def _episode_record(task: int, seed: int, summary: EpisodeSummary, grounded: list[int]) -> dict[str, Any]:
+    """One episode's outcome and what the policy was given: the steps whose z_t held a box (chi > 0),
+    whatever object it was (the outcome, not z_t, says whether the right one was reached)."""
+    return {
+        "task": task,
+        "episode_seed": seed,
+        "outcome": summary.outcome or "timeout",
+        "steps": summary.steps,
+        "collision_id": summary.collision_id,
+        "wrong_target_id": summary.wrong_target_id,
+        "z_t_steps_with_box": len(grounded),
+        "z_t_first_box_step": grounded[0] if grounded else None,
+        "z_t_last_box_step": grounded[-1] if grounded else None,
+    }
 
 
 def quick_evaluate(
@@ -30,6 +49,7 @@ def quick_evaluate(
     tasks: tuple[int, ...] = (1, 2, 3),
     grounder: Any = None,
     seed_base: int = QUICK_EVAL_SEED_BASE,
+    episode_records: list[dict[str, Any]] | None = None,
     **env_overrides: Any,
 ) -> dict[str, Any]:
     """Success rate and outcome counts per task over ``episodes_per_task`` deterministic episodes.
@@ -61,7 +81,18 @@ def quick_evaluate(
                 outcomes: Counter[str] = Counter()
                 steps: list[int] = []
                 for i in range(episodes_per_task):
-                    summary = run_episode(model, env, seed_base + 1000 * task + i, task)
+                    seed = seed_base + 1000 * task + i
+                    grounded: list[int] = []
+
+                    def note_box(step: Step, grounded: list[int] = grounded) -> None:
+                        if step.info["z_t"][0] > 0:
+                            grounded.append(step.index)
+
+                    summary = run_episode(
+                        model, env, seed, task, note_box if episode_records is not None else None
+                    )
+                    if episode_records is not None:
+                        episode_records.append(_episode_record(task, seed, summary, grounded))
                     outcomes[summary.outcome or "timeout"] += 1
                     steps.append(summary.steps)
                     progress.advance(bar)
