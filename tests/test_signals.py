@@ -36,11 +36,14 @@ def test_the_previous_handlers_come_back_after_the_block() -> None:
         pass
 
     previous = signal.signal(signal.SIGTERM, mine)
+    # Whatever SIGINT did before (Python's handler, or SIG_IGN under nohup or a background shell job).
+    interrupt_before = signal.getsignal(signal.SIGINT)
     try:
         with stop_on_signals(threading.Event()):
             assert signal.getsignal(signal.SIGTERM) is not mine
+            assert signal.getsignal(signal.SIGINT) is not interrupt_before
         assert signal.getsignal(signal.SIGTERM) is mine
-        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        assert signal.getsignal(signal.SIGINT) is interrupt_before
     finally:
         signal.signal(signal.SIGTERM, previous)
 
