@@ -41,8 +41,9 @@ class RecordingSource:
         return self.state.to_vector()
 
 
-def steer_to(env: HarbourEnv, object_id: str, max_steps: int = 600) -> dict:
-    """Pure pursuit toward an object, from ground truth; returns the last info."""
+def steer_to(env: HarbourEnv, object_id: str, max_steps: int = 600, infos: list | None = None) -> dict:
+    """Pure pursuit toward an object, from ground truth; returns the last info (every step's is
+    appended to ``infos`` if given)."""
     target = env.scene.get(object_id)
     info: dict = {}
     for _ in range(max_steps):
@@ -52,6 +53,8 @@ def steer_to(env: HarbourEnv, object_id: str, max_steps: int = 600) -> dict:
         distance = math.hypot(te - e, tn - n)
         action = np.array([np.clip(3.0 * err, -1, 1), np.clip(0.25 + distance / 15, 0, 1)], np.float32)
         _, _, terminated, truncated, info = env.step(action)
+        if infos is not None:
+            infos.append(info)
         if terminated or truncated:
             break
     return info
@@ -186,18 +189,10 @@ def test_proximity_to_standoff_warns_before_a_wrong_target_ending() -> None:
         env = HarbourEnv(EnvConfig.model_validate({"reward": reward}))
         env.reset(seed=2, options={"task": 1})
         boat = next(c for c in env.scene.candidate_ids if env.scene.get(c).category == "patrol_boat")
-        terms: list[float] = []
-        target = env.scene.get(boat)
-        for _ in range(600):
-            e, n, psi = env.dynamics.state.pose
-            te, tn = target.position(env.dynamics.state.time_s)
-            err = math.remainder(math.atan2(tn - n, te - e) - psi, 2 * math.pi)
-            _, _, terminated, truncated, info = env.step(np.array([np.clip(3 * err, -1, 1), 0.6], np.float32))
-            terms.append(info["reward_terms"]["proximity"])
-            if terminated or truncated:
-                break
+        infos: list[dict] = []
+        info = steer_to(env, boat, infos=infos)
         assert info["outcome"] == "wrong_target" and info["wrong_target_id"] == boat
-        proximity[to_standoff] = terms
+        proximity[to_standoff] = [i["reward_terms"]["proximity"] for i in infos]
     assert proximity[False][-5:] == [0.0] * 5
     assert all(p < -0.05 for p in proximity[True][-3:])
     assert len(proximity[True]) == len(proximity[False])  # the reward never changes the motion
