@@ -215,11 +215,11 @@ class HarbourEnv(gym.Env):
         self._not_target = np.ones(len(self._field.owners), dtype=bool)
         self._not_target[self._target_index] = False
         # What the proximity penalty subtracts from each clearance: a candidate's stand-off, if asked.
-        self._keep_out_m = np.zeros(len(self._field.owners))
+        keep_out_m = np.zeros(len(self._field.owners))
         if cfg.reward.proximity_to_standoff:
             for index, standoff, _ in self._candidates:
-                self._keep_out_m[index] = standoff
-        self._keep_out_m = self._keep_out_m[self._not_target]
+                keep_out_m[index] = standoff
+        self._keep_out_m = keep_out_m[self._not_target]
         self._limit = cfg.max_episode_steps
         self._step = 0
         self._path_length = 0.0
