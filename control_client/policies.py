@@ -100,9 +100,10 @@ def shipped_checkpoint_dir(protocol: str = DEFAULT_POLICY_PROTOCOL) -> Path:
     return CHECKPOINT_DIR / protocol
 
 
-#: ``EnvConfig`` fields that change what a trained policy observes: a set trained with any of them in
-#: its run records' ``env`` is evaluated and demonstrated with the same values.
-OBSERVATION_ENV_KEYS: tuple[str, ...] = ("sensor", "camera", "refresh_interval")
+#: ``EnvConfig`` fields that change what a trained policy observes, or how its commands act (the speed
+#: governor beneath it): a set trained with any of them in its run records' ``env`` is evaluated and
+#: demonstrated with the same values.
+OBSERVATION_ENV_KEYS: tuple[str, ...] = ("sensor", "camera", "refresh_interval", "governor")
 
 
 def observation_settings(checkpoint_dir: Path) -> dict[str, Any]:

@@ -70,12 +70,14 @@ from services.target_state import DEFAULT_REFRESH_INTERVAL_STEPS, Z_DIM, null_ta
 from sim_service import ENV_ID, REGISTERED_MAX_EPISODE_STEPS, seeds  # noqa: F401  (re-exported)
 from sim_service.camera import CameraConfig
 from sim_service.dynamics import ASVDynamics, DynamicsConfig, validate_action, wrap_angle
+from sim_service.governor import GovernorConfig, bow_beams, govern_v_cmd
 from sim_service.paths import shortest_path_m
 from sim_service.reward import RewardConfig, RewardTerms, step_reward
 from sim_service.sensors import (
     ObstacleField,
     Owner,
     SensorConfig,
+    beam_angles,
     build_o_env,
     o_env_bounds,
 )
@@ -108,6 +110,8 @@ class EnvConfig(BaseModel):
     reward: RewardConfig = Field(default_factory=RewardConfig)
     dynamics: DynamicsConfig = Field(default_factory=DynamicsConfig)
     sensor: SensorConfig = Field(default_factory=SensorConfig)
+    #: Guard-zone speed cap from the bow beams, beneath the policy (``sim_service.governor``).
+    governor: GovernorConfig = Field(default_factory=GovernorConfig)
     world_dir: Path | None = None
     #: Compute ``shortest_path_m`` at episode end (a few ms; training may switch it off).
     compute_shortest_path: bool = True
@@ -173,6 +177,8 @@ class HarbourEnv(gym.Env):
                 {"state": state_space, "image": spaces.Box(0, 255, (3, height, width), np.uint8)}
             )
         self.dynamics = ASVDynamics(self.config.dynamics)
+        governor = self.config.governor
+        self._bow_beams = bow_beams(beam_angles(self.config.sensor), governor) if governor.enabled else None
         self.scene: Scene | None = None
         self.trajectory: list[tuple[float, float]] = []
         self._renderers: dict[tuple[int, int], Any] = {}
@@ -250,7 +256,15 @@ class HarbourEnv(gym.Env):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
         if self.scene is None or self._done:
             raise InputError("step() called without an active episode: call reset() first")
-        self._previous_action = validate_action(action)  # InputError on NaN, inf or out of range
+        delta, v_cmd = validate_action(action)  # InputError on NaN, inf or out of range
+        if self._bow_beams is not None:
+            v_cmd = govern_v_cmd(
+                v_cmd,
+                self._probe.ranges_m[self._bow_beams],
+                self.config.governor,
+                self.config.dynamics.vessel.max_speed_mps,
+            )
+        self._previous_action = (delta, v_cmd)  # as applied: o_env shows the governed command
         state = self.dynamics.step_validated(*self._previous_action)
         self._step += 1
         east, north, heading = state.pose

@@ -15,7 +15,8 @@ from services.contract import NULL_TARGET_STATE, Z_DIM
 from services.errors import ConfigError, InputError
 from services.target_state import TargetState
 from sim_service.env import EnvConfig, HarbourEnv
-from sim_service.sensors import O_ENV_DIM
+from sim_service.governor import GovernorConfig, bow_beams, speed_cap_mps
+from sim_service.sensors import O_ENV_DIM, beam_angles
 
 
 class RecordingSource:
@@ -207,6 +208,32 @@ def test_driving_into_the_quay_is_a_collision() -> None:
     assert info["reward_terms"]["terminal"] == -env.config.reward.collision_penalty
     with pytest.raises(InputError, match="reset"):
         env.step(np.zeros(2, np.float32))
+
+
+@pytest.mark.parametrize("enabled", [False, True])
+def test_speed_governor_slows_the_bow_onto_an_obstacle_and_leaves_steering(enabled: bool) -> None:
+    config = EnvConfig(governor=GovernorConfig(enabled=enabled))
+    env = HarbourEnv(config)
+    observation, _ = env.reset(seed=0, options={"start": (-22.0, 10.0, math.pi)})  # facing the quay
+    governor, max_speed = config.governor, config.dynamics.vessel.max_speed_mps
+    bow = bow_beams(beam_angles(config.sensor), governor)
+    applied, caps = [], []
+    terminated = False
+    while not terminated:
+        ranges = observation[5 : 5 + len(beam_angles(config.sensor))] * config.sensor.max_range_m
+        caps.append(speed_cap_mps(ranges[bow], governor, max_speed) / max_speed)
+        observation, _, terminated, truncated, info = env.step(np.array([0.2, 1.0], np.float32))
+        assert not truncated
+        applied.append(float(observation[4]))  # o_env's previous v_cmd: the command as applied
+        assert observation[3] == pytest.approx(0.2)  # steering passes unchanged
+    assert info["outcome"] == "collision" and info["collision_id"] == "quay_west"
+    if enabled:
+        assert applied == pytest.approx(np.minimum(1.0, caps), abs=1e-6)
+        assert applied[0] == pytest.approx(1.0) and applied[-1] < 0.25
+        assert env.dynamics.state.surge_mps < 0.25 * max_speed  # a creep at contact, not a ram
+    else:
+        assert applied == [1.0] * len(applied)
+        assert env.dynamics.state.surge_mps > 2.0
 
 
 def test_leaving_the_water_is_out_of_bounds() -> None:
