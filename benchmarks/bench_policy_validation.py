@@ -5,7 +5,8 @@ by ``VALIDATION_OFFSET`` from the quick evaluation's, never evaluation's), with 
 as the checkpoints' run records say (``control_client.policies.observation_settings``), and prints each
 checkpoint's success rate per task and its outcome counts; ``--json`` also writes one line per
 checkpoint, with every episode's record (episode seed, outcome, steps, the object hit or wrongly
-reached, and the steps whose z_t held a box). The outcome is the simulator's (decided by the ground truth).
+reached, the steps whose z_t held a box, and the other candidates whose stand-off region the straight
+line from the start to the target crosses). The outcome is the simulator's (decided by the ground truth).
 
     .venv/bin/python benchmarks/bench_policy_validation.py --method oracle --checkpoint-dir DIR \
         [--seeds 0,1,2] [--episodes 60] [--protocol randomised] [--json out.jsonl]
@@ -13,6 +14,7 @@ reached, and the steps whose z_t held a box). The outcome is the simulator's (de
 
 from __future__ import annotations
 
+import functools
 import json
 from collections import Counter
 from pathlib import Path
@@ -51,6 +53,8 @@ def validate(method: str, checkpoint_dir: Path, seed: int, episodes: int, protoc
         episode_records=episodes_out,
         **sensing,
     )
+    for record in episodes_out:
+        record["direct_route_blocked_by"] = _blockers(record["task"], record["episode_seed"], protocol)
     return {
         "method": method,
         "checkpoint_dir": str(checkpoint_dir),
@@ -61,6 +65,39 @@ def validate(method: str, checkpoint_dir: Path, seed: int, episodes: int, protoc
         "outcomes": {str(task): report[f"task{task}"]["outcomes"] for task in (1, 2, 3)},
         "episodes": episodes_out,
     }
+
+
+@functools.lru_cache(maxsize=4096)
+def _blockers(task: int, episode_seed: int, protocol: str) -> list[str]:
+    """Candidates whose stand-off region the straight start-target line crosses, in the episode's scene
+    (the one ``quick_evaluate`` runs: Layout A, no Exp-3 distractors)."""
+    from sim_service.paths import direct_route_blockers
+    from sim_service.world import build_scene
+
+    return direct_route_blockers(build_scene(task, "A", "none", episode_seed, None, protocol))
+
+
+def route_table(rows: list[dict]) -> Table:
+    """Outcomes split by whether the straight line to the target crosses another candidate's stand-off
+    region (pooled over seeds and tasks): wrong-target endings there need a detour the policy infers."""
+    pooled: dict[str, Counter[str]] = {"clear": Counter(), "crosses another candidate's region": Counter()}
+    for row in rows:
+        for record in row["episodes"]:
+            key = "crosses another candidate's region" if record["direct_route_blocked_by"] else "clear"
+            pooled[key]["episodes"] += 1
+            pooled[key][record["outcome"]] += 1
+    table = Table(title="Outcomes by the straight line from the start to the target (all seeds and tasks)")
+    for column in ("straight line", "episodes", "SR", *OUTCOMES[1:]):
+        table.add_column(column)
+    for key, counts in pooled.items():
+        n = counts["episodes"]
+        table.add_row(
+            key,
+            str(n),
+            f"{100 * counts['success'] / n:.1f} %" if n else "-",
+            *(str(counts[name]) for name in OUTCOMES[1:]),
+        )
+    return table
 
 
 def failure_table(rows: list[dict]) -> Table:
@@ -113,6 +150,7 @@ def main(
         )
     console.print(table)
     console.print(failure_table(rows))
+    console.print(route_table(rows))
     if json_out is not None:
         json_out.write_text("".join(json.dumps(row, sort_keys=True) + "\n" for row in rows), encoding="utf-8")
 

@@ -301,3 +301,24 @@ def _route_bound(scene: Scene, free: BaseGeometry, goal: BaseGeometry, start: tu
     if not goal.buffer(1e-6).covers(Point(route[-1])) or not free.covers(line):
         return math.inf
     return float(line.length)
+
+
+def direct_route_blockers(scene: Scene) -> list[str]:
+    """The other candidates whose stand-off region the straight line from the start to the target's
+    centre crosses (ids, in ``candidate_ids`` order).
+
+    Entering such a region ends an episode as wrong target, and the boat's own sensing shows the
+    object but not that it is a candidate, so these scenes ask for a detour the policy has to infer.
+    Evaluation reads this (it is ground truth); nothing the policy sees does.
+    """
+    start = scene.start_pose[:2]
+    centre = scene.get(scene.target_id).footprint(0.0).centroid
+    line = shapely.LineString([start, (centre.x, centre.y)])
+    blockers = []
+    for candidate_id in scene.candidate_ids:
+        if candidate_id == scene.target_id:
+            continue
+        candidate = scene.get(candidate_id)
+        if line.distance(candidate.footprint(0.0)) < candidate.standoff_m:
+            blockers.append(candidate_id)
+    return blockers

@@ -113,3 +113,5 @@ def test_policy_validation_benchmark_prints_and_writes_its_figures(tmp_path: Pat
         assert row["outcomes"][str(record["task"])] == {record["outcome"]: 1}
         assert record["z_t_steps_with_box"] <= record["steps"]
         assert (record["z_t_first_box_step"] is None) == (record["z_t_steps_with_box"] == 0)
+        assert record["direct_route_blocked_by"] == []  # paper scenes keep every direct approach clear
+    assert "Outcomes by the straight line" in out

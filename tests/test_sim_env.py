@@ -16,7 +16,9 @@ from services.errors import ConfigError, InputError
 from services.target_state import TargetState
 from sim_service.env import EnvConfig, HarbourEnv
 from sim_service.governor import GovernorConfig, bow_beams, speed_cap_mps
+from sim_service.paths import direct_route_blockers
 from sim_service.sensors import O_ENV_DIM, beam_angles
+from sim_service.world import build_scene
 
 
 class RecordingSource:
@@ -208,6 +210,22 @@ def test_driving_into_the_quay_is_a_collision() -> None:
     assert info["reward_terms"]["terminal"] == -env.config.reward.collision_penalty
     with pytest.raises(InputError, match="reset"):
         env.step(np.zeros(2, np.float32))
+
+
+@pytest.mark.parametrize("distractors", ["none", "all"])
+def test_paper_scenes_leave_the_direct_route_to_every_target_clear(distractors: str) -> None:
+    for task in (1, 2, 3):
+        assert direct_route_blockers(build_scene(task, "A", distractors, 0, None, "paper")) == []
+
+
+@pytest.mark.parametrize(("seed", "task"), [(100_000_009, 1), (100_000_013, 2)])  # training-range scenes
+def test_a_blocked_direct_route_ends_a_straight_pursuit_at_the_named_blocker(seed: int, task: int) -> None:
+    blockers = direct_route_blockers(build_scene(task, "A", "none", seed, None, "randomised"))
+    assert len(blockers) == 1
+    env = HarbourEnv(EnvConfig(protocol="randomised"))
+    env.reset(seed=seed, options={"task": task})
+    info = steer_to(env, env.scene.target_id)
+    assert info["outcome"] == "wrong_target" and info["wrong_target_id"] == blockers[0]
 
 
 @pytest.mark.parametrize("enabled", [False, True])
