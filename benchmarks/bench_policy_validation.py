@@ -14,7 +14,6 @@ line from the start to the target crosses). The outcome is the simulator's (deci
 
 from __future__ import annotations
 
-import functools
 import json
 from collections import Counter
 from pathlib import Path
@@ -53,8 +52,6 @@ def validate(method: str, checkpoint_dir: Path, seed: int, episodes: int, protoc
         episode_records=episodes_out,
         **sensing,
     )
-    for record in episodes_out:
-        record["direct_route_blocked_by"] = _blockers(record["task"], record["episode_seed"], protocol)
     return {
         "method": method,
         "checkpoint_dir": str(checkpoint_dir),
@@ -65,16 +62,6 @@ def validate(method: str, checkpoint_dir: Path, seed: int, episodes: int, protoc
         "outcomes": {str(task): report[f"task{task}"]["outcomes"] for task in (1, 2, 3)},
         "episodes": episodes_out,
     }
-
-
-@functools.lru_cache(maxsize=4096)
-def _blockers(task: int, episode_seed: int, protocol: str) -> list[str]:
-    """Candidates whose stand-off region the straight start-target line crosses, in the episode's scene
-    (the one ``quick_evaluate`` runs: Layout A, no Exp-3 distractors)."""
-    from sim_service.paths import direct_route_blockers
-    from sim_service.world import build_scene
-
-    return direct_route_blockers(build_scene(task, "A", "none", episode_seed, None, protocol))
 
 
 def route_table(rows: list[dict]) -> Table:

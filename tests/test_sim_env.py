@@ -17,7 +17,7 @@ from services.target_state import TargetState
 from sim_service.env import EnvConfig, HarbourEnv
 from sim_service.governor import GovernorConfig, bow_beams, speed_cap_mps
 from sim_service.paths import direct_route_blockers
-from sim_service.sensors import O_ENV_DIM, beam_angles
+from sim_service.sensors import O_ENV_DIM, O_ENV_MOTION_FIELDS, beam_angles
 from sim_service.world import build_scene
 
 
@@ -235,15 +235,17 @@ def test_speed_governor_slows_the_bow_onto_an_obstacle_and_leaves_steering(enabl
     observation, _ = env.reset(seed=0, options={"start": (-22.0, 10.0, math.pi)})  # facing the quay
     governor, max_speed = config.governor, config.dynamics.vessel.max_speed_mps
     bow = bow_beams(beam_angles(config.sensor), governor)
+    beams = slice(len(O_ENV_MOTION_FIELDS), O_ENV_DIM)
     applied, caps = [], []
     terminated = False
     while not terminated:
-        ranges = observation[5 : 5 + len(beam_angles(config.sensor))] * config.sensor.max_range_m
+        ranges = observation[beams] * config.sensor.max_range_m
         caps.append(speed_cap_mps(ranges[bow], governor, max_speed) / max_speed)
         observation, _, terminated, truncated, info = env.step(np.array([0.2, 1.0], np.float32))
         assert not truncated
-        applied.append(float(observation[4]))  # o_env's previous v_cmd: the command as applied
-        assert observation[3] == pytest.approx(0.2)  # steering passes unchanged
+        # o_env's previous v_cmd is the command as applied; steering passes unchanged
+        applied.append(float(observation[O_ENV_MOTION_FIELDS.index("prev_v_cmd")]))
+        assert observation[O_ENV_MOTION_FIELDS.index("prev_delta")] == pytest.approx(0.2)
     assert info["outcome"] == "collision" and info["collision_id"] == "quay_west"
     if enabled:
         assert applied == pytest.approx(np.minimum(1.0, caps), abs=1e-6)

@@ -9,10 +9,13 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sim_service import seeds
 from sim_service.rollout import EpisodeSummary, Step, deterministic, rollout
+
+if TYPE_CHECKING:
+    from sim_service.world import Scene
 
 #: Episode seeds of the quick evaluation: ``QUICK_EVAL_SEED_BASE + 1000 * task + i``, in the validation
 #: range of ``sim_service.seeds`` (training's episodes come from the training range).
@@ -26,9 +29,14 @@ def run_episode(
     return rollout(env, deterministic(model), seed=seed, options={"task": task}, on_step=on_step)
 
 
-def _episode_record(task: int, seed: int, summary: EpisodeSummary, grounded: list[int]) -> dict[str, Any]:
+def _episode_record(
+    task: int, seed: int, summary: EpisodeSummary, grounded: list[int], scene: Scene
+) -> dict[str, Any]:
     """One episode's outcome and what the policy was given: the steps whose z_t held a box (chi > 0),
-    whatever object it was (the outcome, not z_t, says whether the right one was reached)."""
+    whatever object it was (the outcome, not z_t, says whether the right one was reached), and the other
+    candidates whose stand-off region the straight start-target line crosses in the episode's scene."""
+    from sim_service.paths import direct_route_blockers
+
     return {
         "task": task,
         "episode_seed": seed,
@@ -39,6 +47,7 @@ def _episode_record(task: int, seed: int, summary: EpisodeSummary, grounded: lis
         "z_t_steps_with_box": len(grounded),
         "z_t_first_box_step": grounded[0] if grounded else None,
         "z_t_last_box_step": grounded[-1] if grounded else None,
+        "direct_route_blocked_by": direct_route_blockers(scene),
     }
 
 
@@ -92,7 +101,7 @@ def quick_evaluate(
                         model, env, seed, task, note_box if episode_records is not None else None
                     )
                     if episode_records is not None:
-                        episode_records.append(_episode_record(task, seed, summary, grounded))
+                        episode_records.append(_episode_record(task, seed, summary, grounded, env.scene))
                     outcomes[summary.outcome or "timeout"] += 1
                     steps.append(summary.steps)
                     progress.advance(bar)
