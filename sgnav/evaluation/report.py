@@ -33,6 +33,7 @@ from sgnav.evaluation.episodes import (
 from sgnav.evaluation.experiments import EXPERIMENTS, SCRIPTED_METHODS, Cell
 from sgnav.evaluation.metrics import VISIBLE_MIN_FRACTION, VISIBLE_MIN_SIDE_PX
 from sgnav.evaluation.results import Row, experiment_rows, read_csv, write_csv
+from sgnav.evaluation.routes import BLOCKED_SHARE, ROUTE_EXPERIMENTS, ROUTES_ID, route_rows
 from sgnav.evaluation.run_meta import read_meta, run_invocations
 
 if TYPE_CHECKING:
@@ -86,6 +87,18 @@ grounder did (`sgnav/evaluation/metrics.py`, each with unit tests on hand-made l
 - mean ± std: sample standard deviation over policy seeds; `n` in the CSVs is the pooled
   denominator (episodes, refresh steps, distractors or successes) over all seeds.
 """
+
+ROUTES_TEXT = """\
+A scene's straight route is *blocked* when the line from the start to the instructed target's
+centre crosses another candidate's stand-off region (`sim_service.paths.direct_route_blockers`,
+decided by the scene rebuilt from the record's seed, never by what the method did): entering that
+region ends the episode as wrong target, so the scene asks for a detour. Each split's shares are
+of its own episodes; `routes.csv` has them with the timeouts and the pooled counts."""
+
+ROUTES_CLEAR_TEXT = (
+    "No Exp-1 or Exp-4 scene of this run has its straight route blocked by another candidate's "
+    "stand-off region (`sim_service.paths.direct_route_blockers`), so no split is shown."
+)
 
 PROTOCOLS_TEXT = """\
 Protocols (`--protocol`, `sim_service/world.py`, `sim_service/randomised.py`):
@@ -243,6 +256,18 @@ def experiment_rows_from(
     return rows
 
 
+def write_route_split(
+    out: Path, rows: dict[str, list[Row]], episodes: EpisodesOf, seeds: Sequence[int]
+) -> None:
+    """``out/routes.csv`` (Exp 1 and 4 split by blocked and clear straight routes) when the run has
+    both experiments; a stale one is removed otherwise."""
+    path = out / f"{ROUTES_ID}.csv"
+    if all(name in rows for name in ROUTE_EXPERIMENTS):
+        write_csv(path, route_rows(episodes, seeds))
+    else:
+        path.unlink(missing_ok=True)
+
+
 def write_checkpoints(out: Path, per_experiment: dict[str, list[Job]], runner: Any) -> Path:
     """``out/checkpoints.json``: the budget and selection of each checkpoint the run evaluated, from
     the shipped manifest (the entry whose file has the sha256 the run used), so the report states
@@ -385,6 +410,15 @@ def _command_lines(meta: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _route_section(rows: list[Row]) -> list[str]:
+    """Exp 1 and 4 split by whether the straight route to the target crosses another candidate's
+    stand-off region; one sentence when no scene's does."""
+    lines = ["## Straight routes blocked by another candidate (Experiments 1 and 4)", ""]
+    if not any(r.metric == BLOCKED_SHARE and r.mean > 0 for r in rows):
+        return [*lines, ROUTES_CLEAR_TEXT, ""]
+    return [*lines, ROUTES_TEXT, "", tables.routes(rows), ""]
+
+
 def render_markdown(
     rows: dict[str, list[Row]],
     meta: dict[str, Any],
@@ -430,8 +464,13 @@ def render_markdown(
     if notes:
         lines += ["", "Notes on this run:", "", *notes]
     lines += ["", PROTOCOLS_TEXT, *_checkpoint_lines(checkpoints or []), DEFINITIONS]
-    for name in [*EXPERIMENTS, "runtime"]:
+    sections = [*EXPERIMENTS, "runtime"]
+    sections.insert(sections.index("exp4") + 1, ROUTES_ID)
+    for name in sections:
         if name not in rows:
+            continue
+        if name == ROUTES_ID:
+            lines += _route_section(rows[name])
             continue
         title = EXPERIMENTS[name].title if name in EXPERIMENTS else "Runtime (Table 3)"
         lines += [f"## {title}", "", tables.BUILDERS[name](rows[name], paper), ""]
@@ -487,7 +526,7 @@ def read_rows(out: Path) -> dict[str, list[Row]]:
     """The rows of every results CSV in ``out``."""
     return {
         name: read_csv(out / f"{name}.csv")
-        for name in [*EXPERIMENTS, "runtime"]
+        for name in [*EXPERIMENTS, ROUTES_ID, "runtime"]
         if (out / f"{name}.csv").is_file()
     }
 
@@ -503,8 +542,10 @@ def write_outputs(
     returns the Markdown path."""
     export_records(config.out, per_experiment, store)
     write_checkpoints(config.out, per_experiment, runner)
+    episodes = store_episodes(per_experiment, store)
+    write_route_split(config.out, result.rows, episodes, config.seeds)
     if config.plots:
-        _plots(result.rows, store_episodes(per_experiment, store), config.seeds, config.out)
+        _plots(result.rows, episodes, config.seeds, config.out)
         if config.gallery:
             _gallery(config, per_experiment, store, runner)
     return _write_markdown(config.out)
@@ -547,6 +588,9 @@ def report_from(source: Path, out: Path | None = None, plots: bool = True) -> di
     out.mkdir(parents=True, exist_ok=True)
     for name, experiment_rows_ in rows.items():
         write_csv(out / f"{name}.csv", experiment_rows_)
+    write_route_split(out, rows, episodes, seeds)
+    if (out / f"{ROUTES_ID}.csv").is_file():
+        rows[ROUTES_ID] = read_csv(out / f"{ROUTES_ID}.csv")
     if out != source:
         for name in ("run.json", CHECKPOINTS_FILE, "runtime.csv"):
             if (source / name).is_file():

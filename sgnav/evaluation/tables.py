@@ -214,4 +214,31 @@ def runtime(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
     return _table(header, lines)
 
 
+def routes(rows: Sequence[Row]) -> str:
+    """Exp 1 (Tasks 1-3, Layout A) and Exp 4 (Layouts B-D): the blocked share of the episodes and SR,
+    WTR reached and ColR over the blocked and the clear ones."""
+    by_key = index(rows)
+    groups = [(f"Task {t}, Layout A", str(t), "layoutA") for t in (1, 2, 3)]
+    groups += [(f"Task 1, Layout {x}", "1", f"layout{x}") for x in "BCD"]
+    metrics = ("SR", "WTR_reached", "ColR")
+    header = ["Scenes", "Method", "blocked (% of episodes)"]
+    header += [
+        f"{HEADERS[m].replace(' (%)', '')} {split} (%)" for m in metrics for split in ("blocked", "clear")
+    ]
+    lines = []
+    for label, task, setting in groups:
+        for method in BASELINES:
+            share = by_key.get((task, setting, method, "blocked_share"))
+            if share is None:
+                continue
+            cells = [label, METHOD_LABELS[method], fmt(share.mean, share.std, "blocked_share")]
+            cells += [
+                _ours(by_key, task, f"{setting}|{split}", method, m)
+                for m in metrics
+                for split in ("blocked", "clear")
+            ]
+            lines.append(cells)
+    return _table(header, lines)
+
+
 BUILDERS = {"exp1": exp1, "exp2": exp2, "exp3": exp3, "exp4": exp4, "exp5": exp5, "runtime": runtime}
