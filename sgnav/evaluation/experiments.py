@@ -204,6 +204,16 @@ def _exp5() -> Experiment:
 EXPERIMENTS: dict[str, Experiment] = {e.id: e for e in (_exp1(), _exp2(), _exp3(), _exp4(), _exp5())}
 
 
+#: The experiments whose cells :func:`breakdown_cells` takes.
+BREAKDOWN_EXPERIMENTS = ("exp1", "exp4")
+
+
+def breakdown_cells() -> tuple[Cell, ...]:
+    """The cells the results pages break down by route and by ending: Exp 1's, and Exp 4's held-out
+    layouts (its Layout A cells are Exp 1's Task 1)."""
+    return (*EXPERIMENTS["exp1"].cells, *(c for c in EXPERIMENTS["exp4"].cells if c.layout != "A"))
+
+
 def select(names: str) -> list[str]:
     """Experiment ids from a CLI value: ``1``..``5``, ``exp3``, ``runtime`` or ``all`` (comma lists)."""
     chosen: list[str] = []

@@ -22,6 +22,7 @@ from services.errors import ConfigError
 from services.files import atomic_write_text
 from sgnav.evaluation import paper as paper_data
 from sgnav.evaluation import tables
+from sgnav.evaluation.endings import ENDINGS_ID, ending_rows
 from sgnav.evaluation.episode_loop import DEFAULT_POLICY_FACTORY
 from sgnav.evaluation.episodes import (
     RECORDS_DIR,
@@ -30,10 +31,10 @@ from sgnav.evaluation.episodes import (
     read_records,
     write_records,
 )
-from sgnav.evaluation.experiments import EXPERIMENTS, SCRIPTED_METHODS, Cell
+from sgnav.evaluation.experiments import BREAKDOWN_EXPERIMENTS, EXPERIMENTS, SCRIPTED_METHODS, Cell
 from sgnav.evaluation.metrics import VISIBLE_MIN_FRACTION, VISIBLE_MIN_SIDE_PX
 from sgnav.evaluation.results import Row, experiment_rows, read_csv, write_csv
-from sgnav.evaluation.routes import BLOCKED_SHARE, ROUTE_EXPERIMENTS, ROUTES_ID, route_rows
+from sgnav.evaluation.routes import BLOCKED_SHARE, ROUTES_ID, route_rows
 from sgnav.evaluation.run_meta import read_meta, run_invocations
 
 if TYPE_CHECKING:
@@ -94,6 +95,11 @@ centre crosses another candidate's stand-off region (`sim_service.paths.direct_r
 decided by the scene rebuilt from the record's seed, never by what the method did): entering that
 region ends the episode as wrong target, so the scene asks for a detour. Each split's shares are
 of its own episodes; `routes.csv` has them with the timeouts and the pooled counts."""
+
+ENDINGS_TEXT = """\
+Every Exp-1 and held-out Exp-4 episode that did not succeed, pooled over policy seeds, by how the
+simulator ended it: the object collided with, the other candidate whose stand-off region was
+entered (wrong target), leaving the water, or the step limit. `endings.csv` has every object."""
 
 ROUTES_CLEAR_TEXT = (
     "No Exp-1 or Exp-4 scene of this run has its straight route blocked by another candidate's "
@@ -256,16 +262,28 @@ def experiment_rows_from(
     return rows
 
 
-def write_route_split(
+#: The breakdowns of Exp 1 and 4 a run writes beside its experiment CSVs (``<id>.csv``).
+BREAKDOWNS: dict[str, Callable[[EpisodesOf, Sequence[int]], list[Row]]] = {
+    ROUTES_ID: route_rows,
+    ENDINGS_ID: ending_rows,
+}
+
+
+def write_breakdowns(
     out: Path, rows: dict[str, list[Row]], episodes: EpisodesOf, seeds: Sequence[int]
-) -> None:
-    """``out/routes.csv`` (Exp 1 and 4 split by blocked and clear straight routes) when the run has
-    both experiments; a stale one is removed otherwise."""
-    path = out / f"{ROUTES_ID}.csv"
-    if all(name in rows for name in ROUTE_EXPERIMENTS):
-        write_csv(path, route_rows(episodes, seeds))
-    else:
-        path.unlink(missing_ok=True)
+) -> dict[str, list[Row]]:
+    """``out/routes.csv`` (blocked and clear straight routes) and ``out/endings.csv`` (how failed
+    episodes end) when the run has Exp 1 and 4; stale ones are removed otherwise."""
+    written: dict[str, list[Row]] = {}
+    complete = all(name in rows for name in BREAKDOWN_EXPERIMENTS)
+    for name, build in BREAKDOWNS.items():
+        path = out / f"{name}.csv"
+        if complete:
+            written[name] = build(episodes, seeds)
+            write_csv(path, written[name])
+        else:
+            path.unlink(missing_ok=True)
+    return written
 
 
 def write_checkpoints(out: Path, per_experiment: dict[str, list[Job]], runner: Any) -> Path:
@@ -465,12 +483,22 @@ def render_markdown(
         lines += ["", "Notes on this run:", "", *notes]
     lines += ["", PROTOCOLS_TEXT, *_checkpoint_lines(checkpoints or []), DEFINITIONS]
     sections = [*EXPERIMENTS, "runtime"]
-    sections.insert(sections.index("exp4") + 1, ROUTES_ID)
+    sections[sections.index("exp4") + 1 : sections.index("exp4") + 1] = [ROUTES_ID, ENDINGS_ID]
     for name in sections:
         if name not in rows:
             continue
         if name == ROUTES_ID:
             lines += _route_section(rows[name])
+            continue
+        if name == ENDINGS_ID:
+            lines += [
+                "## How the failed episodes end (Experiments 1 and 4)",
+                "",
+                ENDINGS_TEXT,
+                "",
+                tables.endings(rows[name]),
+                "",
+            ]
             continue
         title = EXPERIMENTS[name].title if name in EXPERIMENTS else "Runtime (Table 3)"
         lines += [f"## {title}", "", tables.BUILDERS[name](rows[name], paper), ""]
@@ -526,7 +554,7 @@ def read_rows(out: Path) -> dict[str, list[Row]]:
     """The rows of every results CSV in ``out``."""
     return {
         name: read_csv(out / f"{name}.csv")
-        for name in [*EXPERIMENTS, ROUTES_ID, "runtime"]
+        for name in [*EXPERIMENTS, *BREAKDOWNS, "runtime"]
         if (out / f"{name}.csv").is_file()
     }
 
@@ -543,7 +571,7 @@ def write_outputs(
     export_records(config.out, per_experiment, store)
     write_checkpoints(config.out, per_experiment, runner)
     episodes = store_episodes(per_experiment, store)
-    write_route_split(config.out, result.rows, episodes, config.seeds)
+    write_breakdowns(config.out, result.rows, episodes, config.seeds)
     if config.plots:
         _plots(result.rows, episodes, config.seeds, config.out)
         if config.gallery:
@@ -588,9 +616,7 @@ def report_from(source: Path, out: Path | None = None, plots: bool = True) -> di
     out.mkdir(parents=True, exist_ok=True)
     for name, experiment_rows_ in rows.items():
         write_csv(out / f"{name}.csv", experiment_rows_)
-    write_route_split(out, rows, episodes, seeds)
-    if (out / f"{ROUTES_ID}.csv").is_file():
-        rows[ROUTES_ID] = read_csv(out / f"{ROUTES_ID}.csv")
+    rows.update(write_breakdowns(out, rows, episodes, seeds))
     if out != source:
         for name in ("run.json", CHECKPOINTS_FILE, "runtime.csv"):
             if (source / name).is_file():

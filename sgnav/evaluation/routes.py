@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 
 from services.errors import ConfigError
 from sgnav.evaluation import metrics as M
-from sgnav.evaluation.experiments import EXPERIMENTS
+from sgnav.evaluation.experiments import breakdown_cells
 from sgnav.evaluation.results import Row
 
 if TYPE_CHECKING:
@@ -29,8 +29,6 @@ if TYPE_CHECKING:
     from sim_service.world import Scene
 
 ROUTES_ID = "routes"
-#: The experiments split (Exp 4's Layout A cells are Exp 1's Task 1 and are not repeated).
-ROUTE_EXPERIMENTS = ("exp1", "exp4")
 SPLITS = ("blocked", "clear")
 #: The share (%) of a cell's episodes whose straight route is blocked.
 BLOCKED_SHARE = "blocked_share"
@@ -93,12 +91,6 @@ def _check_same_scene(record: EpisodeRecord, scene: Scene) -> None:
             )
 
 
-def _cells() -> list[Cell]:
-    cells = list(EXPERIMENTS["exp1"].cells)
-    cells += [c for c in EXPERIMENTS["exp4"].cells if c.layout != "A"]
-    return cells
-
-
 def route_rows(
     episodes: Callable[[Cell, int], Sequence[EpisodeRecord]],
     seeds: Sequence[int],
@@ -107,7 +99,7 @@ def route_rows(
     """The blocked share and each split's outcome shares for every Exp-1 and held-out Exp-4 cell."""
     split = split or RouteSplit()
     rows: list[Row] = []
-    for cell in _cells():
+    for cell in breakdown_cells():
         setting = f"layout{cell.layout}"
         by_seed = [list(episodes(cell, seed)) for seed in seeds]
         flags = [[split.blocked(e) for e in seed_episodes] for seed_episodes in by_seed]

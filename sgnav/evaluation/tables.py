@@ -241,4 +241,55 @@ def routes(rows: Sequence[Row]) -> str:
     return _table(header, lines)
 
 
+#: Objects named per endings cell before the rest are summed as "others".
+ENDINGS_SHOWN = 4
+
+
+def _named(counts: Sequence[tuple[str, int]]) -> str:
+    if not counts:
+        return "0"
+    shown = ", ".join(f"{name} {count}" for name, count in counts[:ENDINGS_SHOWN])
+    rest = sum(count for _, count in counts[ENDINGS_SHOWN:])
+    total = sum(count for _, count in counts)
+    return f"{total}: {shown}" + (f", others {rest}" if rest else "")
+
+
+def endings(rows: Sequence[Row]) -> str:
+    """Per cell: failed episodes of all, collisions and wrong targets by object, out of bounds, timeouts."""
+    groups = [(f"Task {t}, Layout A", str(t), "layoutA") for t in (1, 2, 3)]
+    groups += [(f"Task 1, Layout {x}", "1", f"layout{x}") for x in "BCD"]
+    header = [
+        "Scenes",
+        "Method",
+        "failed / episodes",
+        "collisions",
+        "wrong target reached",
+        "out of bounds",
+        "timeouts",
+    ]
+    lines = []
+    for label, task, setting in groups:
+        for method in BASELINES:
+            cell = [r for r in rows if (r.task, r.setting, r.method) == (task, setting, method)]
+            if not cell:
+                continue
+            count = {r.metric: int(r.mean) for r in cell}
+            named = {
+                kind: [(m.split(":", 1)[1], c) for m, c in count.items() if m.startswith(f"{kind}:")]
+                for kind in ("collision", "wrong_target")
+            }
+            lines.append(
+                [
+                    label,
+                    METHOD_LABELS[method],
+                    f"{sum(count.values())} / {cell[0].n}",
+                    _named(named["collision"]),
+                    _named(named["wrong_target"]),
+                    str(count.get("out_of_bounds", 0)),
+                    str(count.get("timeout", 0)),
+                ]
+            )
+    return _table(header, lines)
+
+
 BUILDERS = {"exp1": exp1, "exp2": exp2, "exp3": exp3, "exp4": exp4, "exp5": exp5, "runtime": runtime}

@@ -1,14 +1,17 @@
-"""The blocked / clear straight-route split of Exp 1 and 4, on records of real rebuilt scenes."""
+"""The breakdowns of Exp 1 and 4: the blocked / clear straight-route split (on records of real
+rebuilt scenes) and how the failed episodes end."""
 
 from __future__ import annotations
 
 import pytest
 
 from services.errors import ConfigError
+from sgnav.evaluation.endings import ending_rows
 from sgnav.evaluation.episodes import EpisodeRecord
 from sgnav.evaluation.experiments import EXPERIMENTS
 from sgnav.evaluation.report import _route_section
 from sgnav.evaluation.routes import BLOCKED_SHARE, RouteSplit, route_rows
+from sgnav.evaluation.tables import endings
 from sim_service.world import build_scene
 
 #: Training-range Task-1 scenes: the straight route of the first crosses the yellow patrol boat's
@@ -89,3 +92,31 @@ def test_a_run_without_blocked_scenes_says_so_instead_of_an_empty_split() -> Non
     section = "\n".join(_route_section(rows))
     assert "No Exp-1 or Exp-4 scene of this run has its straight route blocked" in section
     assert "|" not in section
+
+
+def test_endings_count_each_failure_by_the_object_the_simulator_named() -> None:
+    clear = CLEAR_SEEDS[0]
+    seed0 = [
+        record(clear, "collision", 0, collision_id="gate_green_buoy"),
+        record(clear, "collision", 1, collision_id="quay_west"),
+        record(clear, "success", 2),
+        record(clear, "timeout", 3),
+    ]
+    seed1 = [
+        record(clear, "collision", 0, 1, collision_id="gate_green_buoy"),
+        record(BLOCKED_SEED, "wrong_target", 1, 1),
+        record(clear, "out_of_bounds", 2, 1),
+    ]
+    rows = ending_rows(by_cell({0: seed0, 1: seed1}), (0, 1))
+    assert [(r.metric, r.mean, r.n) for r in rows] == [
+        ("collision:gate_green_buoy", 2, 7),
+        ("collision:quay_west", 1, 7),
+        ("out_of_bounds", 1, 7),
+        ("timeout", 1, 7),
+        ("wrong_target:yellow_patrol_boat", 1, 7),
+    ]
+    table = endings(rows)
+    assert (
+        "| Task 1, Layout A | SGNav | 6 / 7 | 3: gate_green_buoy 2, quay_west 1 "
+        "| 1: yellow_patrol_boat 1 | 1 | 1 |" in table
+    )
