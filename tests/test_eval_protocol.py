@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gzip
+
 import numpy as np
 import pytest
 
@@ -204,17 +206,29 @@ def test_lookalikes_are_the_targets_colour_or_kind():
 
 def test_compressed_records_round_trip_byte_for_byte(tmp_path):
     records = [_record(0), _record(1, outcome="timeout")]
-    path = write_records(tmp_path / "records" / "cell.jsonl.gz", records)
+    path = write_records(tmp_path / "records" / "cell.jsonl.xz", records)
     assert read_record_file(path) == records
     first = path.read_bytes()
     write_records(path, records)
-    assert path.read_bytes() == first  # no timestamp in the gzip header: reproducible files
+    assert path.read_bytes() == first  # no timestamp in the xz container: reproducible files
     assert read_records(tmp_path) == records == read_records(tmp_path / "records")
-    (tmp_path / "records" / "bad.jsonl.gz").write_bytes(b"not gzip")
-    with pytest.raises(ConfigError, match="bad.jsonl.gz"):
+    (tmp_path / "records" / "bad.jsonl.xz").write_bytes(b"not xz")
+    with pytest.raises(ConfigError, match="bad.jsonl.xz"):
         read_records(tmp_path)
     with pytest.raises(ConfigError, match="no records"):
         read_records(tmp_path / "empty")
+
+
+def test_records_written_as_gzip_before_stay_readable(tmp_path):
+    records = [_record(0), _record(1, outcome="collision")]
+    lines = "".join(r.model_dump_json(exclude_none=True) + "\n" for r in records)
+    (tmp_path / "records").mkdir()
+    (tmp_path / "records" / "old.jsonl.gz").write_bytes(gzip.compress(lines.encode("utf-8"), mtime=0))
+    write_records(tmp_path / "records" / "new.jsonl.xz", [_record(2)])
+    assert read_records(tmp_path) == [_record(2), *records]  # files in name order, of either kind
+    (tmp_path / "records" / "bad.jsonl.gz").write_bytes(b"not gzip")
+    with pytest.raises(ConfigError, match="bad.jsonl.gz"):
+        read_records(tmp_path)
 
 
 def test_records_of_one_run_only():

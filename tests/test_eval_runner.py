@@ -187,7 +187,7 @@ def test_reduced_run_of_all_experiments_through_the_cli(tmp_path):
 
     # every episode is in the compressed records, one file per cell and seed
     records = read_records(out)
-    assert len(records) == 122 and len(list((out / RECORDS_DIR).glob("*.jsonl.gz"))) == 61
+    assert len(records) == 122 and len(list((out / RECORDS_DIR).glob("*.jsonl.xz"))) == 61
     assert all(r.protocol == "paper" and r.placements and r.start_pose for r in records)
     # `sgnav eval report --from` gives the run's tables again from the records alone
     records_only = tmp_path / "records-only"

@@ -88,7 +88,7 @@ def eval_command(
     ray_dashboard: Annotated[bool, typer.Option(help="Start Ray's dashboard with a local instance")] = False,
 ) -> None:
     """Run the paper's experiments (section 4.2 protocol) and write CSVs, tables, figures, a gallery
-    and the compressed per-episode records (records/*.jsonl.gz)."""
+    and the compressed per-episode records (records/*.jsonl.xz)."""
     if ctx.invoked_subcommand is not None:
         return
     from services.config import validate
@@ -157,7 +157,7 @@ def report_command(
         Path,
         typer.Option(
             "--from",
-            help="A run folder (records/*.jsonl.gz, run.json) written by sgnav eval",
+            help="A run folder (records/*.jsonl.xz, run.json) written by sgnav eval",
             show_default=False,
         ),
     ],

@@ -8,16 +8,17 @@ Ground truth is read here only for evaluation; nothing here reaches a policy or 
 While a run is going, records are stored one JSON file per episode, written to a temporary file,
 flushed with ``fsync`` and moved into place with ``os.replace``: a killed run leaves either a whole
 record or none, and ``--resume`` skips the records already present. A finished run also writes them
-compressed, one ``records/<cell folder>.jsonl.gz`` per cell and policy seed (:func:`write_records`),
-which is all ``sgnav eval report --from`` needs to rebuild the tables (:func:`read_records`).
+compressed, one ``records/<cell folder>.jsonl.xz`` per cell and policy seed (:func:`write_records`),
+which is all ``sgnav eval report --from`` needs to rebuild the tables (:func:`read_records`; runs
+written as ``.jsonl.gz`` stay readable).
 """
 
 from __future__ import annotations
 
 import gzip
 import hashlib
-import io
 import json
+import lzma
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Literal
@@ -201,25 +202,46 @@ class EpisodeStore:
 # --------------------------------------------------------------------------- compressed records
 #: Sub-folder of a run holding its compressed per-episode records.
 RECORDS_DIR = "records"
-RECORDS_SUFFIX = ".jsonl.gz"
+#: xz: about a quarter smaller than gzip -9 on these records, which keeps full runs of both protocols
+#: within the committed-records budget.
+RECORDS_SUFFIX = ".jsonl.xz"
+#: Suffixes of record files written before, still read.
+LEGACY_RECORDS_SUFFIXES = (".jsonl.gz",)
+#: xz preset: 6 with the extreme flag compresses these files as small as 9 does, with an 8 MiB
+#: dictionary (a cell's file is a few MB) and 2x faster.
+XZ_PRESET = 6 | lzma.PRESET_EXTREME
+
+
+def record_files(root: Path) -> list[Path]:
+    """The record files in ``root``, of every readable suffix."""
+    return sorted(p for suffix in (RECORDS_SUFFIX, *LEGACY_RECORDS_SUFFIXES) for p in root.glob(f"*{suffix}"))
+
+
+def record_file_stem(path: Path) -> str:
+    """A record file's cell folder name (its name without the records suffix)."""
+    for suffix in (RECORDS_SUFFIX, *LEGACY_RECORDS_SUFFIXES):
+        if path.name.endswith(suffix):
+            return path.name[: -len(suffix)]
+    return path.stem
 
 
 def write_records(path: Path, records: Sequence[EpisodeRecord]) -> Path:
-    """Write ``records`` (one JSON line each, in episode order) as a gzip file, atomically and
-    byte-reproducibly (no timestamp or file name in the gzip header)."""
+    """Write ``records`` (one JSON line each, in episode order) as an xz file, atomically and
+    byte-reproducibly (the xz container holds no timestamp or file name)."""
     lines = "".join(r.model_dump_json(exclude_none=True) + "\n" for r in records)
-    buffer = io.BytesIO()
-    with gzip.GzipFile(filename="", mode="wb", fileobj=buffer, mtime=0, compresslevel=9) as handle:
-        handle.write(lines.encode("utf-8"))
-    return atomic_write_bytes(path, buffer.getvalue())
+    data = lzma.compress(
+        lines.encode("utf-8"), format=lzma.FORMAT_XZ, check=lzma.CHECK_CRC64, preset=XZ_PRESET
+    )
+    return atomic_write_bytes(path, data)
 
 
 def read_record_file(path: Path) -> list[EpisodeRecord]:
-    """The records of one ``.jsonl.gz`` file."""
+    """The records of one ``.jsonl.xz`` (or legacy ``.jsonl.gz``) file."""
+    opener = gzip.open if path.name.endswith(LEGACY_RECORDS_SUFFIXES) else lzma.open
     try:
-        with gzip.open(path, "rt", encoding="utf-8") as handle:
+        with opener(path, "rt", encoding="utf-8") as handle:
             return [EpisodeRecord.model_validate_json(line) for line in handle if line.strip()]
-    except (OSError, EOFError, ValidationError) as error:
+    except (OSError, EOFError, lzma.LZMAError, ValidationError) as error:
         first = str(error).splitlines()[0] if str(error) else type(error).__name__
         raise ConfigError(f"{path}: not a readable episode-record file ({first})") from None
 
@@ -228,7 +250,7 @@ def read_records(folder: Path) -> list[EpisodeRecord]:
     """Every record under ``folder`` (a run folder with ``records/``, or the records folder itself)."""
     folder = Path(folder)
     root = folder / RECORDS_DIR if (folder / RECORDS_DIR).is_dir() else folder
-    files = sorted(root.glob(f"*{RECORDS_SUFFIX}"))
+    files = record_files(root)
     if not files:
         raise ConfigError(f"{folder}: no {RECORDS_DIR}/*{RECORDS_SUFFIX} episode records")
     return [record for path in files for record in read_record_file(path)]

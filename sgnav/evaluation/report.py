@@ -1,6 +1,6 @@
 """Everything a finished run writes besides its CSVs: compressed records, figures, gallery, ``results.md``.
 
-A finished run writes its per-episode records compressed (``records/<cell folder>.jsonl.gz``, one
+A finished run writes its per-episode records compressed (``records/<cell folder>.jsonl.xz``, one
 file per cell and policy seed) and the shipped checkpoints' budgets and selection
 (``checkpoints.json``) beside ``run.json``. :func:`report_from` (``sgnav eval report --from DIR``)
 rebuilds every experiment's rows (the CSVs), the plots and ``results.md`` from those records alone,
@@ -29,6 +29,8 @@ from sgnav.evaluation.episodes import (
     RECORDS_SUFFIX,
     EpisodeRecord,
     read_records,
+    record_file_stem,
+    record_files,
     write_records,
 )
 from sgnav.evaluation.experiments import BREAKDOWN_EXPERIMENTS, EXPERIMENTS, SCRIPTED_METHODS, Cell
@@ -195,7 +197,7 @@ def store_episodes(per_experiment: dict[str, list[Job]], store: EpisodeStore) ->
 
 
 def export_records(out: Path, per_experiment: dict[str, list[Job]], store: EpisodeStore) -> Path:
-    """Write the run's records compressed, one ``records/<folder>.jsonl.gz`` per cell and seed; files
+    """Write the run's records compressed, one ``records/<folder>.jsonl.xz`` per cell and seed; files
     of other cells left from an earlier run in ``out`` are removed (the folder is this run's)."""
     folders: dict[str, tuple[int, set[int]]] = {}
     for jobs in per_experiment.values():
@@ -203,8 +205,8 @@ def export_records(out: Path, per_experiment: dict[str, list[Job]], store: Episo
             folders.setdefault(job.folder, (job.seed, set()))[1].add(job.index)
     root = out / RECORDS_DIR
     root.mkdir(parents=True, exist_ok=True)
-    for stale in root.glob(f"*{RECORDS_SUFFIX}"):
-        if stale.name[: -len(RECORDS_SUFFIX)] not in folders:
+    for stale in record_files(root):  # other cells' files, and this run's in an older format
+        if record_file_stem(stale) not in folders or not stale.name.endswith(RECORDS_SUFFIX):
             stale.unlink()
     for folder, (seed, indices) in sorted(folders.items()):
         write_records(root / f"{folder}{RECORDS_SUFFIX}", store.read_many(folder, seed, sorted(indices)))
