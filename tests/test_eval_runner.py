@@ -8,6 +8,7 @@ blind baselines cannot pass the randomised protocol.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -76,6 +77,10 @@ def test_killed_run_resumes_to_the_same_tables(tmp_path):
     assert (tmp_path / "a" / "exp5.csv").read_bytes() == (tmp_path / "b" / "exp5.csv").read_bytes()
     again = run(_config(tmp_path / "a", experiments, episodes=1, resume=True))  # nothing left to run
     assert again.new_episodes == 0
+    # run.json names every invocation that made the episodes, the one stopped by its limit included
+    commands = json.loads((tmp_path / "a" / "run.json").read_text())["commands"]
+    assert [c["new_episodes"] for c in commands] == [2, total - 2, 0]
+    assert all(c["commit"] for c in commands)
 
     # A real kill: SIGKILL a `sgnav eval` process once it has written an episode, then resume.
     killed = tmp_path / "c"
@@ -96,6 +101,11 @@ def test_killed_run_resumes_to_the_same_tables(tmp_path):
     resumed_after_kill = run(_config(killed, experiments, episodes=1, resume=True))
     assert resumed_after_kill.complete and resumed_after_kill.new_episodes == total - written
     assert (killed / "exp5.csv").read_bytes() == (tmp_path / "b" / "exp5.csv").read_bytes()
+    # the killed invocation could not count its episodes: the next one's start gives them
+    commands = json.loads((killed / "run.json").read_text())["commands"]
+    assert [c["new_episodes"] for c in commands] == [written, total - written]
+    assert commands[0]["command"].startswith("sgnav eval --experiment 5 --episodes 1")
+    assert commands[0]["commit"] == commands[1]["commit"]
 
 
 @pytest.mark.slow

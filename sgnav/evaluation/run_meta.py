@@ -56,31 +56,70 @@ def run_invocations(meta: dict) -> list[dict]:
     return out
 
 
-#: Accumulated wall time of a run and its resumptions (seconds).
+#: Accumulated wall time of a run and its resumptions (seconds), and the invocations since its
+#: run.json was last written.
 WALL_TIME_FILE = "wall_time.json"
 
 
-def add_wall_time(config: EvalConfig, seconds: float, episodes: int = 0) -> dict[str, float]:
-    """Add ``seconds`` (of which running ``episodes`` new episodes, if any) to the run's totals; a
-    fresh run starts from zero. Returns ``{"seconds", "episode_seconds", "episodes"}``."""
-
+def _read_wall_time(config: EvalConfig) -> dict[str, Any]:
     path = config.out / WALL_TIME_FILE
-    totals = {"seconds": 0.0, "episode_seconds": 0.0, "episodes": 0.0}
+    totals: dict[str, Any] = {"seconds": 0.0, "episode_seconds": 0.0, "episodes": 0.0, "invocations": []}
     if path.is_file():
         totals.update(json.loads(path.read_text(encoding="utf-8")))
+    return totals
+
+
+def start_invocation(config: EvalConfig, command: str | None, episodes_before: int) -> None:
+    """Log this command and its commit before any episode runs, with the episodes already stored: a
+    run killed outright (no ``finally``) still names the commit that made its episodes, and their
+    number follows from the next invocation's ``episodes_before``."""
+    totals = _read_wall_time(config)
+    totals["invocations"].append(
+        {
+            "command": command or "sgnav eval",
+            "commit": commit_label(),
+            "episodes_before": episodes_before,
+            "new_episodes": None,
+        }
+    )
+    atomic_write_text(config.out / WALL_TIME_FILE, json.dumps(totals))
+
+
+def add_wall_time(
+    config: EvalConfig, seconds: float, episodes: int = 0, stored: int | None = None
+) -> dict[str, Any]:
+    """Add ``seconds`` (of which running ``episodes`` new episodes, if any) to the run's totals, and
+    ``stored`` (this invocation's new records, however it ended) to its log entry; a fresh run
+    starts from zero. Returns ``{"seconds", "episode_seconds", "episodes", "invocations"}``."""
+    totals = _read_wall_time(config)
     totals["seconds"] += seconds
     if episodes:
         totals["episode_seconds"] += seconds
         totals["episodes"] += episodes
-    atomic_write_text(path, json.dumps(totals))
+    if stored is not None and totals["invocations"]:
+        totals["invocations"][-1]["new_episodes"] = stored
+    atomic_write_text(config.out / WALL_TIME_FILE, json.dumps(totals))
     return totals
+
+
+def logged_invocations(totals: dict[str, Any]) -> list[dict]:
+    """The logged invocations as run.json ``commands`` entries; an entry killed before it could count
+    its episodes gets them from the next one's ``episodes_before``."""
+    logged = totals.get("invocations") or []
+    out = []
+    for index, entry in enumerate(logged):
+        new = entry.get("new_episodes")
+        if new is None and index + 1 < len(logged):
+            new = logged[index + 1]["episodes_before"] - entry["episodes_before"]
+        out.append({"command": entry["command"], "commit": entry["commit"], "new_episodes": new})
+    return out
 
 
 def write_meta(
     config: EvalConfig,
     result: RunResult,
     command: str | None,
-    totals: dict[str, float],
+    totals: dict[str, Any],
     episodes: int,
     full_protocol_episodes: int,
 ) -> None:
@@ -90,16 +129,19 @@ def write_meta(
     path = config.out / "run.json"
     command = command or "sgnav eval"
     commit = commit_label()
-    # A resumed run keeps the commands (and commits) that made its earlier episodes.
+    # A resumed run keeps the commands (and commits) that made its earlier episodes: those of its
+    # last run.json, then every invocation logged since (this one last).
     earlier = []
     if config.resume and path.is_file():
         earlier = run_invocations(json.loads(path.read_text(encoding="utf-8")))
-    this = {"command": command, "commit": commit, "new_episodes": result.new_episodes}
+    since = logged_invocations(totals)
+    if not since:
+        since = [{"command": command, "commit": commit, "new_episodes": result.new_episodes}]
     meta = {
         "config": config.model_dump(mode="json"),
         "experiments": sorted(result.rows),
         "command": command,
-        "commands": [*earlier, this],
+        "commands": [*earlier, *since],
         "commit": commit,
         "finished": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "wall_time_s": totals["seconds"],
@@ -110,6 +152,10 @@ def write_meta(
         "reduced": reductions(config),
     }
     atomic_write_text(path, json.dumps(meta, indent=2))
+    # run.json now names them: a later resumption logs only its own
+    atomic_write_text(
+        config.out / WALL_TIME_FILE, json.dumps({k: v for k, v in totals.items() if k != "invocations"})
+    )
 
 
 def read_meta(out: Path) -> dict[str, Any]:

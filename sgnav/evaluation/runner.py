@@ -21,7 +21,7 @@ from sgnav.evaluation.episodes import EpisodeRecord, EpisodeStore
 from sgnav.evaluation.experiments import EXPERIMENTS, Cell, Experiment
 from sgnav.evaluation.report import write_outputs
 from sgnav.evaluation.results import Row, experiment_rows, write_csv
-from sgnav.evaluation.run_meta import WALL_TIME_FILE, add_wall_time, write_meta
+from sgnav.evaluation.run_meta import WALL_TIME_FILE, add_wall_time, start_invocation, write_meta
 
 
 # --------------------------------------------------------------------------- planning
@@ -195,12 +195,14 @@ def run(
     if not config.resume:
         (config.out / WALL_TIME_FILE).unlink(missing_ok=True)
     pending = [job for job in jobs if not store.has(job.folder, job.seed, job.index)]
+    start_invocation(config, command, len(jobs) - len(pending))
     new = 0
     try:
         new = execute(config, pending, store, runner, ray) if pending else 0
-    finally:  # a run stopped by limit, error or Ctrl-C still counts its time
+    finally:  # a run stopped by limit, error or Ctrl-C still counts its time and its records
         counted = time.monotonic() - started
-        add_wall_time(config, counted, episodes=new)
+        stored = sum(store.has(job.folder, job.seed, job.index) for job in pending)
+        add_wall_time(config, counted, episodes=stored, stored=stored)
     missing = len(pending) - new
     rows: dict[str, list[Row]] = {}
     if missing == 0:
