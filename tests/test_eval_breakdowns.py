@@ -7,11 +7,12 @@ import pytest
 
 from services.errors import ConfigError
 from sgnav.evaluation.endings import ending_rows
-from sgnav.evaluation.episodes import EpisodeRecord
+from sgnav.evaluation.episodes import EpisodeRecord, RefreshRecord
 from sgnav.evaluation.experiments import EXPERIMENTS
+from sgnav.evaluation.groundings import grounding_rows
 from sgnav.evaluation.report import _route_section
 from sgnav.evaluation.routes import BLOCKED_SHARE, RouteSplit, route_rows
-from sgnav.evaluation.tables import endings
+from sgnav.evaluation.tables import endings, groundings
 from sim_service.world import build_scene
 
 #: Training-range Task-1 scenes: the straight route of the first crosses the yellow patrol boat's
@@ -119,4 +120,37 @@ def test_endings_count_each_failure_by_the_object_the_simulator_named() -> None:
     assert (
         "| Task 1, Layout A | SGNav | 6 / 7 | 3: gate_green_buoy 2, quay_west 1 "
         "| 1: yellow_patrol_boat 1 | 1 | 1 |" in table
+    )
+
+
+def test_groundings_class_each_refresh_by_the_targets_truth_and_what_was_grounded() -> None:
+    target = (100.0, 100.0, 140.0, 130.0)
+    elsewhere = (10.0, 10.0, 30.0, 40.0)
+    refreshes = [
+        RefreshRecord(step=0, grounded_box=target, target_box=target, target_visible_fraction=0.9),  # right
+        RefreshRecord(
+            step=5,
+            grounded_box=elsewhere,
+            target_box=target,
+            target_visible_fraction=0.9,
+            matched_id="gate_green_buoy",
+        ),  # another object with the target in view
+        RefreshRecord(step=10, target_box=target, target_visible_fraction=0.1),  # marginal, nothing
+        RefreshRecord(step=15, grounded_box=elsewhere, matched_id="gate_green_buoy"),  # out of view
+        RefreshRecord(step=20, grounded_box=elsewhere),  # out of view, a box of no object
+        RefreshRecord(step=25),  # out of view, nothing: right
+    ]
+    rows = grounding_rows(by_cell({0: [record(CLEAR_SEEDS[0], "success", 0, refreshes=refreshes)]}), (0,))
+    count = {r.metric: r.mean for r in rows}
+    assert {r.n for r in rows} == {6}
+    assert (count["visible:target"], count["visible:other"], count["marginal:nothing"]) == (1, 1, 1)
+    assert (count["out_of_view:other"], count["out_of_view:unmatched"], count["out_of_view:nothing"]) == (
+        1,
+        1,
+        1,
+    )
+    assert count["other:gate_green_buoy"] == 2
+    assert (
+        "| Exp 1, Task 1, Layout A | 6 | 1 / 1 / 0 / 0 | 0 / 0 / 0 / 1 | 1 / 1 / 1 | 2: gate_green_buoy 2 |"
+        in (groundings(rows))
     )

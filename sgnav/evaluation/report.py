@@ -34,6 +34,7 @@ from sgnav.evaluation.episodes import (
     write_records,
 )
 from sgnav.evaluation.experiments import BREAKDOWN_EXPERIMENTS, EXPERIMENTS, SCRIPTED_METHODS, Cell
+from sgnav.evaluation.groundings import GROUNDINGS_ID, grounding_rows
 from sgnav.evaluation.metrics import VISIBLE_MIN_FRACTION, VISIBLE_MIN_SIDE_PX
 from sgnav.evaluation.results import Row, experiment_rows, read_csv, write_csv
 from sgnav.evaluation.routes import BLOCKED_SHARE, ROUTES_ID, route_rows
@@ -102,6 +103,12 @@ ENDINGS_TEXT = """\
 Every Exp-1 and held-out Exp-4 episode that did not succeed, pooled over policy seeds, by how the
 simulator ended it: the object collided with, the other candidate whose stand-off region was
 entered (wrong target), leaving the water, or the step limit. `endings.csv` has every object."""
+
+GROUNDINGS_TEXT = """\
+Every SGNav refresh, pooled over policy seeds, by the instructed target's visibility in that frame
+(its ground truth, as STA classes it) and what was grounded: the target (IoU >= 0.5), another scene
+object, a box that is no object, or nothing. With the target out of view only "nothing" is right.
+The last column names the objects grounded instead of the target. `groundings.csv` has every count."""
 
 ROUTES_CLEAR_TEXT = (
     "No Exp-1 or Exp-4 scene of this run has its straight route blocked by another candidate's "
@@ -268,16 +275,18 @@ def experiment_rows_from(
 BREAKDOWNS: dict[str, Callable[[EpisodesOf, Sequence[int]], list[Row]]] = {
     ROUTES_ID: route_rows,
     ENDINGS_ID: ending_rows,
+    GROUNDINGS_ID: grounding_rows,
 }
 
 
 def write_breakdowns(
     out: Path, rows: dict[str, list[Row]], episodes: EpisodesOf, seeds: Sequence[int]
 ) -> dict[str, list[Row]]:
-    """``out/routes.csv`` (blocked and clear straight routes) and ``out/endings.csv`` (how failed
-    episodes end) when the run has Exp 1 and 4; stale ones are removed otherwise."""
+    """``out/routes.csv`` (blocked and clear straight routes), ``out/endings.csv`` (how failed
+    episodes end) and ``out/groundings.csv`` (what SGNav grounded instead of its target) when the run
+    has Exp 1, 3 and 4; stale ones are removed otherwise."""
     written: dict[str, list[Row]] = {}
-    complete = all(name in rows for name in BREAKDOWN_EXPERIMENTS)
+    complete = all(name in rows for name in (*BREAKDOWN_EXPERIMENTS, "exp3"))
     for name, build in BREAKDOWNS.items():
         path = out / f"{name}.csv"
         if complete:
@@ -485,12 +494,22 @@ def render_markdown(
         lines += ["", "Notes on this run:", "", *notes]
     lines += ["", PROTOCOLS_TEXT, *_checkpoint_lines(checkpoints or []), DEFINITIONS]
     sections = [*EXPERIMENTS, "runtime"]
-    sections[sections.index("exp4") + 1 : sections.index("exp4") + 1] = [ROUTES_ID, ENDINGS_ID]
+    sections[sections.index("exp4") + 1 : sections.index("exp4") + 1] = [ROUTES_ID, ENDINGS_ID, GROUNDINGS_ID]
     for name in sections:
         if name not in rows:
             continue
         if name == ROUTES_ID:
             lines += _route_section(rows[name])
+            continue
+        if name == GROUNDINGS_ID:
+            lines += [
+                "## What SGNav grounded instead of its target (Experiments 1, 3 and 4)",
+                "",
+                GROUNDINGS_TEXT,
+                "",
+                tables.groundings(rows[name]),
+                "",
+            ]
             continue
         if name == ENDINGS_ID:
             lines += [

@@ -292,4 +292,42 @@ def endings(rows: Sequence[Row]) -> str:
     return _table(header, lines)
 
 
+def groundings(rows: Sequence[Row]) -> str:
+    """SGNav's refreshes per cell by the target's visibility and what was grounded; the objects taken
+    instead of the target."""
+    groups = [(f"Exp 1, Task {t}, Layout A", str(t), "layoutA") for t in (1, 2, 3)]
+    groups += [(f"Exp 3, Task {t}, all distractors", str(t), "distractors") for t in (1, 2, 3)]
+    groups += [(f"Exp 4, Task 1, Layout {x}", "1", f"layout{x}") for x in "BCD"]
+    header = [
+        "Scenes",
+        "refreshes",
+        "target visible: target / other / no object / nothing",
+        "marginal: target / other / no object / nothing",
+        "out of view: other / no object / nothing",
+        "taken instead of the target",
+    ]
+    lines = []
+    for label, task, setting in groups:
+        cell = [r for r in rows if (r.task, r.setting, r.method) == (task, setting, "sgnav")]
+        if not cell:
+            continue
+        count = {r.metric: int(r.mean) for r in cell}
+
+        def split(visibility: str, kinds: Sequence[str], count: dict[str, int] = count) -> str:
+            return " / ".join(str(count.get(f"{visibility}:{kind}", 0)) for kind in kinds)
+
+        instead = [(m.split(":", 1)[1], c) for m, c in count.items() if m.startswith("other:")]
+        lines.append(
+            [
+                label,
+                str(cell[0].n),
+                split("visible", ("target", "other", "unmatched", "nothing")),
+                split("marginal", ("target", "other", "unmatched", "nothing")),
+                split("out_of_view", ("other", "unmatched", "nothing")),
+                _named(instead),
+            ]
+        )
+    return _table(header, lines)
+
+
 BUILDERS = {"exp1": exp1, "exp2": exp2, "exp3": exp3, "exp4": exp4, "exp5": exp5, "runtime": runtime}
