@@ -114,12 +114,13 @@ def test_endings_count_each_failure_by_the_object_the_simulator_named() -> None:
         ("collision:quay_west", 1, 7),
         ("out_of_bounds", 1, 7),
         ("timeout", 1, 7),
+        ("timeout:never_in_view", 1, 7),  # its record has no refresh at all
         ("wrong_target:yellow_patrol_boat", 1, 7),
     ]
     table = endings(rows)
     assert (
         "| Task 1, Layout A | SGNav | 6 / 7 | 3: gate_green_buoy 2, quay_west 1 "
-        "| 1: yellow_patrol_boat 1 | 1 | 1 |" in table
+        "| 1: yellow_patrol_boat 1 | 1 | 1 (1) |" in table
     )
 
 

@@ -3,8 +3,10 @@ reached, how many left the water or timed out.
 
 Decided by the simulator's outcome and the object it names (ground truth), pooled over policy seeds.
 Rows: experiment ``endings``, task, setting ``layout<X>``, the method id, metric
-``collision:<object id>``, ``wrong_target:<object id>``, ``out_of_bounds`` or ``timeout``; ``mean``
-is the number of such episodes and ``n`` the cell's episodes over all seeds (``std`` empty).
+``collision:<object id>``, ``wrong_target:<object id>``, ``out_of_bounds``, ``timeout`` or
+``timeout:never_in_view`` (timeouts in which no refresh frame held any pixel of the target: the
+policy never turned to it); ``mean`` is the number of such episodes and ``n`` the cell's episodes over
+all seeds (``std`` empty).
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ NAMED_OUTCOMES = ("collision", "wrong_target")
 UNNAMED_OUTCOMES = ("out_of_bounds", "timeout")
 #: An ending whose object the record does not name (records written before it was kept).
 UNKNOWN_OBJECT = "unknown"
+#: Timeouts whose refresh frames never held a pixel of the target (also counted in ``timeout``).
+NEVER_IN_VIEW = "timeout:never_in_view"
 
 
 def _ending(record: EpisodeRecord) -> str | None:
@@ -44,6 +48,12 @@ def ending_rows(episodes: Callable[[Cell, int], Sequence[EpisodeRecord]], seeds:
         if not records:
             continue
         counts = Counter(ending for ending in map(_ending, records) if ending is not None)
+        never = sum(
+            r.outcome == "timeout" and not any(f.target_visible_fraction > 0 for f in r.refreshes)
+            for r in records
+        )
+        if never:
+            counts[NEVER_IN_VIEW] = never
         for ending, count in sorted(counts.items(), key=lambda item: (-item[1], item[0])):
             rows.append(
                 Row(

@@ -102,7 +102,8 @@ of its own episodes; `routes.csv` has them with the timeouts and the pooled coun
 ENDINGS_TEXT = """\
 Every Exp-1 and held-out Exp-4 episode that did not succeed, pooled over policy seeds, by how the
 simulator ended it: the object collided with, the other candidate whose stand-off region was
-entered (wrong target), leaving the water, or the step limit. `endings.csv` has every object."""
+entered (wrong target), leaving the water, or the step limit (in brackets: the timeouts in which no
+refresh frame held a pixel of the target). `endings.csv` has every object."""
 
 GROUNDINGS_TEXT = """\
 Every SGNav refresh, pooled over policy seeds, by the instructed target's visibility in that frame

@@ -265,7 +265,7 @@ def endings(rows: Sequence[Row]) -> str:
         "collisions",
         "wrong target reached",
         "out of bounds",
-        "timeouts",
+        "timeouts (target never in view)",
     ]
     lines = []
     for label, task, setting in groups:
@@ -274,6 +274,7 @@ def endings(rows: Sequence[Row]) -> str:
             if not cell:
                 continue
             count = {r.metric: int(r.mean) for r in cell}
+            never = count.pop("timeout:never_in_view", 0)
             named = {
                 kind: [(m.split(":", 1)[1], c) for m, c in count.items() if m.startswith(f"{kind}:")]
                 for kind in ("collision", "wrong_target")
@@ -286,7 +287,7 @@ def endings(rows: Sequence[Row]) -> str:
                     _named(named["collision"]),
                     _named(named["wrong_target"]),
                     str(count.get("out_of_bounds", 0)),
-                    str(count.get("timeout", 0)),
+                    f"{count.get('timeout', 0)} ({never})",
                 ]
             )
     return _table(header, lines)
