@@ -214,12 +214,18 @@ def runtime(rows: Sequence[Row], paper: dict[PaperKey, PaperValue]) -> str:
     return _table(header, lines)
 
 
+#: The (label, task, setting) rows of the Exp-1 and held-out Exp-4 breakdowns.
+BREAKDOWN_GROUPS: tuple[tuple[str, str, str], ...] = (
+    *((f"Task {t}, Layout A", str(t), "layoutA") for t in (1, 2, 3)),
+    *((f"Task 1, Layout {x}", "1", f"layout{x}") for x in "BCD"),
+)
+
+
 def routes(rows: Sequence[Row]) -> str:
     """Exp 1 (Tasks 1-3, Layout A) and Exp 4 (Layouts B-D): the blocked share of the episodes and SR,
     WTR reached and ColR over the blocked and the clear ones."""
     by_key = index(rows)
-    groups = [(f"Task {t}, Layout A", str(t), "layoutA") for t in (1, 2, 3)]
-    groups += [(f"Task 1, Layout {x}", "1", f"layout{x}") for x in "BCD"]
+    groups = BREAKDOWN_GROUPS
     metrics = ("SR", "WTR_reached", "ColR")
     header = ["Scenes", "Method", "blocked (% of episodes)"]
     header += [
@@ -256,8 +262,7 @@ def _named(counts: Sequence[tuple[str, int]]) -> str:
 
 def endings(rows: Sequence[Row]) -> str:
     """Per cell: failed episodes of all, collisions and wrong targets by object, out of bounds, timeouts."""
-    groups = [(f"Task {t}, Layout A", str(t), "layoutA") for t in (1, 2, 3)]
-    groups += [(f"Task 1, Layout {x}", "1", f"layout{x}") for x in "BCD"]
+    groups = BREAKDOWN_GROUPS
     header = [
         "Scenes",
         "Method",
@@ -296,9 +301,8 @@ def endings(rows: Sequence[Row]) -> str:
 def groundings(rows: Sequence[Row]) -> str:
     """SGNav's refreshes per cell by the target's visibility and what was grounded; the objects taken
     instead of the target."""
-    groups = [(f"Exp 1, Task {t}, Layout A", str(t), "layoutA") for t in (1, 2, 3)]
-    groups += [(f"Exp 3, Task {t}, all distractors", str(t), "distractors") for t in (1, 2, 3)]
-    groups += [(f"Exp 4, Task 1, Layout {x}", "1", f"layout{x}") for x in "BCD"]
+    groups = [(f"Exp {1 if s == 'layoutA' else 4}, {label}", t, s) for label, t, s in BREAKDOWN_GROUPS]
+    groups[3:3] = [(f"Exp 3, Task {t}, all distractors", str(t), "distractors") for t in (1, 2, 3)]
     header = [
         "Scenes",
         "refreshes",
