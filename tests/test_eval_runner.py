@@ -9,6 +9,7 @@ blind baselines cannot pass the randomised protocol.
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -106,6 +107,32 @@ def test_killed_run_resumes_to_the_same_tables(tmp_path):
     assert [c["new_episodes"] for c in commands] == [written, total - written]
     assert commands[0]["command"].startswith("sgnav eval --experiment 5 --episodes 1")
     assert commands[0]["commit"] == commands[1]["commit"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signalled_run_stops_after_its_episodes_in_flight_and_counts_them(tmp_path, signum):
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "sgnav.cli", "eval", "--experiment", "5", "--episodes", "2"]
+    command += ["--seeds", "0", "--out", str(out), "--policy-factory", SCRIPTED, "--workers", "2"]
+    command += ["--max-episode-steps", str(STEPS), "--no-plots", "--no-gallery", "--no-progress"]
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    store = EpisodeStore(out / EPISODES_DIR)
+    try:
+        wait_until(
+            lambda: store.count() >= 1 or process.poll() is not None, 120, "the first episode", poll_s=0.05
+        )
+        process.send_signal(signum)
+        stdout, stderr = process.communicate(timeout=120)
+    finally:
+        process.kill()
+    assert process.returncode == 0, stderr.decode()[-2000:]
+    assert "stopped by a signal after" in stdout.decode()
+    written = store.count()
+    assert 1 <= written < 12  # 2 tasks x 3 variants x 2 episodes: it stopped early
+    wall = json.loads((out / "wall_time.json").read_text())
+    assert wall["seconds"] > 0 and wall["episodes"] == written
+    assert wall["invocations"][-1]["new_episodes"] == written
 
 
 @pytest.mark.slow

@@ -128,10 +128,18 @@ def eval_command(
 
         ray_options = RayOptions(RaySettings(address=ray_address, dashboard=ray_dashboard))
     _one_thread()
-    result = run(config, command=command, ray=ray_options)
+    import threading
+
+    from services.signals import stop_on_signals
+
+    # SIGINT / SIGTERM (Ctrl-C, kill, docker stop) end the run after the episodes in flight, so its
+    # time and records are counted as for a --limit stop.
+    with stop_on_signals(threading.Event()) as stop:
+        result = run(config, command=command, ray=ray_options, stop=stop)
     if not result.complete:
+        reason = "stopped by a signal" if stop.is_set() else "stopped"
         typer.echo(
-            f"stopped after {result.new_episodes} new episodes; {result.missing} to go: "
+            f"{reason} after {result.new_episodes} new episodes; {result.missing} to go: "
             f"run again with --resume --out {config.out}"
         )
         return

@@ -9,6 +9,7 @@ file (atomically), so a killed run continues with ``resume=True`` and yields the
 from __future__ import annotations
 
 import multiprocessing
+import threading
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import replace
@@ -67,7 +68,13 @@ def _runner_kwargs(config: EvalConfig) -> dict[str, Any]:
 
 def _init_worker(kwargs: dict[str, Any]) -> None:
     global _WORKER
+    import signal
+
     import torch
+
+    # Ctrl-C reaches the whole process group: the driver stops submitting and lets the episodes in
+    # flight finish, so a worker must not die of it mid-episode.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     torch.set_num_threads(1)
     _WORKER = EpisodeRunner(**kwargs)
@@ -102,12 +109,19 @@ def _progress(enabled: bool, total: int) -> Any:
 
 
 def execute(
-    config: EvalConfig, jobs: Sequence[Job], store: EpisodeStore, runner: EpisodeRunner, ray: Any = None
+    config: EvalConfig,
+    jobs: Sequence[Job],
+    store: EpisodeStore,
+    runner: EpisodeRunner,
+    ray: Any = None,
+    stop: threading.Event | None = None,
 ) -> int:
     """Run ``jobs`` (at most ``config.limit`` of them), writing each record as it finishes; with ``ray``
-    (``sgnav.evaluation.ray_backend.RayOptions``) the episodes run as Ray tasks."""
+    (``sgnav.evaluation.ray_backend.RayOptions``) the episodes run as Ray tasks. Once ``stop`` is set
+    no further episode starts; those already running finish and are stored."""
     if config.limit is not None:
         jobs = list(jobs)[: config.limit]
+    stop = stop or threading.Event()
     done = 0
     with _progress(config.progress, len(jobs)) as progress:
         bar = progress.add_task("", total=len(jobs))
@@ -118,9 +132,13 @@ def execute(
                 store.write(job.folder, record)
                 done += 1
                 progress.update(bar, advance=1, description=job.folder.rsplit("-", 1)[0])
+                if stop.is_set():
+                    break
             return done
         if config.workers == 1 or len(jobs) <= 1:
             for job in jobs:
+                if stop.is_set():
+                    break
                 progress.update(bar, description=job.folder.rsplit("-", 1)[0])
                 record = runner.run(job.cell, job.seed, job.index, key=f"{job.folder}/{job.index}").record
                 store.write(job.folder, record)
@@ -144,7 +162,7 @@ def execute(
                     store.write(job.folder, future.result())
                     done += 1
                     progress.update(bar, advance=1, description=job.folder.rsplit("-", 1)[0])
-                    following = next(queue, None)
+                    following = None if stop.is_set() else next(queue, None)
                     if following is not None:
                         pending[pool.submit(_run_job, following)] = following
     return done
@@ -166,7 +184,11 @@ def _rows_for(
 
 
 def run(
-    config: EvalConfig, runner: EpisodeRunner | None = None, command: str | None = None, ray: Any = None
+    config: EvalConfig,
+    runner: EpisodeRunner | None = None,
+    command: str | None = None,
+    ray: Any = None,
+    stop: threading.Event | None = None,
 ) -> RunResult:
     """Run (or resume) the configured experiments; once every episode is present, write their CSVs,
     ``run.json``, figures, gallery and ``results.md`` under ``config.out``.
@@ -176,6 +198,7 @@ def run(
         runner: Episode runner to use (one is built from ``config`` if None).
         command: The command line to record in ``run.json`` and ``results.md``.
         ray: ``sgnav.evaluation.ray_backend.RayOptions`` to run the episodes as Ray tasks (None: here).
+        stop: Set it (the CLI does on SIGINT / SIGTERM) to end the run after the episodes in flight.
     """
     import time
 
@@ -198,7 +221,7 @@ def run(
     start_invocation(config, command, len(jobs) - len(pending))
     new = 0
     try:
-        new = execute(config, pending, store, runner, ray) if pending else 0
+        new = execute(config, pending, store, runner, ray, stop) if pending else 0
     finally:  # a run stopped by limit, error or Ctrl-C still counts its time and its records
         counted = time.monotonic() - started
         stored = sum(store.has(job.folder, job.seed, job.index) for job in pending)
