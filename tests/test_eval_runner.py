@@ -62,6 +62,23 @@ def _config(out: Path, experiments: list[str], **kw) -> EvalConfig:
     return EvalConfig(**fields)
 
 
+def _eval_after_its_first_episode(out: Path, episodes: int, workers: int = 1):
+    """A ``sgnav eval`` process of Exp 5 (scripted policy, short episodes) once it has stored an episode."""
+    command = [sys.executable, "-m", "sgnav.cli", "eval", "--experiment", "5", "--episodes", str(episodes)]
+    command += ["--seeds", "0", "--out", str(out), "--policy-factory", SCRIPTED, "--workers", str(workers)]
+    command += ["--max-episode-steps", str(STEPS), "--no-plots", "--no-gallery", "--no-progress"]
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    store = EpisodeStore(out / EPISODES_DIR)
+    try:
+        wait_until(
+            lambda: store.count() >= 1 or process.poll() is not None, 120, "the first episode", poll_s=0.05
+        )
+    except BaseException:
+        process.kill()
+        raise
+    return process, store
+
+
 @pytest.mark.slow
 def test_killed_run_resumes_to_the_same_tables(tmp_path):
     experiments, total = ["exp5"], 6  # 2 tasks x 3 variants x 1 episode
@@ -85,17 +102,8 @@ def test_killed_run_resumes_to_the_same_tables(tmp_path):
 
     # A real kill: SIGKILL a `sgnav eval` process once it has written an episode, then resume.
     killed = tmp_path / "c"
-    command = [sys.executable, "-m", "sgnav.cli", "eval", "--experiment", "5", "--episodes", "1"]
-    command += ["--seeds", "0", "--out", str(killed), "--policy-factory", SCRIPTED]
-    command += ["--max-episode-steps", str(STEPS), "--no-plots", "--no-gallery", "--no-progress"]
-    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    store = EpisodeStore(killed / EPISODES_DIR)
-    try:
-        wait_until(
-            lambda: store.count() >= 1 or process.poll() is not None, 120, "the first episode", poll_s=0.05
-        )
-    finally:
-        process.kill()
+    process, store = _eval_after_its_first_episode(killed, episodes=1)
+    process.kill()
     _, stderr = process.communicate(timeout=30)
     written = store.count()
     assert 1 <= written < total, stderr.decode()[-2000:]
@@ -113,15 +121,8 @@ def test_killed_run_resumes_to_the_same_tables(tmp_path):
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_a_signalled_run_stops_after_its_episodes_in_flight_and_counts_them(tmp_path, signum):
     out = tmp_path / "run"
-    command = [sys.executable, "-m", "sgnav.cli", "eval", "--experiment", "5", "--episodes", "2"]
-    command += ["--seeds", "0", "--out", str(out), "--policy-factory", SCRIPTED, "--workers", "2"]
-    command += ["--max-episode-steps", str(STEPS), "--no-plots", "--no-gallery", "--no-progress"]
-    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    store = EpisodeStore(out / EPISODES_DIR)
+    process, store = _eval_after_its_first_episode(out, episodes=2, workers=2)
     try:
-        wait_until(
-            lambda: store.count() >= 1 or process.poll() is not None, 120, "the first episode", poll_s=0.05
-        )
         process.send_signal(signum)
         stdout, stderr = process.communicate(timeout=120)
     finally:
