@@ -15,6 +15,7 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
+from sgnav.evaluation import metrics as M
 from sgnav.evaluation.experiments import breakdown_cells
 from sgnav.evaluation.results import Row
 
@@ -49,7 +50,7 @@ def ending_rows(episodes: Callable[[Cell, int], Sequence[EpisodeRecord]], seeds:
             continue
         counts = Counter(ending for ending in map(_ending, records) if ending is not None)
         never = sum(
-            r.outcome == "timeout" and not any(f.target_visible_fraction > 0 for f in r.refreshes)
+            r.outcome == "timeout" and all(M.target_visibility(f) == "out_of_view" for f in r.refreshes)
             for r in records
         )
         if never:

@@ -84,7 +84,8 @@ class Aggregate:
     seeds: int
 
 
-def _rate(hits: int, total: int) -> MetricValue:
+def rate(hits: int, total: int) -> MetricValue:
+    """``hits`` as a percentage of ``total`` (N/A when there is nothing to count)."""
     return MetricValue(100.0 * hits / total if total else None, total)
 
 
@@ -123,13 +124,13 @@ def refresh_correct(refresh: RefreshRecord) -> bool | None:
 
 def success_rate(episodes: Sequence[EpisodeRecord]) -> MetricValue:
     """SR (%)."""
-    return _rate(sum(e.success for e in episodes), len(episodes))
+    return rate(sum(e.success for e in episodes), len(episodes))
 
 
 def semantic_target_accuracy(episodes: Sequence[EpisodeRecord]) -> MetricValue:
     """STA (%), pooled over the counted refreshes of all episodes."""
     graded = [g for e in episodes for g in map(refresh_correct, e.refreshes) if g is not None]
-    return _rate(sum(graded), len(graded))
+    return rate(sum(graded), len(graded))
 
 
 def grounding_accuracy(episodes: Sequence[EpisodeRecord]) -> MetricValue:
@@ -139,7 +140,7 @@ def grounding_accuracy(episodes: Sequence[EpisodeRecord]) -> MetricValue:
         for first in (next((r for r in e.refreshes if target_visible(r)), None) for e in episodes)
         if first is not None
     ]
-    return _rate(sum(firsts), len(firsts))
+    return rate(sum(firsts), len(firsts))
 
 
 def wrong_target_selected(episode: EpisodeRecord) -> bool:
@@ -159,17 +160,17 @@ def wrong_target(episode: EpisodeRecord) -> bool:
 
 def wrong_target_rate(episodes: Sequence[EpisodeRecord]) -> MetricValue:
     """WTR (%)."""
-    return _rate(sum(map(wrong_target, episodes)), len(episodes))
+    return rate(sum(map(wrong_target, episodes)), len(episodes))
 
 
 def wrong_target_selected_rate(episodes: Sequence[EpisodeRecord]) -> MetricValue:
     """WTR_selected (%)."""
-    return _rate(sum(map(wrong_target_selected, episodes)), len(episodes))
+    return rate(sum(map(wrong_target_selected, episodes)), len(episodes))
 
 
 def wrong_target_reached_rate(episodes: Sequence[EpisodeRecord]) -> MetricValue:
     """WTR_reached (%)."""
-    return _rate(sum(map(wrong_target_reached, episodes)), len(episodes))
+    return rate(sum(map(wrong_target_reached, episodes)), len(episodes))
 
 
 def correct_target(episode: EpisodeRecord) -> bool:
@@ -180,7 +181,7 @@ def correct_target(episode: EpisodeRecord) -> bool:
 
 def correct_target_rate(episodes: Sequence[EpisodeRecord]) -> MetricValue:
     """CTR (%)."""
-    return _rate(sum(map(correct_target, episodes)), len(episodes))
+    return rate(sum(map(correct_target, episodes)), len(episodes))
 
 
 def distractor_rejection_rate(
@@ -199,12 +200,17 @@ def distractor_rejection_rate(
                 continue
             total += 1
             rejected += ref.id not in grounded and ref.id != reached
-    return _rate(rejected, total)
+    return rate(rejected, total)
 
 
 def collision_rate(episodes: Sequence[EpisodeRecord]) -> MetricValue:
     """ColR (%)."""
-    return _rate(sum(e.outcome == "collision" for e in episodes), len(episodes))
+    return rate(sum(e.outcome == "collision" for e in episodes), len(episodes))
+
+
+def timeout_rate(episodes: Sequence[EpisodeRecord]) -> MetricValue:
+    """Share (%) of episodes that ran out of steps."""
+    return rate(sum(e.outcome == "timeout" for e in episodes), len(episodes))
 
 
 def completion_time(episodes: Sequence[EpisodeRecord]) -> MetricValue:

@@ -440,6 +440,17 @@ def _command_lines(meta: dict[str, Any]) -> list[str]:
     return lines
 
 
+#: Title, introduction and table of each breakdown section but the routes' (:func:`_route_section`).
+BREAKDOWN_SECTIONS: dict[str, tuple[str, str, Callable[[Sequence[Row]], str]]] = {
+    ENDINGS_ID: ("How the failed episodes end (Experiments 1 and 4)", ENDINGS_TEXT, tables.endings),
+    GROUNDINGS_ID: (
+        "What SGNav grounded instead of its target (Experiments 1, 3 and 4)",
+        GROUNDINGS_TEXT,
+        tables.groundings,
+    ),
+}
+
+
 def _route_section(rows: list[Row]) -> list[str]:
     """Exp 1 and 4 split by whether the straight route to the target crosses another candidate's
     stand-off region; one sentence when no scene's does."""
@@ -495,32 +506,16 @@ def render_markdown(
         lines += ["", "Notes on this run:", "", *notes]
     lines += ["", PROTOCOLS_TEXT, *_checkpoint_lines(checkpoints or []), DEFINITIONS]
     sections = [*EXPERIMENTS, "runtime"]
-    sections[sections.index("exp4") + 1 : sections.index("exp4") + 1] = [ROUTES_ID, ENDINGS_ID, GROUNDINGS_ID]
+    sections[sections.index("exp4") + 1 : sections.index("exp4") + 1] = list(BREAKDOWNS)
     for name in sections:
         if name not in rows:
             continue
         if name == ROUTES_ID:
             lines += _route_section(rows[name])
             continue
-        if name == GROUNDINGS_ID:
-            lines += [
-                "## What SGNav grounded instead of its target (Experiments 1, 3 and 4)",
-                "",
-                GROUNDINGS_TEXT,
-                "",
-                tables.groundings(rows[name]),
-                "",
-            ]
-            continue
-        if name == ENDINGS_ID:
-            lines += [
-                "## How the failed episodes end (Experiments 1 and 4)",
-                "",
-                ENDINGS_TEXT,
-                "",
-                tables.endings(rows[name]),
-                "",
-            ]
+        if name in BREAKDOWN_SECTIONS:
+            title, text, build = BREAKDOWN_SECTIONS[name]
+            lines += [f"## {title}", "", text, "", build(rows[name]), ""]
             continue
         title = EXPERIMENTS[name].title if name in EXPERIMENTS else "Runtime (Table 3)"
         lines += [f"## {title}", "", tables.BUILDERS[name](rows[name], paper), ""]

@@ -37,10 +37,7 @@ ROUTE_METRICS: dict[str, Callable[[Sequence[EpisodeRecord]], M.MetricValue]] = {
     "SR": M.success_rate,
     "WTR_reached": M.wrong_target_reached_rate,
     "ColR": M.collision_rate,
-    "timeout": lambda episodes: M.MetricValue(
-        100.0 * sum(e.outcome == "timeout" for e in episodes) / len(episodes) if episodes else None,
-        len(episodes),
-    ),
+    "timeout": M.timeout_rate,
 }
 #: Records round start and placements to 3 decimals (metres, radians); rebuilt ones must agree to that.
 PLACEMENT_TOLERANCE = 1e-3
@@ -91,19 +88,15 @@ def _check_same_scene(record: EpisodeRecord, scene: Scene) -> None:
             )
 
 
-def route_rows(
-    episodes: Callable[[Cell, int], Sequence[EpisodeRecord]],
-    seeds: Sequence[int],
-    split: RouteSplit | None = None,
-) -> list[Row]:
+def route_rows(episodes: Callable[[Cell, int], Sequence[EpisodeRecord]], seeds: Sequence[int]) -> list[Row]:
     """The blocked share and each split's outcome shares for every Exp-1 and held-out Exp-4 cell."""
-    split = split or RouteSplit()
+    split = RouteSplit()
     rows: list[Row] = []
     for cell in breakdown_cells():
         setting = f"layout{cell.layout}"
         by_seed = [list(episodes(cell, seed)) for seed in seeds]
         flags = [[split.blocked(e) for e in seed_episodes] for seed_episodes in by_seed]
-        share = M.aggregate([M.MetricValue(100.0 * sum(f) / len(f) if f else None, len(f)) for f in flags])
+        share = M.aggregate([M.rate(sum(f), len(f)) for f in flags])
         if share.mean is not None:
             rows.append(
                 Row(

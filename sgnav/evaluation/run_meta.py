@@ -85,19 +85,17 @@ def start_invocation(config: EvalConfig, command: str | None, episodes_before: i
     atomic_write_text(config.out / WALL_TIME_FILE, json.dumps(totals))
 
 
-def add_wall_time(
-    config: EvalConfig, seconds: float, episodes: int = 0, stored: int | None = None
-) -> dict[str, Any]:
-    """Add ``seconds`` (of which running ``episodes`` new episodes, if any) to the run's totals, and
-    ``stored`` (this invocation's new records, however it ended) to its log entry; a fresh run
-    starts from zero. Returns ``{"seconds", "episode_seconds", "episodes", "invocations"}``."""
+def add_wall_time(config: EvalConfig, seconds: float, episodes: int | None = None) -> dict[str, Any]:
+    """Add ``seconds`` to the run's totals; with ``episodes`` (this invocation's new records, however
+    it ended) they are its episode time, and its log entry gets the count. A fresh run starts from
+    zero. Returns ``{"seconds", "episode_seconds", "episodes", "invocations"}``."""
     totals = _read_wall_time(config)
     totals["seconds"] += seconds
     if episodes:
         totals["episode_seconds"] += seconds
         totals["episodes"] += episodes
-    if stored is not None and totals["invocations"]:
-        totals["invocations"][-1]["new_episodes"] = stored
+    if episodes is not None and totals["invocations"]:
+        totals["invocations"][-1]["new_episodes"] = episodes
     atomic_write_text(config.out / WALL_TIME_FILE, json.dumps(totals))
     return totals
 

@@ -225,7 +225,7 @@ def run(
     finally:  # a run stopped by limit, error or Ctrl-C still counts its time and its records
         counted = time.monotonic() - started
         stored = sum(store.has(job.folder, job.seed, job.index) for job in pending)
-        add_wall_time(config, counted, episodes=stored, stored=stored)
+        add_wall_time(config, counted, episodes=stored)
     missing = len(pending) - new
     rows: dict[str, list[Row]] = {}
     if missing == 0:

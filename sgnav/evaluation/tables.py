@@ -12,8 +12,11 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING
 
+from sgnav.evaluation.endings import NAMED_OUTCOMES, NEVER_IN_VIEW
 from sgnav.evaluation.experiments import EXPERIMENTS, INSTRUCTION_TYPES, METHOD_LABELS
+from sgnav.evaluation.groundings import GROUNDED
 from sgnav.evaluation.paper import PaperKey, PaperValue
+from sgnav.evaluation.routes import BLOCKED_SHARE, SPLITS
 
 if TYPE_CHECKING:
     from sgnav.evaluation.results import Row
@@ -225,23 +228,18 @@ def routes(rows: Sequence[Row]) -> str:
     """Exp 1 (Tasks 1-3, Layout A) and Exp 4 (Layouts B-D): the blocked share of the episodes and SR,
     WTR reached and ColR over the blocked and the clear ones."""
     by_key = index(rows)
-    groups = BREAKDOWN_GROUPS
     metrics = ("SR", "WTR_reached", "ColR")
     header = ["Scenes", "Method", "blocked (% of episodes)"]
-    header += [
-        f"{HEADERS[m].replace(' (%)', '')} {split} (%)" for m in metrics for split in ("blocked", "clear")
-    ]
+    header += [f"{HEADERS[m].replace(' (%)', '')} {split} (%)" for m in metrics for split in SPLITS]
     lines = []
-    for label, task, setting in groups:
+    for label, task, setting in BREAKDOWN_GROUPS:
         for method in BASELINES:
-            share = by_key.get((task, setting, method, "blocked_share"))
+            share = by_key.get((task, setting, method, BLOCKED_SHARE))
             if share is None:
                 continue
-            cells = [label, METHOD_LABELS[method], fmt(share.mean, share.std, "blocked_share")]
+            cells = [label, METHOD_LABELS[method], fmt(share.mean, share.std, BLOCKED_SHARE)]
             cells += [
-                _ours(by_key, task, f"{setting}|{split}", method, m)
-                for m in metrics
-                for split in ("blocked", "clear")
+                _ours(by_key, task, f"{setting}|{split}", method, m) for m in metrics for split in SPLITS
             ]
             lines.append(cells)
     return _table(header, lines)
@@ -262,7 +260,6 @@ def _named(counts: Sequence[tuple[str, int]]) -> str:
 
 def endings(rows: Sequence[Row]) -> str:
     """Per cell: failed episodes of all, collisions and wrong targets by object, out of bounds, timeouts."""
-    groups = BREAKDOWN_GROUPS
     header = [
         "Scenes",
         "Method",
@@ -273,16 +270,16 @@ def endings(rows: Sequence[Row]) -> str:
         "timeouts (target never in view)",
     ]
     lines = []
-    for label, task, setting in groups:
+    for label, task, setting in BREAKDOWN_GROUPS:
         for method in BASELINES:
             cell = [r for r in rows if (r.task, r.setting, r.method) == (task, setting, method)]
             if not cell:
                 continue
             count = {r.metric: int(r.mean) for r in cell}
-            never = count.pop("timeout:never_in_view", 0)
+            never = count.pop(NEVER_IN_VIEW, 0)
             named = {
                 kind: [(m.split(":", 1)[1], c) for m, c in count.items() if m.startswith(f"{kind}:")]
-                for kind in ("collision", "wrong_target")
+                for kind in NAMED_OUTCOMES
             }
             lines.append(
                 [
@@ -326,9 +323,9 @@ def groundings(rows: Sequence[Row]) -> str:
             [
                 label,
                 str(cell[0].n),
-                split("visible", ("target", "other", "unmatched", "nothing")),
-                split("marginal", ("target", "other", "unmatched", "nothing")),
-                split("out_of_view", ("other", "unmatched", "nothing")),
+                split("visible", GROUNDED),
+                split("marginal", GROUNDED),
+                split("out_of_view", tuple(k for k in GROUNDED if k != "target")),  # none in view to hit
                 _named(instead),
             ]
         )
