@@ -25,7 +25,8 @@ which the lite models never train on):
   realworld  ../shared/realworld/floating-buoys photographs (read in place, never copied): "the red
              buoy", "the green buoy", "the white buoy", "the black buoy" per image; precision and
              recall against the YOLO labels at IoU >= 0.5 (no target is correct where the class is
-             absent). The pipeline runs with its default thresholds, chosen on renders only.
+             absent). The pipeline runs with its default thresholds, chosen on renders only, and
+             without a camera calibration (the photographs' camera has none).
   camera     the start and approach views again under a real camera's conditions (white-balance
              casts, exposure, haze, sensor noise, JPEG, defocus; CAMERA_CONDITIONS), all five
              wordings: how far accuracy falls from the renders as drawn. No goal; it is the part of
@@ -776,6 +777,8 @@ def main(
     protocols = tuple(protocol or PROTOCOLS)
     cfg = build_config(config, backend)
     cfg = cfg.model_copy(update={"filtering": filtering, "semantic_verification": verification})
+    if cfg.camera is not None:  # the renders' camera is calibrated: its field of view is --hfov
+        cfg = cfg.model_copy(update={"camera": cfg.camera.model_copy(update={"hfov_deg": camera.hfov_deg})})
     grounder = Grounder(cfg)
     grounder.warmup()
     report: dict[str, Any] = {
@@ -845,7 +848,8 @@ def main(
         if show_misses:
             console.print("suite misses:\n" + "\n".join(suite["misses"]))
     if "realworld" in sections:
-        real = bench_realworld(grounder)
+        # The photographs' camera is not calibrated: sizes are compared along the estimated horizon.
+        real = bench_realworld(Grounder(cfg.model_copy(update={"camera": None}), grounder.backend))
         if isinstance(real, str):
             report["realworld"] = real
         else:

@@ -6,6 +6,7 @@ fractions of the image size unless a name says ``_px``.
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -100,6 +101,45 @@ def _default_colours() -> dict[str, ColourRange]:
     }
 
 
+def _default_typical_heights() -> dict[str, float]:
+    # The harbour's buoyage (the simulator's category defaults, sim_service/data/appearance.yaml): an
+    # operator of another harbour sets its own here. Vessels have none: a hull's box spans ranges (its
+    # near waterline and a superstructure farther aft), so the flat-sea height of its box is not the
+    # vessel's (validation views: a tanker's truth box measures 8.8-9.7 m of its 11 m, a detector's box
+    # 6.7-15 m), and "the massive tanker" is emphasis more often than a class.
+    return {
+        "buoy": 2.6,
+        "floating_marker": 1.0,
+        "cylinder_marker": 1.6,
+        "safe_water_mark": 3.2,
+    }
+
+
+class CameraCalibration(_Strict):
+    """The vehicle camera's calibration: with it, a box's height and the depth of its bottom below the
+    horizon give the object's height in metres on a flat sea.
+
+    The defaults are the ASV's bow camera (the simulator's onboard camera). A frame of another size
+    is taken as the same camera resized. Frames from a camera of unknown calibration (a photograph)
+    are grounded with ``GroundingConfig.camera`` set to None: sizes are then only compared with
+    each other, along the horizon estimated from the pixels.
+
+    Attributes:
+        hfov_deg: Horizontal field of view.
+        pitch_deg: Tilt of the optical axis; negative looks down.
+        mount_height_m: Lens height above the water.
+    """
+
+    hfov_deg: float = Field(80.0, gt=10.0, lt=170.0)
+    pitch_deg: float = Field(-3.0, ge=-30.0, le=30.0)
+    mount_height_m: float = Field(1.5, gt=0.2, le=20.0)
+
+    def horizon_row(self, width: int, height: int) -> float:
+        """Image row (pixels, from the top) of the water plane's vanishing line in a WIDTHxHEIGHT frame."""
+        focal = 0.5 * width / math.tan(math.radians(self.hfov_deg) / 2)
+        return 0.5 * height + focal * math.tan(math.radians(self.pitch_deg))
+
+
 class WhiteBalance(_Strict):
     """The colour test's correction of a camera's colour cast (white-patch colour constancy).
 
@@ -145,6 +185,15 @@ class Thresholds(_Strict):
             the fragment's (a box around two neighbours scores lower and swallows neither).
         conflict_score_ratio: A distractor box enters d_i only when its detector score is at least
             this times the candidate's (0: every distractor box counts, the paper's literal rule).
+        typical_height_m: The usual height above the water of each compact category's objects (buoyage;
+            no vessels, whose boxes span ranges), metres. With a calibrated camera, a size word is
+            also judged against it: ...
+        size_class_ratio: ... an object measured taller than typical x this is of the large class,
+            one shorter than typical / this of the small class. "Large"/"big" excludes the small
+            class and "larger"/"largest" asks for the large class (a comparative singles out an
+            object that stands out from its kind's usual size); "small" words mirror it. Chosen on
+            training-range views: Layout A's large, standard and small green buoys measure
+            1.19-1.40, 0.89-0.99 and 0.60-0.72 of the typical buoy (5th-95th percentiles).
         geometry: Plausible box shapes per category, parent and "unknown".
         colours: Pixel colour ranges per colour class.
         colour_core: Fraction of the box (centred) the colour test looks at; the rim is mostly background.
@@ -162,6 +211,8 @@ class Thresholds(_Strict):
     fragment_containment: float = Field(0.8, gt=0.0, le=1.0)
     fragment_score_margin: float = Field(0.1, ge=0.0, le=1.0)
     conflict_score_ratio: float = Field(1.0, ge=0.0)
+    typical_height_m: dict[str, float] = Field(default_factory=_default_typical_heights)
+    size_class_ratio: float = Field(1.12, gt=1.0, le=4.0)
     geometry: dict[str, GeometryLimits] = Field(default_factory=_default_geometry)
     colours: dict[str, ColourRange] = Field(default_factory=_default_colours)
     colour_core: float = Field(0.8, gt=0.0, le=1.0)
@@ -180,6 +231,15 @@ class Thresholds(_Strict):
                 f"colours has unknown colour classes {sorted(bad)}; known: {list(COLOUR_CLASSES)}"
             )
         self.colours = {**_default_colours(), **self.colours}
+        unknown = set(self.typical_height_m) - set(CATEGORIES)
+        if unknown:
+            raise ValueError(
+                f"typical_height_m has unknown categories {sorted(unknown)}; known: {list(CATEGORIES)}"
+            )
+        bad_heights = {k: v for k, v in self.typical_height_m.items() if not v > 0}
+        if bad_heights:
+            raise ValueError(f"typical_height_m must be positive metres, got {bad_heights}")
+        self.typical_height_m = {**_default_typical_heights(), **self.typical_height_m}
         return self
 
 
@@ -200,6 +260,8 @@ class GroundingConfig(_Strict):
         prompt_cache_size: Descriptions whose prompt sets and text features stay cached (LRU).
         max_image_pixels: Larger images are refused (InputError), pixels; at most the one image
             limit, ``services.images.MAX_IMAGE_PIXELS``.
+        camera: The calibration of the camera whose frames are grounded (the bow camera by
+            default); None for frames of unknown calibration.
         hf: Settings of the hf backend.
         lite: Settings of the lite backend.
     """
@@ -213,5 +275,6 @@ class GroundingConfig(_Strict):
     session_ttl_s: float = Field(300.0, gt=0.0)
     prompt_cache_size: int = Field(256, ge=1, le=100_000)
     max_image_pixels: int = Field(MAX_IMAGE_PIXELS, ge=1, le=MAX_IMAGE_PIXELS)
+    camera: CameraCalibration | None = Field(default_factory=CameraCalibration)
     hf: HFBackendConfig = Field(default_factory=HFBackendConfig)
     lite: LiteConfig = Field(default_factory=LiteConfig)

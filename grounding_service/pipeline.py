@@ -227,6 +227,7 @@ class Grounder:
             self.thresholds,
             semantic=self.config.semantic_verification,
             horizon=horizon,
+            camera=self.config.camera,
         )
         t_verify = time.perf_counter()
 

@@ -11,6 +11,12 @@ the most prominent one wins ("the buoy" names the most salient buoy). Before cho
 box lying mostly inside a larger verified box that matches about as well is treated as a fragment
 of that object and dropped.
 
+With a calibrated camera (``GroundingConfig.camera``) the distance cue is the calibrated horizon
+and a size word is also a size class: the box's height over its depth below the horizon, times the
+camera height, is the object's height in metres, judged against its category's typical height
+(``Thresholds.typical_height_m``, ``size_class_ratio``). "The larger green buoy" then grounds
+nothing when only standard or small green buoys are in view, instead of the largest of them.
+
 With ``semantic_verification`` off (Exp. 5 ablation) the highest detector score survivor is taken;
 size and position words still apply.
 """
@@ -22,7 +28,7 @@ import math
 import numpy as np
 
 from grounding_service.backends.base import GroundingBackend
-from grounding_service.config import Thresholds
+from grounding_service.config import CameraCalibration, Thresholds
 from grounding_service.filtering import Candidate, distance_horizon
 from grounding_service.parse import TargetSpec
 from grounding_service.vocabulary import SPATIAL_ATTRIBUTES
@@ -50,6 +56,64 @@ def _depth(box: tuple[float, float, float, float], horizon: float | None, image_
     if horizon is None:
         return 1.0
     return max(box[3] - horizon, _MIN_DEPTH_FRACTION * image_height)
+
+
+#: A box edge within this many pixels of the frame's edge is cut by it.
+_EDGE_PX = 1.0
+
+
+def size_class(
+    box: tuple[float, float, float, float],
+    category: str | None,
+    image_size: tuple[int, int],
+    camera: CameraCalibration,
+    thresholds: Thresholds,
+) -> str | None:
+    """The object's size class for its category: "small", "standard" or "large"; None when unknown.
+
+    Unknown: no typical height for the category (a parent such as "vessel", or none named), or the
+    box's bottom cut by the frame (its distance is not measured). A box cut at the top is at least
+    as tall as measured, so only "large" is conclusive for it.
+    """
+    typical = thresholds.typical_height_m.get(category or "")
+    width, height = image_size
+    if typical is None or box[3] >= height - _EDGE_PX:
+        return None
+    horizon = camera.horizon_row(width, height)
+    metres = apparent_size(box, horizon, height) * camera.mount_height_m
+    ratio = thresholds.size_class_ratio
+    measured = "large" if metres > typical * ratio else "small" if metres < typical / ratio else "standard"
+    if box[1] <= _EDGE_PX and measured != "large":
+        return None
+    return measured
+
+
+def size_consistent(
+    candidates: list[Candidate],
+    spec: TargetSpec,
+    image_size: tuple[int, int],
+    camera: CameraCalibration | None,
+    thresholds: Thresholds,
+) -> list[Candidate]:
+    """The candidates whose size class does not contradict the description's size word.
+
+    "large" (positive degree) drops the small class; "larger"/"largest" (``spec.superlative``)
+    keeps only the large class; "small" words mirror it. A candidate of unknown class stays (its
+    size is then only compared with its peers'). Dropped ones get ``rejected_by = "size"``.
+    Without a size word or a calibration, every candidate stays.
+    """
+    if spec.size is None or camera is None:
+        return candidates
+    opposite = "small" if spec.size == "large" else "large"
+    kept = []
+    for c in candidates:
+        measured = size_class(c.box, spec.category, image_size, camera, thresholds)
+        wrong = measured == opposite or (spec.superlative and measured == "standard")
+        if wrong:
+            c.rejected_by = "size"
+        else:
+            kept.append(c)
+    return kept
 
 
 def _size_key(box: tuple[float, float, float, float], horizon: float | None, image_height: int) -> tuple:
@@ -120,16 +184,24 @@ def _choose(
     image: np.ndarray,
     skyline: float | None,
     prominence: bool,
+    camera: CameraCalibration | None,
 ) -> Candidate:
     """Pick one of ``peers`` by the description's size or position words (else prominence or first).
 
-    Sizes are measured from :func:`distance_horizon`, estimated only when two or more peers need it.
+    Sizes are measured from the calibrated horizon, else from :func:`distance_horizon`, estimated
+    only when two or more peers need it.
     """
     if len(peers) == 1:
         return peers[0]
     height, width = image.shape[:2]
+
+    def horizon_row() -> float | None:
+        if camera is not None:
+            return camera.horizon_row(width, height)
+        return distance_horizon(image, skyline)
+
     if spec.size is not None:
-        horizon = distance_horizon(image, skyline)
+        horizon = horizon_row()
         keys = {id(c): _size_key(c.box, horizon, height) for c in peers}
         pick = max if spec.size == "large" else min
         chosen = pick(peers, key=lambda c: keys[id(c)])
@@ -141,7 +213,7 @@ def _choose(
     if spatial:
         return min(peers, key=lambda c: _position_key(spatial[0], c.box, width))
     if prominence:
-        horizon = distance_horizon(image, skyline)
+        horizon = horizon_row()
         return max(peers, key=lambda c: _size_key(c.box, horizon, height))
     return peers[0]
 
@@ -155,6 +227,7 @@ def select_target(
     thresholds: Thresholds,
     semantic: bool = True,
     horizon: float | None = None,
+    camera: CameraCalibration | None = None,
 ) -> Candidate | None:
     """Verify the surviving candidates and select the target.
 
@@ -167,20 +240,26 @@ def select_target(
         spec: The parsed description (size and position words).
         thresholds: tau_s, tie_margin and peer_margin.
         semantic: False runs the Exp. 5 ablation (highest detector score).
-        horizon: The skyline row in pixels (the backend's or ``estimate_horizon``); the size cue
-            measures distance from :func:`~grounding_service.filtering.distance_horizon` of it.
+        horizon: The skyline row in pixels (the backend's or ``estimate_horizon``); without a
+            calibration the size cue measures distance from
+            :func:`~grounding_service.filtering.distance_horizon` of it.
+        camera: The frame's camera calibration (size classes and the calibrated horizon), or None.
 
     Returns:
         The selected candidate, or None when no candidate is valid.
     """
+    image_size = (image.shape[1], image.shape[0])
     kept = [c for c in candidates if c.kept]
     if not kept:
         return None
     if not semantic:
+        kept = size_consistent(kept, spec, image_size, camera, thresholds)
+        if not kept:
+            return None
         kept.sort(key=lambda c: -c.det_score)
         if spec.size is None and not any(a in SPATIAL_ATTRIBUTES for a in spec.attributes):
             return kept[0]
-        return _choose(kept, spec, image, horizon, prominence=False)
+        return _choose(kept, spec, image, horizon, prominence=False, camera=camera)
     sims = np.asarray(backend.verify(image, [c.box for c in kept], list(prompts)), dtype=np.float64)
     if sims.shape != (len(kept), len(prompts)):
         raise RuntimeError(
@@ -197,9 +276,12 @@ def select_target(
     if not verified:
         return None
     verified = absorb_fragments(verified, thresholds)
+    verified = size_consistent(verified, spec, image_size, camera, thresholds)
+    if not verified:
+        return None
     verified.sort(key=lambda c: -(c.similarity or 0.0))
     best = verified[0].similarity or 0.0
     worded = spec.size is not None or any(a in SPATIAL_ATTRIBUTES for a in spec.attributes)
     margin = thresholds.peer_margin if worded else thresholds.tie_margin
     peers = [c for c in verified if (c.similarity or 0.0) >= best - margin]
-    return _choose(peers, spec, image, horizon, prominence=True)
+    return _choose(peers, spec, image, horizon, prominence=True, camera=camera)

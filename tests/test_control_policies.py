@@ -271,6 +271,20 @@ def test_evaluation_senses_as_the_set_was_trained(tmp_path: Path) -> None:
     assert EpisodeRunner(protocol="paper").env_overrides == {"protocol": "paper"}  # the paper set: defaults
 
 
+def test_evaluation_grounds_with_the_camera_the_set_was_trained_through(tmp_path: Path) -> None:
+    from sgnav.evaluation.episode_loop import EpisodeRunner
+
+    camera = {"hfov_deg": 55.0, "pitch_deg": -5.0}
+    _write_records(tmp_path, {"sgnav_seed0": {"camera": camera, "protocol": "randomised"}})
+    calibration = EpisodeRunner(checkpoint_dir=tmp_path, protocol="randomised").grounding("full").camera
+    assert (calibration.hfov_deg, calibration.pitch_deg, calibration.mount_height_m) == (55.0, -5.0, 1.5)
+    # a grounding config of unknown calibration stays so
+    config = tmp_path / "uncalibrated.yaml"
+    config.write_text("camera: null\n", encoding="utf-8")
+    runner = EpisodeRunner(checkpoint_dir=tmp_path, grounding_config=config, protocol="randomised")
+    assert runner.grounding("full").camera is None
+
+
 def test_the_control_client_says_how_the_vehicle_must_sense(
     ci_models: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:

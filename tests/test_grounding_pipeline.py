@@ -32,7 +32,8 @@ IMG, BOXES = draw_scene(OBJECTS)
 
 @pytest.fixture(scope="module")
 def grounder() -> Grounder:
-    return Grounder(GroundingConfig(), SynthBackend())
+    # Synthetic frames come from no camera: sizes are compared with each other only.
+    return Grounder(GroundingConfig(camera=None), SynthBackend())
 
 
 @pytest.mark.parametrize(

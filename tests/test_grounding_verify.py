@@ -1,13 +1,18 @@
-"""Semantic verification: max over P+, tau_s, argmax, size/position words, the no-verification ablation."""
+"""Semantic verification: max over P+, tau_s, argmax, size/position words and classes, the ablation."""
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from grounding_service.config import Thresholds
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from grounding_service.config import CameraCalibration, Thresholds
 from grounding_service.filtering import Candidate
 from grounding_service.parse import parse_description
-from grounding_service.verification import apparent_size, select_target
+from grounding_service.verification import apparent_size, select_target, size_class
+from sim_service.camera import CameraConfig, PinholeCamera
 
 TH = Thresholds(tau_s=0.2, tie_margin=0.03, peer_margin=0.15)
 IMG = np.zeros((240, 320, 3), np.uint8)
@@ -153,3 +158,107 @@ def test_equal_heights_prefer_the_whole_box() -> None:
     cands = [Candidate(box=core, phrase="p", det_score=0.8), Candidate(box=whole, phrase="p", det_score=0.8)]
     chosen = select_target(IMG, cands, ["p"], backend, parse_description("the larger buoy"), TH, horizon=90.0)
     assert chosen.box == whole
+
+
+# --------------------------------------------------------------------------- size classes
+BOW = CameraCalibration()
+FRAME = np.zeros((480, 640, 3), np.uint8)
+
+
+def _projected(height_m: float, distance_m: float, left: float = 300.0) -> tuple[float, float, float, float]:
+    """The box a ``height_m`` object floating ``distance_m`` ahead fills in the bow camera's 640x480 frame."""
+    focal = 320.0 / math.tan(math.radians(BOW.hfov_deg) / 2)
+    bottom = BOW.horizon_row(640, 480) + focal * BOW.mount_height_m / distance_m
+    return (left, bottom - focal * height_m / distance_m, left + 20.0, bottom)
+
+
+def test_calibrated_horizon_is_the_simulated_cameras() -> None:
+    for config in (
+        CameraConfig(),
+        CameraConfig(width=320, height=240),
+        CameraConfig(hfov_deg=60, pitch_deg=-8),
+    ):
+        calibration = CameraCalibration(hfov_deg=config.hfov_deg, pitch_deg=config.pitch_deg)
+        assert calibration.horizon_row(config.width, config.height) == pytest.approx(
+            PinholeCamera(config).horizon_v
+        )
+
+
+def test_size_class_measures_metres_against_the_typical_height_at_any_distance() -> None:
+    th = Thresholds()
+    for distance in (8.0, 20.0, 45.0):
+        assert size_class(_projected(3.8, distance), "buoy", (640, 480), BOW, th) == "large"
+        assert size_class(_projected(2.6, distance), "buoy", (640, 480), BOW, th) == "standard"
+        assert size_class(_projected(1.8, distance), "buoy", (640, 480), BOW, th) == "small"
+    # the same box is a small safe water mark: classes are per category
+    th_marks = Thresholds(typical_height_m={"safe_water_mark": 5.0})
+    assert size_class(_projected(3.8, 20.0), "safe_water_mark", (640, 480), BOW, th_marks) == "small"
+
+
+def test_size_class_is_unknown_without_a_typical_height_or_a_measured_distance() -> None:
+    th = Thresholds()
+    assert size_class(_projected(1.8, 20.0), "vessel", (640, 480), BOW, th) is None
+    assert size_class(_projected(1.8, 20.0), "tanker", (640, 480), BOW, th) is None  # a hull spans ranges
+    assert size_class(_projected(1.8, 20.0), None, (640, 480), BOW, th) is None
+    x1, y1, x2, _ = _projected(1.8, 20.0)
+    assert size_class((x1, y1, x2, 480.0), "buoy", (640, 480), BOW, th) is None  # bottom cut off
+    # cut at the top: a lower bound, conclusive only when it already measures large
+    # (a box from the top edge down to row 470 measures 2.8 m: standard, or taller)
+    assert size_class((300.0, 0.0, 320.0, 470.0), "buoy", (640, 480), BOW, th) is None
+    assert size_class((300.0, 1.0, 320.0, 470.0), "buoy", (640, 480), BOW, th) is None
+    assert size_class((300.0, 2.0, 320.0, 470.0), "buoy", (640, 480), BOW, th) == "standard"
+    x1, _, x2, y2 = _projected(3.8, 20.0)
+    assert size_class((x1, 0.0, x2, y2), "buoy", (640, 480), BOW, th) == "large"
+
+
+def test_a_size_word_rejects_objects_of_the_contradicting_class() -> None:
+    small, standard, large = (
+        _projected(1.8, 15.0, 100),
+        _projected(2.6, 25.0, 300),
+        _projected(3.8, 30.0, 500),
+    )
+    backend = TableBackend({small: [0.6], standard: [0.6], large: [0.6]})
+
+    def pick(text: str, *boxes, camera=BOW):
+        chosen = select_target(
+            FRAME, _cands(*boxes), ["p"], backend, parse_description(text), TH, camera=camera
+        )
+        return None if chosen is None else chosen.box
+
+    # only small look-alikes in view: "larger" and "large" ground nothing, "the buoy" the nearest one
+    assert pick("Go to the larger green buoy.", small) is None
+    assert pick("the large green buoy", small) is None
+    assert pick("the green buoy", small) == small
+    # a comparative singles out the non-standard one; the positive degree takes a standard one
+    assert pick("the larger green buoy", standard, small) is None
+    assert pick("the big green buoy", standard, small) == standard
+    assert pick("the larger green buoy", standard, small, large) == large
+    assert pick("the smallest green buoy", standard, large) is None
+    assert pick("the little green buoy", standard) == standard
+    assert pick("the smaller green buoy", standard, small, large) == small
+    # without a calibration (and here without a horizon) sizes are only compared, in pixels
+    assert pick("Go to the larger green buoy.", small, camera=None) == small
+    assert pick("the larger green buoy", standard, small, camera=None) == small  # 46 px against 40 px
+
+
+def test_size_classes_apply_without_semantic_verification() -> None:
+    small = _projected(1.8, 15.0)
+    chosen = select_target(
+        FRAME,
+        _cands(small),
+        ["p"],
+        TableBackend({}),
+        parse_description("the larger buoy"),
+        TH,
+        semantic=False,
+        camera=BOW,
+    )
+    assert chosen is None
+
+
+def test_typical_heights_name_known_categories_and_positive_metres() -> None:
+    with pytest.raises(ValidationError, match="unknown categories"):
+        Thresholds(typical_height_m={"lighthouse": 20.0})
+    with pytest.raises(ValidationError, match="positive"):
+        Thresholds(typical_height_m={"buoy": 0.0})
+    assert Thresholds(typical_height_m={"buoy": 3.0}).typical_height_m["floating_marker"] == 1.0

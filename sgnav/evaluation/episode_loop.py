@@ -272,7 +272,14 @@ class EpisodeRunner:
         base = (
             load_file(GroundingConfig, self.grounding_config) if self.grounding_config else GroundingConfig()
         )
-        return base.model_copy(update={"backend": self.backend, **VARIANTS[variant]})
+        update: dict[str, Any] = {"backend": self.backend, **VARIANTS[variant]}
+        camera = self.env_overrides.get("camera")
+        if camera is not None and base.camera is not None:
+            # The vehicle knows its own camera: a set trained through another grounds with its calibration.
+            fields = dict(camera) if not hasattr(camera, "model_dump") else camera.model_dump()
+            calibration = {k: fields[k] for k in ("hfov_deg", "pitch_deg", "mount_height_m") if k in fields}
+            update["camera"] = base.camera.model_copy(update=calibration)
+        return base.model_copy(update=update)
 
     def weights_label(self, variant: str) -> str:
         """What identifies the grounding weights: the lite crop model's sha256 prefix (hf: its ids)."""
