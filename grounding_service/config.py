@@ -101,18 +101,31 @@ def _default_colours() -> dict[str, ColourRange]:
     }
 
 
-def _default_typical_heights() -> dict[str, float]:
+class TypicalSize(_Strict):
+    """The usual size of a category's objects above the water, metres.
+
+    Attributes:
+        height_m: Top above the water.
+        width_m: Largest horizontal extent (a buoy's diameter).
+    """
+
+    height_m: float = Field(gt=0.0, le=100.0)
+    width_m: float = Field(gt=0.0, le=100.0)
+
+
+def _default_typical_sizes() -> dict[str, TypicalSize]:
     # The harbour's buoyage (the simulator's category defaults, sim_service/data/appearance.yaml): an
     # operator of another harbour sets its own here. Vessels have none: a hull's box spans ranges (its
     # near waterline and a superstructure farther aft), so the flat-sea height of its box is not the
     # vessel's (validation views: a tanker's truth box measures 8.8-9.7 m of its 11 m, a detector's box
     # 6.7-15 m), and "the massive tanker" is emphasis more often than a class.
-    return {
-        "buoy": 2.6,
-        "floating_marker": 1.0,
-        "cylinder_marker": 1.6,
-        "safe_water_mark": 3.2,
+    sizes = {
+        "buoy": (2.6, 1.2),
+        "floating_marker": (1.0, 1.2),
+        "cylinder_marker": (1.6, 1.0),
+        "safe_water_mark": (3.2, 1.4),
     }
+    return {k: TypicalSize(height_m=h, width_m=w) for k, (h, w) in sizes.items()}
 
 
 class CameraCalibration(_Strict):
@@ -185,15 +198,20 @@ class Thresholds(_Strict):
             the fragment's (a box around two neighbours scores lower and swallows neither).
         conflict_score_ratio: A distractor box enters d_i only when its detector score is at least
             this times the candidate's (0: every distractor box counts, the paper's literal rule).
-        typical_height_m: The usual height above the water of each compact category's objects (buoyage;
-            no vessels, whose boxes span ranges), metres. With a calibrated camera, a size word is
-            also judged against it: ...
+        typical_size_m: The usual size of each compact category's objects (buoyage; no vessels, whose
+            boxes span ranges). With a calibrated camera, a size word is also judged against it: ...
         size_class_ratio: ... an object measured taller than typical x this is of the large class,
-            one shorter than typical / this of the small class. "Large"/"big" excludes the small
-            class and "larger"/"largest" asks for the large class (a comparative singles out an
-            object that stands out from its kind's usual size); "small" words mirror it. Chosen on
-            training-range views: Layout A's large, standard and small green buoys measure
-            1.19-1.40, 0.89-0.99 and 0.60-0.72 of the typical buoy (5th-95th percentiles).
+            one shorter than typical / this (and not large) of the small class. "Large"/"big"
+            excludes the small class and "larger"/"largest" asks for the large class (a comparative
+            singles out an object that stands out from its kind's usual size); "small" words mirror
+            it. Chosen on training-range views: Layout A's large, standard and small green buoys
+            measure 1.19-1.40, 0.89-0.99 and 0.60-0.72 of the typical buoy's height (5th-95th
+            percentiles).
+        size_class_width_ratio: An object measured wider than typical x this is also of the large
+            class: close by, the detector's box can miss a buoy's slender top and measure a large
+            buoy standard, but not its width. On training-range Task-2 views the detector's boxes of
+            the large green buoy are wider than 1.2 x typical in 178 of 191, of standard buoys in 0 of
+            50 and of small ones in 2 of 172.
         geometry: Plausible box shapes per category, parent and "unknown".
         colours: Pixel colour ranges per colour class.
         colour_core: Fraction of the box (centred) the colour test looks at; the rim is mostly background.
@@ -211,8 +229,9 @@ class Thresholds(_Strict):
     fragment_containment: float = Field(0.8, gt=0.0, le=1.0)
     fragment_score_margin: float = Field(0.1, ge=0.0, le=1.0)
     conflict_score_ratio: float = Field(1.0, ge=0.0)
-    typical_height_m: dict[str, float] = Field(default_factory=_default_typical_heights)
+    typical_size_m: dict[str, TypicalSize] = Field(default_factory=_default_typical_sizes)
     size_class_ratio: float = Field(1.12, gt=1.0, le=4.0)
+    size_class_width_ratio: float = Field(1.2, gt=1.0, le=4.0)
     geometry: dict[str, GeometryLimits] = Field(default_factory=_default_geometry)
     colours: dict[str, ColourRange] = Field(default_factory=_default_colours)
     colour_core: float = Field(0.8, gt=0.0, le=1.0)
@@ -231,15 +250,12 @@ class Thresholds(_Strict):
                 f"colours has unknown colour classes {sorted(bad)}; known: {list(COLOUR_CLASSES)}"
             )
         self.colours = {**_default_colours(), **self.colours}
-        unknown = set(self.typical_height_m) - set(CATEGORIES)
+        unknown = set(self.typical_size_m) - set(CATEGORIES)
         if unknown:
             raise ValueError(
-                f"typical_height_m has unknown categories {sorted(unknown)}; known: {list(CATEGORIES)}"
+                f"typical_size_m has unknown categories {sorted(unknown)}; known: {list(CATEGORIES)}"
             )
-        bad_heights = {k: v for k, v in self.typical_height_m.items() if not v > 0}
-        if bad_heights:
-            raise ValueError(f"typical_height_m must be positive metres, got {bad_heights}")
-        self.typical_height_m = {**_default_typical_heights(), **self.typical_height_m}
+        self.typical_size_m = {**_default_typical_sizes(), **self.typical_size_m}
         return self
 
 

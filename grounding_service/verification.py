@@ -12,10 +12,11 @@ box lying mostly inside a larger verified box that matches about as well is trea
 of that object and dropped.
 
 With a calibrated camera (``GroundingConfig.camera``) the distance cue is the calibrated horizon
-and a size word is also a size class: the box's height over its depth below the horizon, times the
-camera height, is the object's height in metres, judged against its category's typical height
-(``Thresholds.typical_height_m``, ``size_class_ratio``). "The larger green buoy" then grounds
-nothing when only standard or small green buoys are in view, instead of the largest of them.
+and a size word is also a size class: the box's height and width over its depth below the horizon,
+times the camera height, are the object's size in metres, judged against its category's typical size
+(``Thresholds.typical_size_m``, ``size_class_ratio``, ``size_class_width_ratio``). "The larger green
+buoy" then grounds nothing when only standard or small green buoys are in view, instead of the
+largest of them.
 
 With ``semantic_verification`` off (Exp. 5 ablation) the highest detector score survivor is taken;
 size and position words still apply.
@@ -71,21 +72,27 @@ def size_class(
 ) -> str | None:
     """The object's size class for its category: "small", "standard" or "large"; None when unknown.
 
-    Unknown: no typical height for the category (a parent such as "vessel", or none named), or the
-    box's bottom cut by the frame (its distance is not measured). A box cut at the top is at least
-    as tall as measured, so only "large" is conclusive for it.
+    Large: taller than the category's typical height x ``size_class_ratio``, or wider than its
+    typical width x ``size_class_width_ratio`` (a box may miss a slender top, not the width). Small:
+    shorter than typical / ``size_class_ratio`` and not large. Unknown: no typical size for the
+    category (a parent such as "vessel", or none named), or the box's bottom cut by the frame (its
+    distance is not measured). A box cut at the top is at least as tall as measured, so only "large"
+    is conclusive for it.
     """
-    typical = thresholds.typical_height_m.get(category or "")
+    typical = thresholds.typical_size_m.get(category or "")
     width, height = image_size
     if typical is None or box[3] >= height - _EDGE_PX:
         return None
     horizon = camera.horizon_row(width, height)
-    metres = apparent_size(box, horizon, height) * camera.mount_height_m
+    metres_per_px = camera.mount_height_m / _depth(box, horizon, height)
+    tall = (box[3] - box[1]) * metres_per_px / typical.height_m
+    wide = (box[2] - box[0]) * metres_per_px / typical.width_m
     ratio = thresholds.size_class_ratio
-    measured = "large" if metres > typical * ratio else "small" if metres < typical / ratio else "standard"
-    if box[1] <= _EDGE_PX and measured != "large":
+    if tall > ratio or wide > thresholds.size_class_width_ratio:
+        return "large"
+    if box[1] <= _EDGE_PX:
         return None
-    return measured
+    return "small" if tall < 1 / ratio else "standard"
 
 
 def size_consistent(

@@ -165,11 +165,14 @@ BOW = CameraCalibration()
 FRAME = np.zeros((480, 640, 3), np.uint8)
 
 
-def _projected(height_m: float, distance_m: float, left: float = 300.0) -> tuple[float, float, float, float]:
-    """The box a ``height_m`` object floating ``distance_m`` ahead fills in the bow camera's 640x480 frame."""
+def _projected(
+    height_m: float, distance_m: float, left: float = 300.0, width_m: float = 1.2
+) -> tuple[float, float, float, float]:
+    """The box a ``height_m`` x ``width_m`` object floating ``distance_m`` ahead fills in the bow
+    camera's 640x480 frame."""
     focal = 320.0 / math.tan(math.radians(BOW.hfov_deg) / 2)
     bottom = BOW.horizon_row(640, 480) + focal * BOW.mount_height_m / distance_m
-    return (left, bottom - focal * height_m / distance_m, left + 20.0, bottom)
+    return (left, bottom - focal * height_m / distance_m, left + focal * width_m / distance_m, bottom)
 
 
 def test_calibrated_horizon_is_the_simulated_cameras() -> None:
@@ -190,8 +193,11 @@ def test_size_class_measures_metres_against_the_typical_height_at_any_distance()
         assert size_class(_projected(3.8, distance), "buoy", (640, 480), BOW, th) == "large"
         assert size_class(_projected(2.6, distance), "buoy", (640, 480), BOW, th) == "standard"
         assert size_class(_projected(1.8, distance), "buoy", (640, 480), BOW, th) == "small"
+        # a box that misses a large buoy's slender top still measures its width
+        assert size_class(_projected(2.6, distance, width_m=1.8), "buoy", (640, 480), BOW, th) == "large"
+        assert size_class(_projected(1.8, distance, width_m=0.9), "buoy", (640, 480), BOW, th) == "small"
     # the same box is a small safe water mark: classes are per category
-    th_marks = Thresholds(typical_height_m={"safe_water_mark": 5.0})
+    th_marks = Thresholds(typical_size_m={"safe_water_mark": {"height_m": 5.0, "width_m": 1.4}})
     assert size_class(_projected(3.8, 20.0), "safe_water_mark", (640, 480), BOW, th_marks) == "small"
 
 
@@ -256,9 +262,10 @@ def test_size_classes_apply_without_semantic_verification() -> None:
     assert chosen is None
 
 
-def test_typical_heights_name_known_categories_and_positive_metres() -> None:
+def test_typical_sizes_name_known_categories_and_positive_metres() -> None:
     with pytest.raises(ValidationError, match="unknown categories"):
-        Thresholds(typical_height_m={"lighthouse": 20.0})
-    with pytest.raises(ValidationError, match="positive"):
-        Thresholds(typical_height_m={"buoy": 0.0})
-    assert Thresholds(typical_height_m={"buoy": 3.0}).typical_height_m["floating_marker"] == 1.0
+        Thresholds(typical_size_m={"lighthouse": {"height_m": 20.0, "width_m": 5.0}})
+    with pytest.raises(ValidationError, match="height_m"):
+        Thresholds(typical_size_m={"buoy": {"height_m": 0.0, "width_m": 1.2}})
+    merged = Thresholds(typical_size_m={"buoy": {"height_m": 3.0, "width_m": 1.2}}).typical_size_m
+    assert (merged["buoy"].height_m, merged["floating_marker"].height_m) == (3.0, 1.0)
