@@ -303,7 +303,8 @@ def test_blind_baselines_cannot_pass_the_randomised_protocol():
 
 #: ``sgnav eval --experiment 1 --episodes 2 --seeds 0`` (shipped checkpoints, lite grounding, full
 #: 600-step episodes) as written at the commit that last changed the file (``git log`` on it; last:
-#: the lite weights trained at several fields of view: SGNav's CT and PE moved, no SR). The same
+#: size classes of a calibrated camera: one of SGNav's 74 Task-2 refreshes grounds nothing, STA and
+#: CT/PE moved, no SR). The same
 #: seeds must keep giving these tables; a change that means to alter them (new weights, checkpoints,
 #: dynamics, metric definitions) regenerates the file with that command.
 GOLDEN_EXP1 = ROOT / "tests" / "data" / "eval_exp1_2ep_seed0.csv"
