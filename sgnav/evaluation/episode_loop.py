@@ -266,7 +266,7 @@ class EpisodeRunner:
     # ------------------------------------------------------------------ shared components
     def grounding(self, variant: str) -> Any:
         """The ``GroundingConfig`` of ``variant`` (Exp-5 switches applied)."""
-        from grounding_service.config import GroundingConfig
+        from grounding_service.config import CameraCalibration, GroundingConfig
         from services.config import load_file
 
         base = (
@@ -275,9 +275,9 @@ class EpisodeRunner:
         update: dict[str, Any] = {"backend": self.backend, **VARIANTS[variant]}
         camera = self.env_overrides.get("camera")
         if camera is not None and base.camera is not None:
-            # The vehicle knows its own camera: a set trained through another grounds with its calibration.
-            fields = dict(camera) if not hasattr(camera, "model_dump") else camera.model_dump()
-            calibration = {k: fields[k] for k in ("hfov_deg", "pitch_deg", "mount_height_m") if k in fields}
+            # The vehicle knows its own camera: a set trained through another grounds with its calibration
+            # (the run records' camera settings, of which the calibration takes its own fields).
+            calibration = {k: v for k, v in camera.items() if k in CameraCalibration.model_fields}
             update["camera"] = base.camera.model_copy(update=calibration)
         return base.model_copy(update=update)
 
